@@ -1,0 +1,219 @@
+"""Typed, validated configs loaded from YAML (``configs/*.yaml``) with CLI overrides.
+
+Each stage has one dataclass.  ``__post_init__`` raises ``ValueError`` naming
+the bad field and value.  Nested dataclasses are built from nested mappings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    """Contact and integration settings of the drop plant (see ``fliptosee.sim.plant``).
+
+    Attributes:
+        time_step: discrete step (s).
+        contact_approximation: Drake discrete solver: ``sap``, ``lagged`` or ``similar``.
+        friction: Coulomb friction between object and table (static = dynamic).
+        sphere_radius: radius (m) of the contact spheres at hull vertices.
+        point_stiffness: point-contact stiffness (N/m) of each sphere.
+        dissipation: Hunt-Crossley dissipation (s/m).
+        max_contact_points: hull vertices kept as contact spheres (see
+            ``RigidObject.contact_points_O``); the analytic faces use the same points.
+    """
+
+    time_step: float = 0.01
+    contact_approximation: str = "sap"
+    friction: float = 0.5
+    sphere_radius: float = 1e-3
+    point_stiffness: float = 2e4
+    dissipation: float = 5.0
+    max_contact_points: int = 96
+
+    def __post_init__(self):
+        _require_positive(self, "time_step", "friction", "sphere_radius", "point_stiffness", "dissipation")
+        if self.max_contact_points < 4:
+            raise ValueError(f"PhysicsConfig.max_contact_points must be >= 4, got {self.max_contact_points}")
+        if self.contact_approximation not in ("sap", "lagged", "similar"):
+            raise ValueError(f"PhysicsConfig.contact_approximation must be sap|lagged|similar, "
+                             f"got {self.contact_approximation!r}")
+
+
+@dataclass(frozen=True)
+class SettleCriteria:
+    """When a simulated object counts as resting.
+
+    Stable means: within ``max_time`` (s) the object keeps table contact for
+    ``hold_time`` (s) with |v| < ``v_tol`` (m/s) and |w| < ``w_tol`` (rad/s).
+    The state is sampled every ``check_every`` steps, so ``hold_time`` is met to
+    that resolution.  Contact means the lowest hull point is within
+    ``contact_tol`` (m) of touching.
+    """
+
+    max_time: float = 10.0
+    hold_time: float = 1.0
+    v_tol: float = 1e-3
+    w_tol: float = 1e-2
+    contact_tol: float = 2e-3
+    check_every: int = 4
+
+    def __post_init__(self):
+        _require_positive(self, "max_time", "hold_time", "v_tol", "w_tol", "contact_tol", "check_every")
+        if self.hold_time >= self.max_time:
+            raise ValueError(f"SettleCriteria.hold_time ({self.hold_time}) must be shorter than "
+                             f"max_time ({self.max_time})")
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """Ground-truth generation for one object set.
+
+    Attributes:
+        name: dataset name; the table goes to ``out_dir``.
+        kind: ``blocks`` (polycubes) or ``ycb`` (meshes from ``ycb_dir``).
+        seed: base seed; every object and drop derives its own seed from it.
+        out_dir: where ``ground_truth.json`` and the resumable shards are written.
+        voxel_edge: polycube voxel edge length (m).  4 cm makes 7-10 voxel blocks
+            8-20 cm long, the size of YCB objects, and 1-3 voxels wide fit the
+            RG6's 160 mm stroke.
+        density: kg/m^3 (uniform).  Scales mass only; stable poses do not depend on it.
+        id_counts: voxel count -> number of Block-ID shapes (split train/val/test).
+        ood_counts: voxel count -> number of Block-OOD shapes (all in split ``ood``).
+        split_fractions: train/val/test fractions of each Block-ID voxel count.
+        ycb_dir: YCB mesh root (else ``$FLIPTOSEE_YCB_DIR``); ``kind: ycb`` only.
+        ycb_ids: the YCB objects to process (empty: all found).
+        n_drops: random-orientation drops per object.
+        clearance: release height (m) of the lowest point above the table.
+        eps_deg: angular tolerance (deg) of modes, robustness and verification.
+        tilts_deg: robustness perturbation tilt angles (deg).
+        n_tilt_dirs: evenly spaced horizontal tilt directions per angle.
+        perturb_clearance: release height (m) of tilted poses.
+        face_margin: COM-projection margin (m) of an analytic stable face.
+        coplanar_tol_deg: hull triangles within this angle are merged into one face.
+        ycb_major_frequency: a YCB mode is major if its drop frequency is at least this ...
+        ycb_major_area_fraction: ... and its support face has this share of the hull area.
+        ycb_min_major_modes: keep a YCB object with at least this many major modes ...
+        ycb_min_major_coverage: ... that together cover this share of the settled drops.
+        workers: processes for generation.
+    """
+
+    name: str = "tiny"
+    kind: str = "blocks"
+    seed: int = 0
+    out_dir: str = "data/tiny"
+    voxel_edge: float = 0.04
+    density: float = 1000.0
+    id_counts: dict = field(default_factory=lambda: {7: 400, 8: 400, 9: 400})
+    ood_counts: dict = field(default_factory=lambda: {10: 60})
+    split_fractions: tuple = (0.70, 0.15, 0.15)
+    ycb_dir: str | None = None
+    ycb_ids: tuple = ()
+    n_drops: int = 1000
+    clearance: float = 0.01
+    eps_deg: float = 10.0
+    tilts_deg: tuple = (2.5, 5.0, 7.5, 10.0)
+    n_tilt_dirs: int = 4
+    perturb_clearance: float = 0.001
+    face_margin: float = 1e-3
+    coplanar_tol_deg: float = 1.0
+    ycb_major_frequency: float = 0.10
+    ycb_major_area_fraction: float = 0.05
+    ycb_min_major_modes: int = 2
+    ycb_min_major_coverage: float = 0.80
+    workers: int = 2
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    settle: SettleCriteria = field(default_factory=SettleCriteria)
+
+    def __post_init__(self):
+        if self.kind not in ("blocks", "ycb"):
+            raise ValueError(f"DatasetConfig.kind must be 'blocks' or 'ycb', got {self.kind!r}")
+        _require_positive(self, "voxel_edge", "density", "n_drops", "clearance", "eps_deg",
+                          "n_tilt_dirs", "perturb_clearance", "workers")
+        for name in ("id_counts", "ood_counts"):
+            counts = getattr(self, name)
+            if any(int(k) < 1 or int(v) < 0 for k, v in counts.items()):
+                raise ValueError(f"DatasetConfig.{name} must map voxel counts >= 1 to counts >= 0, got {counts}")
+        if len(self.split_fractions) != 3 or abs(sum(self.split_fractions) - 1.0) > 1e-9 \
+                or min(self.split_fractions) < 0:
+            raise ValueError(f"DatasetConfig.split_fractions must be 3 non-negative numbers summing to 1, "
+                             f"got {self.split_fractions}")
+        if set(map(int, self.id_counts)) & set(map(int, self.ood_counts)):
+            raise ValueError(f"DatasetConfig: id_counts {self.id_counts} and ood_counts {self.ood_counts} "
+                             f"share a voxel count, so a shape could land in both ID and OOD")
+
+    def digest(self) -> str:
+        """Hash of every field that changes the table (not ``workers`` or ``out_dir``)."""
+        d = to_dict(self)
+        for k in ("workers", "out_dir", "ycb_dir"):
+            d.pop(k)
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _require_positive(cfg, *names: str) -> None:
+    for name in names:
+        value = getattr(cfg, name)
+        if not value > 0:
+            raise ValueError(f"{type(cfg).__name__}.{name} must be positive, got {value!r}")
+
+
+def to_dict(cfg) -> dict:
+    """Plain, JSON-able dict of a (nested) config dataclass."""
+    d = dataclasses.asdict(cfg)
+    return json.loads(json.dumps(d, default=list))
+
+
+def _build(cls, data: dict):
+    if not isinstance(data, dict):
+        raise ValueError(f"{cls.__name__}: expected a mapping, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown field(s) {sorted(unknown)}; valid: {sorted(names)}")
+    kwargs = {}
+    for key, value in data.items():
+        hint = hints[key]
+        if dataclasses.is_dataclass(hint):
+            value = _build(hint, value)
+        elif hint is tuple and isinstance(value, list):
+            value = tuple(value)
+        elif hint is dict and isinstance(value, dict):
+            value = {int(k): int(v) for k, v in value.items()}
+        kwargs[key] = value
+    return cls(**kwargs)
+
+
+def _set_dotted(data: dict, dotted: str, value) -> None:
+    keys = dotted.split(".")
+    for k in keys[:-1]:
+        data = data.setdefault(k, {})
+    data[keys[-1]] = value
+
+
+def load_config(cls, path: str | Path | None = None, overrides: typing.Sequence[str] = ()):
+    """Build ``cls`` from a YAML file plus ``key=value`` overrides (dotted keys nest; values are YAML).
+
+    Raises:
+        FileNotFoundError: the YAML file is missing.  ValueError: a bad field or value.
+    """
+    data: dict = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"config file not found: {path}")
+        data = yaml.safe_load(path.read_text()) or {}
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"override {item!r} must look like key=value")
+        key, raw = item.split("=", 1)
+        _set_dotted(data, key.strip(), yaml.safe_load(raw))
+    return _build(cls, data)

@@ -1,0 +1,135 @@
+"""``fliptosee dataset generate``: sharded, resumable ground-truth generation.
+
+The work unit is one object.  Each finished object is written atomically to
+``<out_dir>/shards/<id>.json`` together with the config digest; a rerun skips
+finished shards, so a killed run loses at most the objects in flight.  When
+every shard is present they are merged, in a fixed order, into
+``ground_truth.json``, which is byte-identical for the same config.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import json
+import multiprocessing as mp
+import zlib
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from fliptosee.config import DatasetConfig, to_dict
+from fliptosee.data.table import SCHEMA, TABLE_NAME, TIMINGS_NAME, build_object, dumps_table, write_atomic
+from fliptosee.geometry.polycubes import split_counts, unique_polycubes
+from fliptosee.geometry.ycb import list_ycb_ids, resolve_ycb_dir
+
+
+def object_specs(config: DatasetConfig) -> list[dict]:
+    """Every object of the dataset, in table order, with its split.
+
+    Polycubes of each voxel count come from their own seed stream, so adding a
+    voxel count never changes the shapes of another.  Shapes are unique within
+    a count and counts differ between splits' sources, so no shape is in two splits.
+    """
+    specs = []
+    if config.kind == "blocks":
+        for counts, ood in ((config.id_counts, False), (config.ood_counts, True)):
+            for n_vox, count in sorted(counts.items()):
+                rng = np.random.default_rng(np.random.SeedSequence([config.seed, int(n_vox)]))
+                shapes = unique_polycubes(int(n_vox), int(count), rng)
+                if ood:
+                    splits = ["ood"] * len(shapes)
+                else:
+                    n_tr, n_va, n_te = split_counts(len(shapes), config.split_fractions)
+                    splits = ["train"] * n_tr + ["val"] * n_va + ["test"] * n_te
+                    rng.shuffle(splits)
+                for k, (vox, split) in enumerate(zip(shapes, splits)):
+                    specs.append({"id": f"b{n_vox}_{k:04d}", "kind": "polycube", "split": split,
+                                  "voxels": vox.tolist()})
+    else:
+        ids = list(config.ycb_ids) or list_ycb_ids(resolve_ycb_dir(config.ycb_dir))
+        specs = [{"id": i, "kind": "ycb", "split": "ycb", "voxels": None} for i in ids]
+    return specs
+
+
+def object_seed(config: DatasetConfig, object_id: str) -> int:
+    """Seed of one object, from the base seed and its id (independent of order and workers)."""
+    return int(np.random.SeedSequence([config.seed, zlib.crc32(object_id.encode())]).generate_state(1)[0])
+
+
+def _shard_path(config: DatasetConfig, object_id: str) -> Path:
+    return Path(config.out_dir) / "shards" / f"{object_id}.json"
+
+
+def _read_shard(config: DatasetConfig, object_id: str) -> dict | None:
+    path = _shard_path(config, object_id)
+    if not path.is_file():
+        return None
+    shard = json.loads(path.read_text())
+    if shard["config_digest"] != config.digest():
+        raise ValueError(f"{path} was made with another config (digest {shard['config_digest']}, "
+                         f"now {config.digest()}); use a fresh out_dir or delete the shards")
+    return shard
+
+
+def _run_unit(config: DatasetConfig, spec: dict) -> str:
+    """Worker: ground truth of one object, written as its shard."""
+    from fliptosee.sim.ground_truth import object_ground_truth  # pydrake only in workers
+
+    obj = build_object(spec, to_dict(config), config.ycb_dir)
+    record, wall = object_ground_truth(obj, config, object_seed(config, spec["id"]))
+    shard = {"config_digest": config.digest(), "wall_time_s": wall, "record": {**spec, **record}}
+    write_atomic(_shard_path(config, spec["id"]), json.dumps(shard, sort_keys=True))
+    return spec["id"]
+
+
+def ycb_filter(record: dict, config: DatasetConfig) -> dict:
+    """Keep a YCB object with >= N major modes (by frequency and support area) covering enough drops."""
+    major = [k for k, m in enumerate(record["modes"])
+             if m["frequency"] >= config.ycb_major_frequency
+             and (m["support_area_fraction"] or 0.0) >= config.ycb_major_area_fraction]
+    coverage = float(sum(record["modes"][k]["frequency"] for k in major))
+    keep = len(major) >= config.ycb_min_major_modes and coverage >= config.ycb_min_major_coverage
+    return {"keep": keep, "major_modes": major, "coverage": round(coverage, 6)}
+
+
+def generate(config: DatasetConfig, progress: bool = True) -> Path:
+    """Generate (or finish) the table for ``config``; returns the path of ``ground_truth.json``."""
+    specs = object_specs(config)
+    todo = [s for s in specs if _read_shard(config, s["id"]) is None]
+    if todo:
+        bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc=f"ground truth {config.name}",
+                   unit="obj", disable=not progress)
+        if config.workers == 1:
+            for spec in todo:
+                _run_unit(config, spec)
+                bar.update()
+        else:
+            with cf.ProcessPoolExecutor(config.workers, mp_context=mp.get_context("spawn")) as pool:
+                for future in cf.as_completed([pool.submit(_run_unit, config, s) for s in todo]):
+                    future.result()
+                    bar.update()
+        bar.close()
+    return merge(config, specs)
+
+
+def merge(config: DatasetConfig, specs: list[dict]) -> Path:
+    """Merge all shards, in spec order, into the table and the timings file."""
+    records, timings = [], {}
+    for spec in specs:
+        shard = _read_shard(config, spec["id"])
+        if shard is None:
+            raise RuntimeError(f"shard for {spec['id']} is missing; rerun `fliptosee dataset generate`")
+        record = shard["record"]
+        if record["kind"] == "ycb":
+            record["ycb_filter"] = ycb_filter(record, config)
+        records.append(record)
+        timings[spec["id"]] = round(shard["wall_time_s"], 3)
+    out = Path(config.out_dir)
+    header = {"schema": SCHEMA, "dataset": config.name, "config_digest": config.digest(),
+              "config": to_dict(config)}
+    for volatile in ("out_dir", "ycb_dir", "workers"):
+        header["config"].pop(volatile)
+    write_atomic(out / TABLE_NAME, dumps_table(header, records))
+    write_atomic(out / TIMINGS_NAME, json.dumps({"wall_time_s": timings}, indent=0, sort_keys=True) + "\n")
+    return out / TABLE_NAME

@@ -1,0 +1,61 @@
+"""Clustering support normals into stable modes at an angular tolerance."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fliptosee.geometry.rotations import unit
+
+
+@dataclass(frozen=True)
+class Modes:
+    """Clusters of unit normals.
+
+    Attributes:
+        normals: (M, 3) unit representative of each mode (normalised member mean).
+        counts: (M,) members per mode, in decreasing order.
+        labels: (S,) mode index of each input normal.
+    """
+
+    normals: np.ndarray
+    counts: np.ndarray
+    labels: np.ndarray
+
+
+def cluster_normals(normals: np.ndarray, eps_rad: float) -> Modes:
+    """Greedy density clustering of unit vectors at angular radius ``eps_rad``.
+
+    Repeatedly take the unassigned normal with the most unassigned neighbours
+    within ``eps_rad`` (ties: lowest index), and assign those neighbours to a new
+    mode.  Deterministic; modes come out in decreasing size.
+
+    Args:
+        normals: (S, 3) unit vectors.
+    """
+    normals = np.asarray(normals, dtype=float)
+    if normals.ndim != 2 or normals.shape[1] != 3:
+        raise ValueError(f"normals must be (S, 3), got shape {normals.shape}")
+    if len(normals) == 0:
+        return Modes(np.zeros((0, 3)), np.zeros(0, dtype=int), np.zeros(0, dtype=int))
+    near = normals @ normals.T >= np.cos(eps_rad)
+    labels = np.full(len(normals), -1)
+    reps, counts = [], []
+    while (free := labels < 0).any():
+        degree = (near & free[None, :]).sum(axis=1) * free
+        seed = int(np.argmax(degree))
+        members = near[seed] & free
+        labels[members] = len(reps)
+        reps.append(unit(normals[members].sum(axis=0)))
+        counts.append(int(members.sum()))
+    return Modes(np.array(reps), np.array(counts), labels)
+
+
+def match_normals(a: np.ndarray, b: np.ndarray, eps_rad: float) -> np.ndarray:
+    """(A,) index of the nearest row of ``b`` within ``eps_rad`` for each row of ``a``, else -1."""
+    if len(a) == 0 or len(b) == 0:
+        return np.full(len(a), -1)
+    cos = np.asarray(a) @ np.asarray(b).T
+    best = cos.argmax(axis=1)
+    return np.where(cos[np.arange(len(a)), best] >= np.cos(eps_rad), best, -1)

@@ -1,0 +1,182 @@
+"""Exact stable-face analysis of a rigid object on a flat table.
+
+Only the convex hull can touch a flat table.  Each hull face (coplanar hull
+triangles merged) is a candidate support; it is *stable* when the centre of
+mass projects inside it by at least ``margin``.  Its outward normal is then a
+support normal ``n_O``: the body-frame direction that points along gravity
+while the object rests on that face.
+
+Quasi-static landing probabilities follow the classic rolling model: an
+object released with gravity pointing along a random body direction d first
+rests on the hull face hit by the ray from the centre of mass along d (so a
+face's prior is its solid angle / 4 pi), and an unstable face tips over the
+edge its centre-of-mass projection lies beyond (always to a lower face, so it
+ends), until a stable face is reached.
+Everything here is deterministic (no sampling).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from fliptosee.geometry.rotations import unit
+
+
+@dataclass(frozen=True)
+class HullFace:
+    """One merged face of the convex hull, in the object frame O (COM at origin).
+
+    Attributes:
+        normal_O: (3,) outward unit normal = the support normal when resting on it.
+        area: m^2.
+        margin: signed distance (m) from the COM projection to the face boundary
+            (positive inside).
+        stable: ``margin >= margin threshold``.
+        probability: quasi-static landing probability (sums to 1 over stable faces).
+        height: distance (m) from the COM to the face plane.
+    """
+
+    normal_O: np.ndarray
+    area: float
+    margin: float
+    stable: bool
+    probability: float
+    height: float
+
+
+def _triangle_solid_angles(tri: np.ndarray) -> np.ndarray:
+    """Solid angles (T,) subtended at the origin by triangles (T, 3, 3) (Van Oosterom-Strackee)."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    la, lb, lc = (np.linalg.norm(x, axis=1) for x in (a, b, c))
+    num = np.einsum("ij,ij->i", a, np.cross(b, c))
+    den = (la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", a, c) * lb
+           + np.einsum("ij,ij->i", b, c) * la)
+    return np.abs(2.0 * np.arctan2(num, den))
+
+
+def _merged_faces(hull: trimesh.Trimesh, coplanar_tol_rad: float) -> list[np.ndarray]:
+    """Triangle index groups of hull faces, merged by region growing.
+
+    Seeds are taken largest triangle first; a group grows over adjacent
+    triangles whose normal is within ``coplanar_tol_rad`` of the seed's normal.
+    Comparing with the seed, not the neighbour, stops a group creeping round
+    the rounded edges of a scanned object.
+    """
+    neighbours = [[] for _ in range(len(hull.faces))]
+    for i, j in hull.face_adjacency:
+        neighbours[i].append(j)
+        neighbours[j].append(i)
+    cos_tol = np.cos(coplanar_tol_rad)
+    group_of = np.full(len(hull.faces), -1)
+    groups = []
+    for seed in np.argsort(-hull.area_faces, kind="stable"):
+        if group_of[seed] >= 0:
+            continue
+        n_seed = hull.face_normals[seed]
+        group_of[seed] = len(groups)
+        members, frontier = [seed], [seed]
+        while frontier:
+            f = frontier.pop()
+            for g in neighbours[f]:
+                if group_of[g] < 0 and hull.face_normals[g] @ n_seed >= cos_tol:
+                    group_of[g] = len(groups)
+                    members.append(g)
+                    frontier.append(g)
+        groups.append(np.sort(members))
+    return groups
+
+
+def _boundary_edges(hull: trimesh.Trimesh, tris: np.ndarray) -> np.ndarray:
+    """(E, 2) vertex indices of edges used by exactly one triangle of the group."""
+    edges = np.sort(hull.faces[tris][:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2), axis=1)
+    uniq, counts = np.unique(edges, axis=0, return_counts=True)
+    return uniq[counts == 1]
+
+
+def stable_faces(vertices_O: np.ndarray, margin: float = 1e-3,
+                 coplanar_tol_deg: float = 1.0) -> list[HullFace]:
+    """All merged hull faces of a point set, with stability and quasi-static probabilities.
+
+    Args:
+        vertices_O: (V, 3) points in the object frame O; the centre of mass is the origin.
+        margin: minimum inside distance (m) of the COM projection for a stable face.
+        coplanar_tol_deg: adjacent hull triangles closer than this in normal angle are one face.
+    Returns:
+        Faces sorted by decreasing probability, then decreasing area.
+    Raises:
+        ValueError: if the points are degenerate (no 3-D hull) or the COM is outside the hull.
+    """
+    vertices_O = np.asarray(vertices_O, dtype=float)
+    if vertices_O.ndim != 2 or vertices_O.shape[1] != 3 or len(vertices_O) < 4:
+        raise ValueError(f"need (V>=4, 3) points, got shape {vertices_O.shape}")
+    try:
+        hull = trimesh.convex.convex_hull(vertices_O, qhull_options="QbB Pp Qt")
+    except Exception as exc:  # qhull raises a bare QhullError for flat inputs
+        raise ValueError(f"points have no 3-D convex hull: {exc}") from exc
+    if hull.volume <= 0 or not hull.contains(np.zeros((1, 3)))[0]:
+        raise ValueError("the centre of mass (origin) must lie inside the convex hull")
+
+    groups = _merged_faces(hull, np.deg2rad(coplanar_tol_deg))
+    tri_to_group = np.empty(len(hull.faces), dtype=int)
+    for k, g in enumerate(groups):
+        tri_to_group[g] = k
+    # Map each undirected hull edge to the (two) groups that share it.
+    edge_groups: dict[tuple[int, int], list[int]] = {}
+    for t, f in enumerate(hull.faces):
+        for i, j in ((0, 1), (1, 2), (2, 0)):
+            edge_groups.setdefault(tuple(sorted((f[i], f[j]))), []).append(tri_to_group[t])
+
+    solid = _triangle_solid_angles(hull.vertices[hull.faces])
+    n_groups = len(groups)
+    areas = np.array([hull.area_faces[g].sum() for g in groups])
+    normals = np.array([unit(hull.area_faces[g] @ hull.face_normals[g]) for g in groups])
+    # Supporting plane of each merged face: its outermost vertex along the normal.
+    heights = np.array([float((hull.vertices[np.unique(hull.faces[g])] @ normals[k]).max())
+                        for k, g in enumerate(groups)])
+    margins = np.empty(n_groups)
+    tip_to = np.full(n_groups, -1)
+    for k, g in enumerate(groups):
+        n = normals[k]
+        p = heights[k] * n  # COM projected onto the face plane.
+        edges = _boundary_edges(hull, g)
+        a, b = hull.vertices[edges[:, 0]], hull.vertices[edges[:, 1]]
+        centroid = hull.vertices[np.unique(hull.faces[g])].mean(axis=0)
+        # In-plane inward normal of each boundary edge.
+        inward = np.cross(n, b - a)
+        inward /= np.linalg.norm(inward, axis=1, keepdims=True)
+        flip = np.einsum("ij,ij->i", centroid - a, inward) < 0
+        inward[flip] *= -1
+        dist = np.einsum("ij,ij->i", p - a, inward)
+        margins[k] = dist.min()
+        if margins[k] < margin:
+            # Tip over the edge crossed first by the segment centroid -> p, to a lower face.
+            denom = inward @ (p - centroid)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t_cross = np.where(denom < 0, np.einsum("ij,ij->i", a - centroid, inward) / denom, np.inf)
+            for e in edges[np.argsort(t_cross, kind="stable")]:
+                q = next(q for q in edge_groups[tuple(sorted(e))] if q != k)
+                if heights[q] < heights[k]:
+                    tip_to[k] = q
+                    break
+    stable = margins >= margin
+    if not stable.any():
+        raise ValueError("no stable face: every COM projection falls outside its face")
+
+    prior = np.array([solid[g].sum() for g in groups]) / (4.0 * np.pi)
+    prob = np.zeros(n_groups)
+    stable_idx = np.flatnonzero(stable)
+    for k in range(n_groups):
+        q = k
+        while not stable[q] and tip_to[q] >= 0:  # heights strictly decrease, so this ends
+            q = tip_to[q]
+        if not stable[q]:
+            # Numerically flat neighbourhood (merged scan facets): no lower neighbour.
+            # Hand the mass to the closest stable face by normal.
+            q = stable_idx[np.argmax(normals[stable_idx] @ normals[q])]
+        prob[q] += prior[k]
+    faces = [HullFace(normals[k], float(areas[k]), float(margins[k]), bool(stable[k]),
+                      float(prob[k]), float(heights[k])) for k in range(n_groups)]
+    return sorted(faces, key=lambda f: (-f.probability, -f.area))

@@ -1,0 +1,129 @@
+"""YCB objects: find the Google-16k scans, load one as a closed mesh, make a RigidObject.
+
+Each object is ``<root>/<ycb_id>/textured.obj`` (16,384 triangles, metres, in the
+scan's own frame: not centred, not gravity-aligned).  ``root`` is an argument or
+the ``FLIPTOSEE_YCB_DIR`` environment variable.  Meshes are read in place and
+never copied into the repository.
+
+As stored, the OBJ vertices are split at UV seams, so no file is watertight as
+loaded.  After merging coincident vertices 58 of the 78 are watertight; the other
+20 carry a few degenerate two-face slivers glued on by non-manifold edges.
+:func:`load_ycb_mesh` removes those and returns a watertight, outward-oriented
+surface for all 78.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import trimesh
+
+from fliptosee.geometry.objects import RigidObject, rigid_object_from_mesh
+
+YCB_DIR_ENV = "FLIPTOSEE_YCB_DIR"
+MESH_FILENAME = "textured.obj"
+
+# A body survives if it has at least this fraction of the largest body's faces.
+# Slivers are 1 face each after de-duplication (< 1e-4 of the largest body), while
+# the real extra bodies in the set hold 13% (028_skillet_lid knob) and 36%
+# (022_windex_bottle spray head); 1% separates the two groups by two orders of magnitude.
+MIN_BODY_FACE_FRACTION = 0.01
+
+# Uniform density in kg/m^3.  Published YCB masses over these mesh volumes give
+# apparent densities from about 190 (003_cracker_box: 411 g / 2.17 L, a hollow
+# carton) to about 1100 (005_tomato_soup_can: 349 g / 0.32 L); 500 sits between
+# them.  With uniform density the centre of mass, the stable poses and the
+# inertia-to-mass ratio do not depend on the value; only mass and forces scale.
+DEFAULT_DENSITY = 500.0
+
+
+def resolve_ycb_dir(path: str | Path | None = None) -> Path:
+    """The YCB root folder: ``path`` if given, else ``$FLIPTOSEE_YCB_DIR``.
+
+    Raises:
+        FileNotFoundError: if neither is set, or the chosen folder does not exist.
+    """
+    if path is None:
+        env = os.environ.get(YCB_DIR_ENV)
+        if not env:
+            raise FileNotFoundError(
+                f"YCB meshes not found: no path was given and {YCB_DIR_ENV} is not set; "
+                f"set {YCB_DIR_ENV} to the folder holding <ycb_id>/{MESH_FILENAME}")
+        root, source = Path(env), f"{YCB_DIR_ENV}={env!r}"
+    else:
+        root, source = Path(path), f"argument {str(path)!r}"
+    if not root.is_dir():
+        raise FileNotFoundError(
+            f"YCB meshes not found: {root} (from {source}) is not a directory; "
+            f"pass a path or set {YCB_DIR_ENV} to the folder holding <ycb_id>/{MESH_FILENAME}")
+    return root
+
+
+def list_ycb_ids(root: str | Path | None = None) -> list[str]:
+    """Sorted ids (e.g. ``"003_cracker_box"``) of the sub-folders of ``root`` that hold a mesh."""
+    root = resolve_ycb_dir(root)
+    return sorted(p.name for p in root.iterdir() if (p / MESH_FILENAME).is_file())
+
+
+def load_ycb_mesh(ycb_id: str, root: str | Path | None = None,
+                  min_body_fraction: float = MIN_BODY_FACE_FRACTION) -> trimesh.Trimesh:
+    """Load one YCB scan as a watertight, outward-oriented surface (metres, scan frame).
+
+    Steps: load geometry only (texture and normals are dropped), merge coincident
+    vertices, drop degenerate and duplicate faces, split into edge-connected bodies,
+    and keep every body with at least ``min_body_fraction`` of the largest body's
+    faces, each turned to enclose positive volume.  Kept bodies are disjoint in this
+    set (022_windex_bottle: bottle plus spray head, 2 cm gap; 028_skillet_lid: lid
+    plus knob), so together they are one rigid object with well-defined mass
+    properties.  ``min_body_fraction=1.0`` keeps only the largest body.
+
+    Args:
+        ycb_id: folder name under ``root``, e.g. ``"003_cracker_box"``.
+        root: YCB folder; see :func:`resolve_ycb_dir`.
+        min_body_fraction: in (0, 1]; smaller bodies are dropped as scan debris.
+    Returns:
+        Mesh with (V, 3) float vertices in metres and (F, 3) int faces.
+    Raises:
+        FileNotFoundError: if the folder or the id is missing.
+        ValueError: if ``min_body_fraction`` is out of range, or the kept bodies do not
+            form a closed, consistently wound surface.
+    """
+    if not 0 < min_body_fraction <= 1:
+        raise ValueError(f"min_body_fraction must be in (0, 1], got {min_body_fraction}")
+    root = resolve_ycb_dir(root)
+    available = list_ycb_ids(root)
+    if ycb_id not in available:
+        raise FileNotFoundError(
+            f"unknown YCB id {ycb_id!r}: no {root / ycb_id / MESH_FILENAME}; "
+            f"{len(available)} ids available, e.g. {', '.join(available[:5])}")
+    loaded = trimesh.load(root / ycb_id / MESH_FILENAME, force="mesh", process=False)
+    loaded.merge_vertices(merge_tex=True, merge_norm=True)
+    mesh = trimesh.Trimesh(vertices=loaded.vertices, faces=loaded.faces, process=False)
+    mesh.update_faces(mesh.nondegenerate_faces())
+    mesh.update_faces(mesh.unique_faces())
+    mesh.remove_unreferenced_vertices()
+
+    bodies = mesh.split(only_watertight=False)
+    largest = max(len(b.faces) for b in bodies)
+    kept = [b for b in bodies if len(b.faces) >= min_body_fraction * largest]
+    for body in kept:
+        if not (body.is_watertight and body.is_winding_consistent):
+            raise ValueError(f"{ycb_id}: a body of {len(body.faces)} faces is not a closed, "
+                             f"consistently wound surface after removing slivers")
+        if body.volume < 0:
+            body.invert()
+    return trimesh.util.concatenate(kept)
+
+
+def ycb_object(ycb_id: str, root: str | Path | None = None,
+               density: float = DEFAULT_DENSITY) -> RigidObject:
+    """The YCB object as a :class:`RigidObject` of uniform ``density`` (kg/m^3).
+
+    Frame O is the scan frame translated to the centre of mass (no rotation).
+    See :data:`DEFAULT_DENSITY` for why 500 kg/m^3.
+
+    Raises:
+        FileNotFoundError, ValueError: as :func:`load_ycb_mesh`.
+    """
+    return rigid_object_from_mesh(load_ycb_mesh(ycb_id, root), density=density, name=ycb_id)

@@ -1,0 +1,132 @@
+"""Farthest point sampling and ball query, the two index ops of PointNet++.
+
+Both return integer indices and are not differentiable, so the fast versions run
+under ``torch.no_grad()``.  Each has a ``*_naive`` twin written as Python loops
+over the definition; ``tests/test_models_sampling.py`` checks that they agree.
+
+Conventions (those of the PointNet++ CUDA kernels of Qi et al.):
+
+- FPS starts from a fixed index (0 unless ``start`` says otherwise) and then
+  repeatedly takes the point farthest (squared Euclidean distance) from the
+  chosen set; ties go to the lowest index.
+- Ball query takes, for each centre, the first ``nsample`` points *by index*
+  with squared distance strictly below ``radius**2``, and pads the rest of the
+  row with the first index found.  A ball with no point in it (impossible when
+  the centres come from FPS on the same cloud) is filled with index 0, as the
+  zero-initialised CUDA output is.
+
+Distances.  FPS uses ``((p - q)**2).sum(-1)``; ball query uses the expanded form
+``|c|^2 + |p|^2 - 2 c.p`` (:func:`square_distance`), which is one matmul instead of
+a (B, S, N, 3) temporary.  The naive twins use the same formulas, so the twins
+agree exactly rather than up to rounding at the ball boundary.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def square_distance(a: Tensor, b: Tensor) -> Tensor:
+    """Squared Euclidean distances by ``|a|^2 + |b|^2 - 2 a.b``.
+
+    Args:
+        a: (B, S, 3).  b: (B, N, 3).
+    Returns:
+        (B, S, N).  May be slightly negative (rounding) for coincident points.
+    """
+    d = -2.0 * torch.bmm(a, b.transpose(1, 2))
+    d += (a * a).sum(-1, keepdim=True)
+    d += (b * b).sum(-1).unsqueeze(1)
+    return d
+
+
+@torch.no_grad()
+def farthest_point_sample(points: Tensor, n: int, start: Tensor | int | None = None) -> Tensor:
+    """Farthest point sampling, vectorised over the batch.
+
+    Args:
+        points: (B, N, 3).  n: number of samples, 1 <= n <= N.
+        start: first index, an int or a (B,) long tensor; default 0 (deterministic).
+    Returns:
+        (B, n) long indices into ``points``; ``idx[:, 0] == start``.
+    """
+    B, N, _ = points.shape
+    if not 1 <= n <= N:
+        raise ValueError(f"n must be in [1, N={N}], got {n}")
+    idx = torch.empty(B, n, dtype=torch.long, device=points.device)
+    last = torch.zeros(B, dtype=torch.long, device=points.device)
+    if start is not None:
+        last = last + torch.as_tensor(start, dtype=torch.long, device=points.device)
+    nearest = torch.full((B, N), float("inf"), dtype=points.dtype, device=points.device)
+    batch = torch.arange(B, device=points.device)
+    for i in range(n):
+        idx[:, i] = last
+        p_last = points[batch, last]                                     # (B, 3)
+        d = ((points - p_last[:, None, :]) ** 2).sum(-1)                  # (B, N)
+        torch.minimum(nearest, d, out=nearest)
+        last = nearest.argmax(dim=1)                                      # first max on ties
+    return idx
+
+
+@torch.no_grad()
+def ball_query(points: Tensor, centres: Tensor, radius: float, nsample: int) -> Tensor:
+    """The first ``nsample`` points (by index) within ``radius`` of each centre.
+
+    Args:
+        points: (B, N, 3).  centres: (B, S, 3).  radius: > 0.  nsample: >= 1.
+    Returns:
+        (B, S, nsample) long indices into ``points``; short rows padded with their first index.
+    """
+    B, N, _ = points.shape
+    inside = square_distance(centres, points) < radius * radius          # (B, S, N)
+    # rank[..., j] = 1-based position of point j among the in-ball points of its row.
+    rank = inside.cumsum(-1)
+    slot = torch.where(inside & (rank <= nsample), rank - 1, nsample)    # nsample = discard slot
+    idx = torch.zeros(*inside.shape[:2], nsample + 1, dtype=torch.long, device=points.device)
+    idx.scatter_(-1, slot, torch.arange(N, device=points.device).expand_as(slot))
+    idx = idx[..., :nsample]
+    count = rank[..., -1:]                                               # (B, S, 1) points in ball
+    filled = torch.arange(nsample, device=points.device) < count
+    return torch.where(filled, idx, idx[..., :1])
+
+
+def farthest_point_sample_naive(points: Tensor, n: int, start: Tensor | int | None = None) -> Tensor:
+    """Loop twin of :func:`farthest_point_sample` (same arguments, same (B, n) result)."""
+    B, N, _ = points.shape
+    if not 1 <= n <= N:
+        raise ValueError(f"n must be in [1, N={N}], got {n}")
+    starts = torch.zeros(B, dtype=torch.long) + torch.as_tensor(0 if start is None else start)
+    out = torch.empty(B, n, dtype=torch.long)
+    for b in range(B):
+        nearest = [float("inf")] * N
+        last = int(starts[b])
+        for i in range(n):
+            out[b, i] = last
+            best, best_j = -1.0, 0
+            for j in range(N):
+                d = float(((points[b, j] - points[b, last]) ** 2).sum())
+                nearest[j] = min(nearest[j], d)
+                if nearest[j] > best:                                     # strict: first max wins
+                    best, best_j = nearest[j], j
+            last = best_j
+    return out
+
+
+def ball_query_naive(points: Tensor, centres: Tensor, radius: float, nsample: int) -> Tensor:
+    """Loop twin of :func:`ball_query` (same arguments, same (B, S, nsample) result)."""
+    B, N, _ = points.shape
+    S = centres.shape[1]
+    d2 = square_distance(centres, points)
+    out = torch.zeros(B, S, nsample, dtype=torch.long)
+    for b in range(B):
+        for s in range(S):
+            found = []
+            for j in range(N):
+                if d2[b, s, j] < radius * radius:
+                    found.append(j)
+                    if len(found) == nsample:
+                        break
+            if found:
+                out[b, s] = torch.tensor(found + [found[0]] * (nsample - len(found)))
+    return out
