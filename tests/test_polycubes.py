@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import trimesh
 
 from fliptosee.geometry.polycubes import (
     canonical_form, grow_polycube, polycube_object, split_counts, unique_polycubes, voxel_surface_mesh)
@@ -127,6 +126,7 @@ def test_cuboid_closed_form():
     lx, ly, lz = 2 * EDGE, EDGE, EDGE
     expected = m / 12 * np.diag([ly**2 + lz**2, lx**2 + lz**2, lx**2 + ly**2])
     assert obj.mass == pytest.approx(m, rel=MASS_RTOL)
+    # atol: the zero products of inertia come out as round-off of ~1e-22 kg m^2 (I ~ 1e-6).
     np.testing.assert_allclose(obj.I_SScm_O, expected, rtol=MASS_RTOL, atol=1e-20)
 
 

@@ -137,7 +137,8 @@ def test_fibonacci_sphere(n):
 
 def test_fibonacci_sphere_near_uniform():
     p = fibonacci_sphere(2000)
-    # The first moment of a uniform sphere is zero; the lattice gets it to O(1/n).
+    # The first moment of a uniform sphere is zero; the lattice gets it to O(1/n) (z exactly,
+    # x and y to the lattice's spiral discrepancy), so 1e-2 is 20x the 1/n = 5e-4 scale.
     assert np.linalg.norm(p.mean(axis=0)) < 1e-2
-    # Second moment of a uniform sphere is I/3.
+    # Second moment of a uniform sphere is I/3; lattice quadrature error is O(1/n) = 5e-4 here.
     np.testing.assert_allclose(p.T @ p / len(p), np.eye(3) / 3, atol=1e-3)

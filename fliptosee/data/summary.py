@@ -20,6 +20,7 @@ def table_stats(table: GroundTruthTable) -> dict:
     missed = [f for o in table.objects for j in o.raw["disagreements"]["faces_without_mode"]
               for f in [o.raw["analytic_faces"][j]]]
     n_modes = sum(len(o.raw["modes"]) for o in table.objects)
+    extra_ids = [o.id for o in table.objects if o.raw["disagreements"]["modes_without_face"]]
     stats = {
         "objects": len(table),
         "splits": table.splits(),
@@ -33,6 +34,7 @@ def table_stats(table: GroundTruthTable) -> dict:
         "non_settled_drops": n_drops - settled,
         "modes": n_modes,
         "modes_without_analytic_face": extra,
+        "objects_with_modes_without_face": extra_ids,
         "analytic_faces_without_mode": len(missed),
         "missed_face_probability_max": max((f["probability"] for f in missed), default=0.0),
         "missed_face_margin_median_mm": float(np.median([f["margin"] for f in missed]) * 1e3) if missed else 0.0,
@@ -65,6 +67,7 @@ def summary(paths: list[str | Path]) -> str:
             f"analytic face; {s['analytic_faces_without_mode']} analytic faces never reached by a drop "
             f"(max quasi-static probability {s['missed_face_probability_max']:.3f}, "
             f"median margin {s['missed_face_margin_median_mm']:.1f} mm)",
+            f"objects with a drop mode that is no analytic face: {s['objects_with_modes_without_face'] or 'none'}",
             f"generation wall time (sum over objects, one core each): {wall / 60:.1f} min",
         ]
         if "ycb_kept" in s:

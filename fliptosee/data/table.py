@@ -38,7 +38,7 @@ import numpy as np
 
 from fliptosee.geometry.objects import RigidObject
 from fliptosee.geometry.polycubes import polycube_object
-from fliptosee.geometry.rotations import resting_rotation
+from fliptosee.geometry.rotations import resting_rotation, unit
 from fliptosee.geometry.ycb import ycb_object
 
 SCHEMA = "fliptosee.ground_truth/1"
@@ -101,8 +101,8 @@ class ObjectRecord:
 
     @property
     def modes_O(self) -> np.ndarray:
-        """(M, 3) support normals of the drop modes in O."""
-        return np.array([m["normal_O"] for m in self.raw["modes"]]).reshape(-1, 3)
+        """(M, 3) unit support normals of the drop modes in O (re-normalised: stored to 6 decimals)."""
+        return unit(np.array([m["normal_O"] for m in self.raw["modes"]], dtype=float).reshape(-1, 3))
 
     @property
     def frequencies(self) -> np.ndarray:

@@ -116,7 +116,9 @@ def stable_faces(vertices_O: np.ndarray, margin: float = 1e-3,
         hull = trimesh.convex.convex_hull(vertices_O, qhull_options="QbB Pp Qt")
     except Exception as exc:  # qhull raises a bare QhullError for flat inputs
         raise ValueError(f"points have no 3-D convex hull: {exc}") from exc
-    if hull.volume <= 0 or not hull.contains(np.zeros((1, 3)))[0]:
+    if not hull.volume > 0:  # qhull returns a zero-volume hull for flat or collinear points
+        raise ValueError("points have no 3-D convex hull (zero volume: flat or collinear)")
+    if not hull.contains(np.zeros((1, 3)))[0]:
         raise ValueError("the centre of mass (origin) must lie inside the convex hull")
 
     groups = _merged_faces(hull, np.deg2rad(coplanar_tol_deg))

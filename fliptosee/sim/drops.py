@@ -50,7 +50,7 @@ def simulate_until_settled(scene: DropScene, X_WO: RigidTransform, criteria: Set
     t, still = 0.0, 0.0
     settled = False
     while t < criteria.max_time - 1e-9:
-        t += dt
+        t = min(t + dt, criteria.max_time)
         simulator.AdvanceTo(t)
         v = plant.GetVelocities(context)  # [w_WO, v_WO]
         X = plant.EvalBodyPoseInWorld(context, scene.body)

@@ -1,0 +1,221 @@
+"""PointNet++ single-scale-grouping encoder (Qi et al. 2017), channels-last, for CPUs.
+
+The architecture is the SSG classification backbone:
+
+    SA1  FPS 512 centres, ball r = 0.2, 32 neighbours, shared MLP  64-64-128
+    SA2  FPS 128 centres, ball r = 0.4, 64 neighbours, shared MLP 128-128-256
+    SA3  group all,                                    shared MLP 256-512-512
+    h    max-pool over the 128 SA3 inputs  ->  (B, 512)
+
+SA3 ends at ``feature_dim`` (512) rather than the classifier's 1024, so the
+max-pooled feature is the 512-d global feature h the heads read.  Each layer is
+Linear -> BatchNorm -> ReLU; every SA layer feeds ``[p_j - c, f_j]`` (the neighbour's
+offset from its centre, then its features) to its MLP, and SA3 feeds
+``[p_j, f_j]`` with the centre at the origin of the frame, as in the reference.
+``PointNet2Config.width`` scales the hidden widths (0.5 gives the "lite" variant)
+but never ``feature_dim``.
+
+What is different from the classic implementation
+(:mod:`fliptosee.models.pointnet2_reference`), and computes the same thing:
+
+- Tensors are channels-last, (B, S, K, C); the shared MLP is ``nn.Linear`` on the
+  last dim and BatchNorm1d over the flattened (B*S*K, C) rows, which normalises
+  over exactly the elements BatchNorm2d normalises over on (B, C, K, S).
+  No permutes, no 1x1 convolutions.
+- FPS and ball-query indices are computed under ``no_grad`` by
+  :meth:`PointNet2Encoder.indices` and may be passed in precomputed, so a
+  caller can cache them per rendered view.
+- When a layer has input features (SA2), its first Linear is applied per point
+  before grouping:  W [p_j - c; f_j] + b = (W_p p_j + W_f f_j + b) - W_p c.  That is
+  N rows instead of S*K (512 vs 8192 in SA2); only rounding differs.
+
+Frames.  ``points`` is (B, N, 3) in the observation frame C (+z up, zero mean,
+unit scale); the encoder is not rotation invariant, it sees C as is.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from fliptosee.models.sampling import ball_query, farthest_point_sample
+
+BASE_MLPS = ((64, 64, 128), (128, 128, 256), (256, 512))   # SA3 then ends at feature_dim
+
+
+@dataclass(frozen=True)
+class PointNet2Config:
+    """Encoder hyper-parameters (SA1 and SA2 in that order; SA3 groups all).
+
+    Attributes:
+        npoint: FPS centres per sampled layer.  radius: ball radii (units of the
+        normalised cloud).  nsample: neighbours per ball.
+        width: multiplier on hidden widths (1.0 = paper, 0.5 = lite).
+        feature_dim: width of the global feature h (the last SA3 layer).
+    """
+
+    npoint: tuple[int, ...] = (512, 128)
+    radius: tuple[float, ...] = (0.2, 0.4)
+    nsample: tuple[int, ...] = (32, 64)
+    width: float = 1.0
+    feature_dim: int = 512
+
+    def __post_init__(self):
+        for name in ("npoint", "radius", "nsample"):                       # YAML gives lists
+            object.__setattr__(self, name, tuple(getattr(self, name)))
+        for name in ("npoint", "radius", "nsample"):
+            if len(getattr(self, name)) != 2:
+                raise ValueError(f"{name} must have 2 entries (SA1, SA2), got {getattr(self, name)!r}")
+        for name in ("npoint", "nsample"):
+            if any(int(v) != v or v < 1 for v in getattr(self, name)):
+                raise ValueError(f"{name} entries must be integers >= 1, got {getattr(self, name)!r}")
+        if any(not r > 0 for r in self.radius):
+            raise ValueError(f"radius entries must be > 0, got {self.radius!r}")
+        if self.npoint[1] > self.npoint[0]:
+            raise ValueError(f"npoint must not increase (SA2 samples SA1's centres), got {self.npoint!r}")
+        if not self.width > 0:
+            raise ValueError(f"width must be > 0, got {self.width!r}")
+        if int(self.feature_dim) != self.feature_dim or self.feature_dim < 1:
+            raise ValueError(f"feature_dim must be an integer >= 1, got {self.feature_dim!r}")
+
+    @classmethod
+    def lite(cls) -> PointNet2Config:
+        """Half-width variant (same sampling, same 512-d h)."""
+        return cls(width=0.5)
+
+    def mlps(self) -> tuple[tuple[int, ...], ...]:
+        """Output widths of every layer of SA1, SA2, SA3 (last one is ``feature_dim``)."""
+        scaled = tuple(tuple(max(1, round(c * self.width)) for c in mlp) for mlp in BASE_MLPS)
+        return scaled[:2] + (scaled[2] + (self.feature_dim,),)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class SAIndices(NamedTuple):
+    """Indices of one sampled SA layer (a NamedTuple, so DataLoader collate stacks it).
+
+    centres: (B, S) FPS indices into the layer's input points.
+    neighbours: (B, S, K) ball-query indices into the layer's input points.
+    """
+
+    centres: Tensor
+    neighbours: Tensor
+
+
+def gather(x: Tensor, idx: Tensor) -> Tensor:
+    """Rows of ``x`` picked per batch: (B, N, C), (B, *I) long -> (B, *I, C)."""
+    B, _, C = x.shape
+    flat = idx.reshape(B, -1, 1).expand(-1, -1, C)
+    return x.gather(1, flat).reshape(*idx.shape, C)
+
+
+class SetAbstraction(nn.Module):
+    """One SSG set-abstraction layer on channels-last tensors.
+
+    ``npoint=None`` makes it a group-all layer (one group of every input point,
+    centred at the origin), which returns (B, C_out) instead of centres and features.
+    """
+
+    def __init__(self, in_features: int, mlp: Sequence[int], npoint: int | None = None,
+                 radius: float | None = None, nsample: int | None = None):
+        super().__init__()
+        self.npoint, self.radius, self.nsample = npoint, radius, nsample
+        widths = [3 + in_features, *mlp]
+        self.linears = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
+        self.norms = nn.ModuleList(nn.BatchNorm1d(c) for c in mlp)
+
+    @torch.no_grad()
+    def indices(self, xyz: Tensor) -> SAIndices:
+        """FPS centres and their ball neighbourhoods: xyz (B, N, 3) -> SAIndices.
+
+        Autocast is switched off here: a bf16 ``bmm`` in the ball query would move
+        points across the ball boundary.
+        """
+        with torch.autocast(xyz.device.type, enabled=False):
+            xyz = xyz.float() if xyz.dtype in (torch.float16, torch.bfloat16) else xyz
+            centres = farthest_point_sample(xyz, self.npoint)
+            neighbours = ball_query(xyz, gather(xyz, centres), self.radius, self.nsample)
+        return SAIndices(centres, neighbours)
+
+    def _norm_relu(self, i: int, x: Tensor) -> Tensor:
+        """BatchNorm over the channel (last) dim of (..., C), then ReLU."""
+        return F.relu(self.norms[i](x.reshape(-1, x.shape[-1])).reshape(x.shape))
+
+    def _mlp(self, x: Tensor) -> Tensor:
+        """Layers 1.. of the shared MLP on the first layer's pre-activation (..., C1)."""
+        x = self._norm_relu(0, x)
+        for i in range(1, len(self.linears)):
+            x = self._norm_relu(i, self.linears[i](x))
+        return x
+
+    def forward(self, xyz: Tensor, features: Tensor | None,
+                idx: SAIndices | None = None) -> tuple[Tensor, Tensor] | Tensor:
+        """
+        Args:
+            xyz: (B, N, 3) input points.  features: (B, N, C) or None.
+            idx: precomputed :meth:`indices` of ``xyz``; computed here if None.
+        Returns:
+            sampled layer: (new_xyz (B, S, 3), new_features (B, S, C_out)).
+            group-all layer: (B, C_out).
+        """
+        if self.npoint is None:
+            x = xyz if features is None else torch.cat([xyz, features], dim=-1)   # (B, N, 3 + C)
+            return self._mlp(self.linears[0](x)).amax(dim=1)
+        if idx is None:
+            idx = self.indices(xyz)
+        new_xyz = gather(xyz, idx.centres)                                       # (B, S, 3)
+        first = self.linears[0]
+        if features is None:
+            offsets = gather(xyz, idx.neighbours) - new_xyz.unsqueeze(2)         # (B, S, K, 3)
+            x = first(offsets)
+        else:
+            # First layer per point, before grouping (see the module docstring).
+            W_p, W_f = first.weight[:, :3], first.weight[:, 3:]
+            per_point = F.linear(xyz, W_p) + F.linear(features, W_f, first.bias)  # (B, N, C1)
+            x = gather(per_point, idx.neighbours) - F.linear(new_xyz, W_p).unsqueeze(2)
+        return new_xyz, self._mlp(x).amax(dim=2)                                 # max over K
+
+
+class PointNet2Encoder(nn.Module):
+    """PointNet++ SSG encoder: points (B, N, 3) in C -> global feature h (B, feature_dim)."""
+
+    def __init__(self, config: PointNet2Config | None = None):
+        super().__init__()
+        self.config = config = config or PointNet2Config()
+        m1, m2, m3 = config.mlps()
+        self.sa1 = SetAbstraction(0, m1, config.npoint[0], config.radius[0], config.nsample[0])
+        self.sa2 = SetAbstraction(m1[-1], m2, config.npoint[1], config.radius[1], config.nsample[1])
+        self.sa3 = SetAbstraction(m2[-1], m3)
+        self.feature_dim = config.feature_dim
+
+    @torch.no_grad()
+    def indices(self, points: Tensor) -> tuple[SAIndices, SAIndices]:
+        """All FPS / ball-query indices of ``points`` (B, N, 3), for caching.
+
+        Returns:
+            (SA1 indices into ``points``, SA2 indices into SA1's centres).
+        """
+        idx1 = self.sa1.indices(points)
+        idx2 = self.sa2.indices(gather(points, idx1.centres))
+        return idx1, idx2
+
+    def forward(self, points: Tensor, indices: Sequence[SAIndices] | None = None) -> Tensor:
+        """
+        Args:
+            points: (B, N, 3) in the observation frame C.
+            indices: :meth:`indices` of these points (e.g. cached), or None to compute them.
+        Returns:
+            h: (B, feature_dim).
+        """
+        if points.dim() != 3 or points.shape[-1] != 3:
+            raise ValueError(f"points must be (B, N, 3), got shape {tuple(points.shape)}")
+        idx1, idx2 = indices if indices is not None else self.indices(points)
+        xyz1, f1 = self.sa1(points, None, idx1)
+        xyz2, f2 = self.sa2(xyz1, f1, idx2)
+        return self.sa3(xyz2, f2)

@@ -1,0 +1,294 @@
+"""Tests for dataset generation: object specs and splits, config validation, the committed
+tiny table (golden), resumability, worker-count independence and the table loader."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fliptosee.cli import main as cli_main
+from fliptosee.config import DatasetConfig, PhysicsConfig, SettleCriteria, load_config
+from fliptosee.data.generate import generate, object_seed, object_specs
+from fliptosee.data.table import SCHEMA, TABLE_NAME, GroundTruthTable, dumps_table
+from fliptosee.geometry.polycubes import canonical_form
+from fliptosee.geometry.rotations import resting_rotation, support_normal_for_placement
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY_YAML = ROOT / "configs" / "tiny.yaml"
+COMMITTED = ROOT / "data" / "tiny" / TABLE_NAME
+needs_committed = pytest.mark.skipif(not COMMITTED.is_file(), reason=f"{COMMITTED} not present")
+
+
+def tiny(**overrides) -> DatasetConfig:
+    return replace(load_config(DatasetConfig, TINY_YAML), **overrides)
+
+
+def mini(out_dir, **overrides) -> DatasetConfig:
+    """Three small objects with a handful of drops: a second or two of simulation."""
+    base = dict(name="mini", out_dir=str(out_dir), id_counts={5: 2}, ood_counts={6: 1},
+                split_fractions=(0.5, 0.5, 0.0), n_drops=6, tilts_deg=(5.0,), n_tilt_dirs=1)
+    return DatasetConfig(**{**base, **overrides})
+
+
+# ------------------------------------------------------------------ specs and splits
+def test_tiny_object_specs_counts_and_splits():
+    config = tiny()
+    specs = object_specs(config)
+    assert len(specs) == 4 + 3 + 3 + 2
+    by_split = {}
+    for s in specs:
+        by_split.setdefault(s["split"], []).append(s)
+    # split_counts at 0.5/0.25/0.25: 4 -> (2, 1, 1), 3 -> (1, 1, 1).
+    assert {k: len(v) for k, v in by_split.items()} == {"train": 4, "val": 3, "test": 3, "ood": 2}
+    for n_vox, want in {7: (2, 1, 1), 8: (1, 1, 1), 9: (1, 1, 1)}.items():
+        got = tuple(sum(1 for s in specs if len(s["voxels"]) == n_vox and s["split"] == sp)
+                    for sp in ("train", "val", "test"))
+        assert got == want, n_vox
+    assert all(len(s["voxels"]) == 10 for s in by_split["ood"])
+    assert len({s["id"] for s in specs}) == len(specs)
+    for s in specs:
+        assert s["id"] == f"b{len(s['voxels'])}_{int(s['id'].split('_')[1]):04d}"
+
+
+def test_no_shape_in_two_splits():
+    specs = object_specs(tiny())
+    keys = [canonical_form(np.array(s["voxels"])) for s in specs]
+    assert len(set(keys)) == len(keys)  # all shapes distinct, so none is in two splits
+    split_of = {}
+    for key, s in zip(keys, specs):
+        assert split_of.setdefault(key, s["split"]) == s["split"]
+
+
+def test_object_specs_deterministic_and_independent_per_voxel_count():
+    a = object_specs(tiny())
+    assert a == object_specs(tiny())
+    # Adding a voxel count (6) never changes the shapes or splits of the others.
+    b = object_specs(tiny(id_counts={6: 2, 7: 4, 8: 3, 9: 3}))
+    b_by_id = {s["id"]: s for s in b}
+    assert all(b_by_id[s["id"]] == s for s in a)
+    # ...and another seed gives other shapes.
+    c = object_specs(tiny(seed=1))
+    assert [s["voxels"] for s in a] != [s["voxels"] for s in c]
+
+
+def test_object_seed_depends_on_id_and_seed_only():
+    config = tiny()
+    assert object_seed(config, "b7_0000") == object_seed(tiny(workers=1, out_dir="/elsewhere"), "b7_0000")
+    assert object_seed(config, "b7_0000") != object_seed(config, "b7_0001")
+    assert object_seed(config, "b7_0000") != object_seed(tiny(seed=1), "b7_0000")
+
+
+# ------------------------------------------------------------------ config validation
+@pytest.mark.parametrize("override, field", [
+    ("kind=bogus", "kind"),
+    ("n_drops=-5", "n_drops"),
+    ("n_drops=0", "n_drops"),
+    ("workers=0", "workers"),
+    ("ood_counts={9: 2}", "share a voxel count"),
+    ("split_fractions=[0.5, 0.5, 0.5]", "split_fractions"),
+    ("id_counts={0: 3}", "id_counts"),
+    ("physics.time_step=-0.01", "time_step"),
+    ("physics.contact_approximation=tamsi", "contact_approximation"),
+    ("physics.max_contact_points=3", "max_contact_points"),
+    ("settle.hold_time=20.0", "hold_time"),
+    ("bogus_key=1", "bogus_key"),
+    ("physics.bogus=1", "bogus"),
+    ("n_drops", "key=value"),
+], ids=lambda x: x if isinstance(x, str) else None)
+def test_config_errors_name_the_field(override, field):
+    with pytest.raises(ValueError, match=field):
+        load_config(DatasetConfig, TINY_YAML, [override])
+
+
+def test_unknown_yaml_key_named(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(TINY_YAML.read_text() + "n_drop: 5\n")
+    with pytest.raises(ValueError, match="n_drop"):
+        load_config(DatasetConfig, bad)
+    with pytest.raises(FileNotFoundError, match="missing.yaml"):
+        load_config(DatasetConfig, tmp_path / "missing.yaml")
+
+
+def test_config_loads_and_overrides():
+    config = load_config(DatasetConfig, TINY_YAML, ["n_drops=7", "physics.friction=0.8", "tilts_deg=[1.0]"])
+    assert config.n_drops == 7 and config.physics.friction == 0.8 and config.tilts_deg == (1.0,)
+    assert config.id_counts == {7: 4, 8: 3, 9: 3} and config.split_fractions == (0.5, 0.25, 0.25)
+    assert isinstance(config.physics, PhysicsConfig) and isinstance(config.settle, SettleCriteria)
+    # The digest ignores where and how fast the table is made, not what is in it.
+    base = load_config(DatasetConfig, TINY_YAML)
+    assert base.digest() == tiny(workers=1, out_dir="/x").digest()
+    assert base.digest() != tiny(n_drops=41).digest()
+    assert base.digest() != replace(base, physics=PhysicsConfig(friction=0.6)).digest()
+
+
+def test_cli_reports_config_errors(capsys):
+    rc = cli_main(["dataset", "generate", "--config", str(TINY_YAML), "--set", "kind=bogus", "--quiet"])
+    assert rc == 2
+    assert "kind" in capsys.readouterr().err
+    rc = cli_main(["dataset", "generate", "--config", str(TINY_YAML), "--set", "n_drops", "--quiet"])
+    assert rc == 2
+    assert "key=value" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ golden: the committed tiny table
+@pytest.fixture(scope="module")
+def tiny_regenerated(tmp_path_factory):
+    """The tiny table regenerated by the CLI, in a subprocess, with the pool (workers: 2)."""
+    out = tmp_path_factory.mktemp("tiny") / "out"
+    start = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-m", "fliptosee.cli", "dataset", "generate", "--config", str(TINY_YAML),
+         "--set", f"out_dir={out}", "--quiet"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300)
+    elapsed = time.perf_counter() - start
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == str(out / TABLE_NAME)
+    return out, elapsed
+
+
+@needs_committed
+def test_tiny_table_is_byte_identical_to_committed(tiny_regenerated):
+    """Golden check: regenerating the tiny table reproduces data/tiny/ground_truth.json byte for byte.
+
+    Regenerating the committed file is legitimate only when the physics or
+    ground-truth code (fliptosee/sim/*, stable_faces, modes, polycubes, the table
+    format) or configs/tiny.yaml changes on purpose; then regenerate it with
+    `python -m fliptosee.cli dataset generate --config configs/tiny.yaml` and say why
+    in the change.  Any other difference is a reproducibility bug.
+    """
+    out, elapsed = tiny_regenerated
+    assert (out / TABLE_NAME).read_bytes() == COMMITTED.read_bytes()
+    # Smoke budget from the task: the whole tiny generation, pool start-up included.
+    assert elapsed < 60.0
+
+
+def test_resume_after_losing_shards_and_table(tiny_regenerated, tmp_path):
+    out, _ = tiny_regenerated
+    work = tmp_path / "resume"
+    shutil.copytree(out, work)
+    reference = (out / TABLE_NAME).read_bytes()
+    shards = sorted((work / "shards").glob("*.json"))
+    assert len(shards) == 12
+    lost = [shards[0], shards[5]]
+    kept = {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in shards if p not in lost}
+    for p in lost:
+        p.unlink()
+    (work / TABLE_NAME).unlink()
+    # The first run used the pool; redo the lost objects serially (cheaper, and shows a
+    # serial shard merges byte-identically with pool-made ones).
+    path = generate(tiny(out_dir=str(work), workers=1), progress=False)
+    assert path == work / TABLE_NAME
+    assert path.read_bytes() == reference
+    for p in lost:
+        assert p.is_file()
+    for p, (mtime, data) in kept.items():  # finished shards were skipped, not redone
+        assert p.stat().st_mtime_ns == mtime and p.read_bytes() == data
+    timings = json.loads((work / "timings.json").read_text())["wall_time_s"]
+    assert sorted(timings) == sorted(p.stem for p in shards)
+
+
+def test_shard_from_another_config_raises(tiny_regenerated, tmp_path):
+    out, _ = tiny_regenerated
+    work = tmp_path / "stale"
+    shutil.copytree(out / "shards", work / "shards")
+    with pytest.raises(ValueError, match="another config"):
+        generate(tiny(out_dir=str(work), n_drops=41), progress=False)
+
+
+def test_workers_1_and_2_give_identical_bytes(tmp_path):
+    p1 = generate(mini(tmp_path / "w1", workers=1), progress=False)
+    p2 = generate(mini(tmp_path / "w2", workers=2), progress=False)
+    assert p1.read_bytes() == p2.read_bytes()
+    table = GroundTruthTable.load(p1)
+    assert table.splits() == {"train": 1, "val": 1, "ood": 1}
+    assert table.header["config_digest"] == mini(tmp_path).digest()
+    assert all(o.raw["drops"]["n"] == 6 for o in table.objects)
+
+
+# ------------------------------------------------------------------ the table loader
+def test_load_missing_and_wrong_schema(tmp_path):
+    with pytest.raises(FileNotFoundError, match="dataset generate"):
+        GroundTruthTable.load(tmp_path)
+    with pytest.raises(FileNotFoundError, match="nothing.json"):
+        GroundTruthTable.load(tmp_path / "nothing.json")
+    bad = tmp_path / TABLE_NAME
+    bad.write_text(json.dumps({"schema": "fliptosee.ground_truth/0", "objects": []}))
+    with pytest.raises(ValueError, match="schema"):
+        GroundTruthTable.load(tmp_path)
+    bad.write_text(json.dumps({"objects": []}))
+    with pytest.raises(ValueError, match="expected 'fliptosee.ground_truth/1'"):
+        GroundTruthTable.load(bad)
+
+
+def test_dumps_table_round_trips():
+    header = {"schema": SCHEMA, "dataset": "x", "config": {"a": 1}}
+    objects = [{"id": "o1", "modes": []}, {"id": "o2", "modes": [{"normal_O": [0.0, 0.0, -1.0]}]}]
+    text = dumps_table(header, objects)
+    assert json.loads(text) == {**header, "objects": objects}
+    assert text.count("\n") == len(objects) + 2  # one object per line
+    assert json.loads(dumps_table(header, [])) == {**header, "objects": []}
+
+
+@pytest.fixture(scope="module")
+def committed_table():
+    if not COMMITTED.is_file():
+        pytest.skip(f"{COMMITTED} not present")
+    return GroundTruthTable.load(COMMITTED.parent)
+
+
+def test_committed_table_contents(committed_table):
+    t = committed_table
+    config = tiny()
+    assert t.header["schema"] == SCHEMA and t.header["config_digest"] == config.digest()
+    assert len(t) == 12 and t.splits() == {"train": 4, "val": 3, "test": 3, "ood": 2}
+    assert [o.id for o in t.objects] == [s["id"] for s in object_specs(config)]
+    for o in t.objects:
+        d = o.raw["drops"]
+        assert d["n"] == config.n_drops and 0 < d["settled"] <= d["n"]
+        assert sum(m["count"] for m in o.raw["modes"]) == d["settled"]
+        # Frequencies and probabilities are stored to 6 decimals: sums are 1 to ~n x 5e-7.
+        assert o.frequencies.sum() == pytest.approx(1.0, abs=1e-5)
+        assert sum(f["probability"] for f in o.raw["analytic_faces"]) == pytest.approx(1.0, abs=1e-5)
+        # Robustness is a fraction of len(tilts) x n_tilt_dirs = 4 trials.
+        assert np.all(np.isin(o.robustness, [0.0, 0.25, 0.5, 0.75, 1.0]))
+        stored = np.array([m["normal_O"] for m in o.raw["modes"]])
+        np.testing.assert_allclose(np.linalg.norm(stored, axis=1), 1.0, atol=1e-5)  # 6-decimal rounding
+        np.testing.assert_allclose(o.modes_O, stored, atol=1e-5)  # ...which modes_O re-normalises away
+        np.testing.assert_allclose(np.linalg.norm(o.modes_O, axis=1), 1.0, atol=1e-12)
+        assert canonical_form(o.voxels) == tuple(map(tuple, o.voxels.tolist()))
+        assert o.kept
+
+
+def test_placement_targets_are_R_i_R_j_T_g(committed_table):
+    for o in committed_table.objects:
+        modes = o.modes_O
+        Rs = [resting_rotation(n) for n in modes]
+        for i, p in enumerate(o.placements()):
+            assert p.index == i and p.object_id == o.id
+            np.testing.assert_allclose(p.R_WO, Rs[i], atol=1e-12)
+            others = [j for j in range(len(modes)) if j != i]
+            assert p.target_modes.tolist() == others
+            expected = np.array([support_normal_for_placement(Rs[i], Rs[j]) for j in others]).reshape(-1, 3)
+            np.testing.assert_allclose(p.targets_C, expected, atol=1e-12)  # float64 products of unit matrices
+            if len(others):
+                np.testing.assert_allclose(np.linalg.norm(p.targets_C, axis=1), 1.0, atol=1e-12)
+            np.testing.assert_array_equal(p.robustness, o.robustness[others])
+        with pytest.raises(IndexError, match="out of range"):
+            o.placement(len(modes))
+
+
+def test_rigid_object_rebuilds_the_generated_mass(committed_table):
+    for o in committed_table.objects[:3]:
+        obj = committed_table.rigid_object(o.id)
+        cfg = committed_table.config
+        # Same product of the same float64 numbers: only operation-order round-off.
+        assert obj.mass == pytest.approx(len(o.voxels) * cfg["density"] * cfg["voxel_edge"] ** 3, rel=1e-12)
+        assert round(obj.mass, 6) == o.raw["mass"]
