@@ -21,6 +21,14 @@ def _dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    from fliptosee.config import TrainConfig, load_config
+    from fliptosee.models.train import run
+
+    print(run(load_config(TrainConfig, args.config, args.set), progress=not args.quiet))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="fliptosee", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -36,6 +44,12 @@ def main(argv: list[str] | None = None) -> int:
     summ.add_argument("data", nargs="*", default=["data/blocks", "data/ycb"],
                       help="dataset directories (default: data/blocks data/ycb)")
     ds.set_defaults(func=_dataset)
+
+    tr = sub.add_parser("train", help="train a prior (and its robustness heads); resumes from last.pt")
+    tr.add_argument("--config", required=True, help="configs/train_<name>.yaml")
+    tr.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides")
+    tr.add_argument("--quiet", action="store_true", help="no progress bars")
+    tr.set_defaults(func=_train)
 
     args = parser.parse_args(argv)
     try:

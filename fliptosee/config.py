@@ -217,3 +217,75 @@ def load_config(cls, path: str | Path | None = None, overrides: typing.Sequence[
         key, raw = item.split("=", 1)
         _set_dotted(data, key.strip(), yaml.safe_load(raw))
     return _build(cls, data)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training of a placement prior (``fliptosee train``).
+
+    Attributes:
+        name: run name; checkpoint and logs go to ``out_dir/name``.
+        data: ground-truth table directory.
+        method: ``vmf`` (the paper's vMF-MDN), ``gmm``, ``mlp`` or ``lsg``.
+        width: encoder width multiplier (1.0 = PointNet++ SSG; 0.5 = lite).
+        npoint, nsample: FPS centres and ball neighbours of the two sampled encoder layers.
+        n_points: points per cloud.
+        n_components: mixture components M.  kappa_max: vMF concentration cap.
+        train_views: cached views per training placement (of the 32-camera lattice).
+        batch_size, lr, weight_decay: Adam settings.  warmup_steps: linear lr warm-up.
+        plateau_patience: epochs without val improvement before the lr halves.
+        early_stop_patience: epochs without val improvement before stopping.
+        max_epochs: hard cap.  time_budget_min: wall-clock cap (0: none).
+        jitter_sigma: Gaussian point jitter (cloud units).
+        head_epochs, head_lr, head_patience: robustness-head training (prior frozen).
+        eps_deg: tolerance of the val Success@1 proxy and candidate-aligned targets.
+        top_k: candidates per cloud.  seed: the one seed of the run.
+        threads: torch intra-op threads.  workers: render-cache processes.
+        cache_dir: where rendered view caches live (outside git).
+    """
+
+    name: str = "tiny_vmf"
+    data: str = "data/tiny"
+    out_dir: str = "runs"
+    method: str = "vmf"
+    width: float = 0.5
+    npoint: tuple = (512, 128)
+    nsample: tuple = (32, 64)
+    n_points: int = 1024
+    n_components: int = 14
+    kappa_max: float = 150.0
+    train_views: int = 8
+    batch_size: int = 16
+    lr: float = 2e-4
+    weight_decay: float = 0.0
+    warmup_steps: int = 0
+    plateau_patience: int = 50
+    early_stop_patience: int = 150
+    max_epochs: int = 2000
+    time_budget_min: float = 0.0
+    jitter_sigma: float = 0.01
+    head_epochs: int = 200
+    head_lr: float = 2e-4
+    head_patience: int = 50
+    eps_deg: float = 10.0
+    top_k: int = 5
+    seed: int = 0
+    threads: int = 2
+    workers: int = 2
+    cache_dir: str = "cache"
+
+    def __post_init__(self):
+        if self.method not in ("vmf", "gmm", "mlp", "lsg"):
+            raise ValueError(f"TrainConfig.method must be vmf|gmm|mlp|lsg, got {self.method!r}")
+        _require_positive(self, "width", "n_points", "n_components", "kappa_max", "train_views",
+                          "batch_size", "lr", "plateau_patience", "early_stop_patience", "max_epochs",
+                          "head_epochs", "head_lr", "head_patience", "eps_deg", "top_k", "threads", "workers")
+        if len(self.npoint) != 2 or len(self.nsample) != 2 or max(self.npoint) > self.n_points:
+            raise ValueError(f"TrainConfig.npoint {self.npoint} and nsample {self.nsample} need two entries "
+                             f"each, with npoint <= n_points ({self.n_points})")
+        if self.train_views > 32:
+            raise ValueError(f"TrainConfig.train_views must be <= 32 (the camera lattice), got {self.train_views}")
+        if self.time_budget_min < 0 or self.warmup_steps < 0 or self.weight_decay < 0 or self.jitter_sigma < 0:
+            raise ValueError("TrainConfig: time_budget_min, warmup_steps, weight_decay and jitter_sigma "
+                             f"must be >= 0, got {self.time_budget_min}, {self.warmup_steps}, "
+                             f"{self.weight_decay}, {self.jitter_sigma}")

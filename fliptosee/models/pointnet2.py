@@ -19,9 +19,12 @@ What is different from the classic implementation
 (:mod:`fliptosee.models.pointnet2_reference`), and computes the same thing:
 
 - Tensors are channels-last, (B, S, K, C); the shared MLP is ``nn.Linear`` on the
-  last dim and BatchNorm1d over the flattened (B*S*K, C) rows, which normalises
-  over exactly the elements BatchNorm2d normalises over on (B, C, K, S).
-  No permutes, no 1x1 convolutions.
+  last dim and BatchNorm over the flattened (B*S*K, C) rows, which normalises over
+  exactly the elements BatchNorm2d normalises over on (B, C, K, S).  No permutes,
+  no 1x1 convolutions.  The BatchNorm is :class:`~fliptosee.models.batchnorm.BatchNormReLU`,
+  not ``nn.BatchNorm1d``, whose CPU kernel for this layout loses ~1e-4 in the batch
+  variance (see that module); its state dict is BatchNorm1d's.
+  ``PointNet2Config(fused_batchnorm=True)`` selects the fused kernel anyway (faster).
 - FPS and ball-query indices are computed under ``no_grad`` by
   :meth:`PointNet2Encoder.indices` and may be passed in precomputed, so a
   caller can cache them per rendered view.
@@ -43,6 +46,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from fliptosee.models.batchnorm import BatchNormReLU
 from fliptosee.models.sampling import ball_query, farthest_point_sample
 
 BASE_MLPS = ((64, 64, 128), (128, 128, 256), (256, 512))   # SA3 then ends at feature_dim
@@ -57,6 +61,8 @@ class PointNet2Config:
         normalised cloud).  nsample: neighbours per ball.
         width: multiplier on hidden widths (1.0 = paper, 0.5 = lite).
         feature_dim: width of the global feature h (the last SA3 layer).
+        fused_batchnorm: train-mode BatchNorm through ATen's fused kernel (faster on CPU,
+        ~1e-4 less accurate batch variance; see :mod:`fliptosee.models.batchnorm`).
     """
 
     npoint: tuple[int, ...] = (512, 128)
@@ -64,6 +70,7 @@ class PointNet2Config:
     nsample: tuple[int, ...] = (32, 64)
     width: float = 1.0
     feature_dim: int = 512
+    fused_batchnorm: bool = False
 
     def __post_init__(self):
         for name in ("npoint", "radius", "nsample"):                       # YAML gives lists
@@ -82,6 +89,8 @@ class PointNet2Config:
             raise ValueError(f"width must be > 0, got {self.width!r}")
         if int(self.feature_dim) != self.feature_dim or self.feature_dim < 1:
             raise ValueError(f"feature_dim must be an integer >= 1, got {self.feature_dim!r}")
+        if not isinstance(self.fused_batchnorm, bool):
+            raise ValueError(f"fused_batchnorm must be a bool, got {self.fused_batchnorm!r}")
 
     @classmethod
     def lite(cls) -> PointNet2Config:
@@ -123,12 +132,12 @@ class SetAbstraction(nn.Module):
     """
 
     def __init__(self, in_features: int, mlp: Sequence[int], npoint: int | None = None,
-                 radius: float | None = None, nsample: int | None = None):
+                 radius: float | None = None, nsample: int | None = None, fused_batchnorm: bool = False):
         super().__init__()
         self.npoint, self.radius, self.nsample = npoint, radius, nsample
         widths = [3 + in_features, *mlp]
         self.linears = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
-        self.norms = nn.ModuleList(nn.BatchNorm1d(c) for c in mlp)
+        self.norms = nn.ModuleList(BatchNormReLU(c, fused=fused_batchnorm) for c in mlp)
 
     @torch.no_grad()
     def indices(self, xyz: Tensor) -> SAIndices:
@@ -143,15 +152,11 @@ class SetAbstraction(nn.Module):
             neighbours = ball_query(xyz, gather(xyz, centres), self.radius, self.nsample)
         return SAIndices(centres, neighbours)
 
-    def _norm_relu(self, i: int, x: Tensor) -> Tensor:
-        """BatchNorm over the channel (last) dim of (..., C), then ReLU."""
-        return F.relu(self.norms[i](x.reshape(-1, x.shape[-1])).reshape(x.shape))
-
     def _mlp(self, x: Tensor) -> Tensor:
         """Layers 1.. of the shared MLP on the first layer's pre-activation (..., C1)."""
-        x = self._norm_relu(0, x)
-        for i in range(1, len(self.linears)):
-            x = self._norm_relu(i, self.linears[i](x))
+        x = self.norms[0](x)
+        for linear, norm in zip(self.linears[1:], self.norms[1:]):
+            x = norm(linear(x))
         return x
 
     def forward(self, xyz: Tensor, features: Tensor | None,
@@ -166,7 +171,7 @@ class SetAbstraction(nn.Module):
         """
         if self.npoint is None:
             x = xyz if features is None else torch.cat([xyz, features], dim=-1)   # (B, N, 3 + C)
-            return self._mlp(self.linears[0](x)).amax(dim=1)
+            return self._mlp(self.linears[0](x)).max(dim=1).values
         if idx is None:
             idx = self.indices(xyz)
         new_xyz = gather(xyz, idx.centres)                                       # (B, S, 3)
@@ -179,7 +184,9 @@ class SetAbstraction(nn.Module):
             W_p, W_f = first.weight[:, :3], first.weight[:, 3:]
             per_point = F.linear(xyz, W_p) + F.linear(features, W_f, first.bias)  # (B, N, C1)
             x = gather(per_point, idx.neighbours) - F.linear(new_xyz, W_p).unsqueeze(2)
-        return new_xyz, self._mlp(x).amax(dim=2)                                 # max over K
+        # max, not amax: its backward is a scatter of one index (2.5x faster than amax's
+        # tie-splitting backward), and the weight gradients are the same either way.
+        return new_xyz, self._mlp(x).max(dim=2).values                           # max over K
 
 
 class PointNet2Encoder(nn.Module):
@@ -189,9 +196,10 @@ class PointNet2Encoder(nn.Module):
         super().__init__()
         self.config = config = config or PointNet2Config()
         m1, m2, m3 = config.mlps()
-        self.sa1 = SetAbstraction(0, m1, config.npoint[0], config.radius[0], config.nsample[0])
-        self.sa2 = SetAbstraction(m1[-1], m2, config.npoint[1], config.radius[1], config.nsample[1])
-        self.sa3 = SetAbstraction(m2[-1], m3)
+        fused = config.fused_batchnorm
+        self.sa1 = SetAbstraction(0, m1, config.npoint[0], config.radius[0], config.nsample[0], fused)
+        self.sa2 = SetAbstraction(m1[-1], m2, config.npoint[1], config.radius[1], config.nsample[1], fused)
+        self.sa3 = SetAbstraction(m2[-1], m3, fused_batchnorm=fused)
         self.feature_dim = config.feature_dim
 
     @torch.no_grad()

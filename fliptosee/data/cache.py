@@ -1,0 +1,136 @@
+"""Pre-rendered view caches for training: render once, then train at encoder speed.
+
+Rendering a view costs ~10-20 ms, far more than a lite encoder step per
+sample, so training reads clouds from a cache built here and only applies the
+cheap augmentations (yaw about gravity, jitter) on the fly.  Views are drawn
+per placement from ``SeedSequence([seed, object_index, placement])`` and each
+render is seeded by ``SeedSequence([seed, object_index, placement, view])``,
+the same seed :class:`~fliptosee.data.dataset.PlacementDataset` uses in eval
+mode, so an eval cache holds exactly the eval dataset's clouds.
+
+The cache is a plain ``.npz`` outside git (``cache/`` by default), named by
+the table digest and every setting that changes its content.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import hashlib
+import multiprocessing as mp
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from fliptosee.data.dataset import PlacementDataset
+from fliptosee.data.table import GroundTruthTable, build_object
+from fliptosee.data.views import EVAL_VIEWS, N_VIEWS, observe
+
+
+@dataclass(frozen=True)
+class ViewCache:
+    """Rendered clouds and their padded targets.
+
+    Attributes:
+        points_C: (S, N, 3) float32 clouds in their observation frames.
+        entry: (S,) index of each cloud's placement entry.  view: (S,) camera index.
+        targets_C: (E, T, 3) float32 padded target normals per entry.
+        target_mask: (E, T) bool.  robustness: (E, T) float32.
+        object_index: (E,) into ``table.objects``.  placement: (E,) mode index.
+    """
+
+    points_C: np.ndarray
+    entry: np.ndarray
+    view: np.ndarray
+    targets_C: np.ndarray
+    target_mask: np.ndarray
+    robustness: np.ndarray
+    object_index: np.ndarray
+    placement: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.points_C)
+
+
+def _views_for(seed: int, object_index: int, placement: int, n_views: int | None) -> list[int]:
+    if n_views is None:
+        return list(EVAL_VIEWS)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, object_index, placement]))
+    return sorted(rng.choice(N_VIEWS, size=n_views, replace=False).tolist())
+
+
+def _render_object(raw: dict, config: dict, ycb_dir, jobs: list[tuple[int, int, np.ndarray, list[int]]],
+                   n_points: int, seed: int) -> list[np.ndarray]:
+    obj = build_object(raw, config, ycb_dir)
+    clouds = []
+    for object_index, placement, R_WO, views in jobs:
+        for view in views:
+            rng = np.random.default_rng(np.random.SeedSequence([seed, object_index, placement, view]))
+            clouds.append(observe(obj, R_WO, view, n_points, rng).points_C.astype(np.float32))
+    return clouds
+
+
+def cache_path(table: GroundTruthTable, splits, n_views: int | None, n_points: int, seed: int,
+               root: str | Path = "cache") -> Path:
+    key = f"{table.header['config_digest']}|{sorted(splits)}|{n_views}|{n_points}|{seed}"
+    name = f"{table.header['dataset']}-{'-'.join(sorted(splits))}-{n_views or 'eval'}v-" \
+           f"{hashlib.sha256(key.encode()).hexdigest()[:10]}.npz"
+    return Path(root) / name
+
+
+def build_view_cache(table: GroundTruthTable, splits, n_views: int | None, n_points: int = 1024,
+                     seed: int = 0, root: str | Path = "cache", workers: int = 2,
+                     ycb_dir: str | Path | None = None, max_targets: int = 14,
+                     progress: bool = True) -> ViewCache:
+    """Load the cache for these settings, rendering it first if it does not exist.
+
+    Args:
+        n_views: views per placement drawn from the 32-camera lattice; ``None``
+            renders the four fixed evaluation views.
+    """
+    if n_views is not None and not 1 <= n_views <= N_VIEWS:
+        raise ValueError(f"n_views must be in [1, {N_VIEWS}] or None, got {n_views}")
+    path = cache_path(table, splits, n_views, n_points, seed, root)
+    ds = PlacementDataset(table, splits, "eval", n_points, seed, ycb_dir=ycb_dir, max_targets=max_targets)
+    if not path.is_file():
+        by_object: dict[int, list] = {}
+        for e in ds.entries:
+            by_object.setdefault(e.object_index, []).append(
+                (e.object_index, e.placement, e.R_WO, _views_for(seed, e.object_index, e.placement, n_views)))
+        order = sorted(by_object)
+        config = table.config
+        bar = tqdm(total=len(order), desc=f"render {path.name}", unit="obj", disable=not progress)
+        results: dict[int, list] = {}
+        with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(_render_object, table.objects[k].raw, config, ycb_dir, by_object[k],
+                                   n_points, seed): k for k in order}
+            for f in cf.as_completed(futures):
+                results[futures[f]] = f.result()
+                bar.update()
+        bar.close()
+        points, entry, view = [], [], []
+        index_of = {(e.object_index, e.placement): i for i, e in enumerate(ds.entries)}
+        for k in order:
+            clouds = iter(results[k])
+            for object_index, placement, _, views in by_object[k]:
+                for v in views:
+                    points.append(next(clouds))
+                    entry.append(index_of[(object_index, placement)])
+                    view.append(v)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
+        np.savez(tmp, points_C=np.stack(points), entry=np.array(entry, np.int32), view=np.array(view, np.int8))
+        os.replace(tmp, path)
+    data = np.load(path)
+    T = max_targets
+    E = len(ds.entries)
+    targets = np.zeros((E, T, 3), np.float32)
+    mask = np.zeros((E, T), bool)
+    rob = np.zeros((E, T), np.float32)
+    for i, e in enumerate(ds.entries):
+        t = len(e.targets_C)
+        targets[i, :t], mask[i, :t], rob[i, :t] = e.targets_C, True, e.robustness
+    return ViewCache(data["points_C"], data["entry"], data["view"].astype(int), targets, mask, rob,
+                     np.array([e.object_index for e in ds.entries]), np.array([e.placement for e in ds.entries]))

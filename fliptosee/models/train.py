@@ -1,0 +1,302 @@
+"""``fliptosee train``: the prior, then its robustness heads, on CPU, top to bottom.
+
+1. Render caches (train: ``train_views`` views per placement; val: the 4 eval views).
+2. Prior: Adam + linear warm-up + ReduceLROnPlateau (x0.5 on val loss) + early
+   stopping; one epoch = one random cached view of every training placement,
+   yawed about gravity and jittered, with targets yawed identically.
+3. Robustness heads (vMF and GMM priors only), the prior frozen: one trained on
+   candidate-aligned targets, one mode-supervised.
+Each epoch writes ``last.pt`` (resumable) and the best one ``best.pt``; a
+checkpoint carries the model args, the train config, the RNG states and the
+table digest.  ``log.csv`` and ``curve.png`` record the run.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+from tqdm import tqdm
+
+from fliptosee.config import TrainConfig, to_dict
+from fliptosee.data.cache import ViewCache, build_view_cache
+from fliptosee.data.table import GroundTruthTable
+from fliptosee.models.pointnet2 import PointNet2Config
+from fliptosee.models.prior import PlacementPriorNet, PriorConfig
+from fliptosee.models.regression import REGRESSORS, RegressionNet
+from fliptosee.models.robustness import (RobustnessHead, candidate_aligned_targets, mode_supervised_targets,
+                                         robustness_bce)
+
+ROBUSTNESS_TARGETS = ("candidate_aligned", "mode_supervised")
+
+
+def model_args(cfg: TrainConfig) -> dict:
+    """Constructor arguments of the network, as stored in checkpoints."""
+    encoder = PointNet2Config(npoint=tuple(cfg.npoint), nsample=tuple(cfg.nsample), width=cfg.width)
+    if cfg.method in REGRESSORS:
+        return {"method": cfg.method, "encoder": encoder.to_dict(), "n_hypotheses": cfg.top_k}
+    prior = PriorConfig(encoder=encoder, head=cfg.method, n_components=cfg.n_components, kappa_max=cfg.kappa_max)
+    return {"method": cfg.method, "prior": prior.to_dict()}
+
+
+def build_net(args: dict) -> nn.Module:
+    """Rebuild a network from :func:`model_args`."""
+    if args["method"] in REGRESSORS:
+        return RegressionNet(args["method"], PointNet2Config(**args["encoder"]), args["n_hypotheses"])
+    return PlacementPriorNet(PriorConfig.from_dict(args["prior"]))
+
+
+def yaw_batch(points: Tensor, targets: Tensor, gen: torch.Generator, jitter: float) -> tuple[Tensor, Tensor]:
+    """Rotate each sample by a random yaw about +z (points and targets alike) and jitter the points.
+
+    Args:
+        points: (B, N, 3).  targets: (B, T, 3).
+    """
+    B = points.shape[0]
+    a = torch.rand(B, generator=gen) * (2 * math.pi)
+    c, s = torch.cos(a), torch.sin(a)
+    R = torch.zeros(B, 3, 3)
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
+    points = points @ R.transpose(1, 2)
+    if jitter > 0:
+        points = points + jitter * torch.randn(points.shape, generator=gen)
+    return points, targets @ R.transpose(1, 2)
+
+
+def success_at_1(net: nn.Module, out: dict, targets: Tensor, mask: Tensor, eps_rad: float) -> Tensor:
+    """(B,) bool: the top-1 proposal lies within eps of a valid target (the val Success@1 proxy)."""
+    top = net.propose(out, k=1)["normals"][:, 0]                       # (B, 3)
+    cos = torch.einsum("bc,btc->bt", top, targets).masked_fill(~mask, -2.0)
+    return cos.max(dim=1).values >= math.cos(eps_rad)
+
+
+def _batches(n: int, size: int, rng: np.random.Generator | None):
+    order = rng.permutation(n) if rng is not None else np.arange(n)
+    for i in range(0, n, size):
+        yield order[i:i + size]
+
+
+@torch.no_grad()
+def evaluate(net: nn.Module, cache: ViewCache, eps_rad: float, batch_size: int = 64) -> dict:
+    """Mean val loss and Success@1 proxy over every cached cloud (eval mode, no augmentation)."""
+    net.eval()
+    losses, hits = [], []
+    for idx in _batches(len(cache), batch_size, None):
+        points = torch.from_numpy(cache.points_C[idx])
+        e = cache.entry[idx]
+        targets, mask = torch.from_numpy(cache.targets_C[e]), torch.from_numpy(cache.target_mask[e])
+        out = net(points)
+        losses.append(float(net.nll(out, targets, mask)) * len(idx))
+        hits.append(success_at_1(net, out, targets, mask, eps_rad))
+    return {"loss": sum(losses) / len(cache), "success1": float(torch.cat(hits).float().mean())}
+
+
+def _rng_state(np_rng: np.random.Generator, gen: torch.Generator) -> dict:
+    return {"numpy": json.dumps(np_rng.bit_generator.state), "torch": gen.get_state(),
+            "torch_global": torch.get_rng_state()}
+
+
+def _set_rng_state(state: dict, np_rng: np.random.Generator, gen: torch.Generator) -> None:
+    np_rng.bit_generator.state = json.loads(state["numpy"])
+    gen.set_state(state["torch"])
+    torch.set_rng_state(state["torch_global"])
+
+
+def _save(path: Path, payload: dict) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(payload, tmp)
+    tmp.replace(path)
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """Load a checkpoint safely (``weights_only=True``); raises FileNotFoundError with the path."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def _plot_curve(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ep = [r["epoch"] for r in rows]
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+    ax[0].plot(ep, [r["train_loss"] for r in rows], label="train")
+    ax[0].plot(ep, [r["val_loss"] for r in rows], label="val")
+    ax[0].set_xlabel("epoch"), ax[0].set_ylabel("loss"), ax[0].legend()
+    ax[1].plot(ep, [100 * r["val_success1"] for r in rows])
+    ax[1].set_xlabel("epoch"), ax[1].set_ylabel("val Success@1 proxy (%)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCache, run_dir: Path,
+                progress: bool = True) -> dict:
+    """Train ``net`` (resuming from ``run_dir/last.pt`` if present); returns the best val metrics."""
+    eps = math.radians(cfg.eps_deg)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    plateau = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=cfg.plateau_patience)
+    np_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1]))
+    gen = torch.Generator().manual_seed(cfg.seed)
+    start_epoch, step, best, since_best, rows = 0, 0, {"loss": math.inf, "success1": 0.0, "epoch": -1}, 0, []
+    last = run_dir / "last.pt"
+    if last.is_file():
+        ck = load_checkpoint(last)
+        net.load_state_dict(ck["state_dict"])
+        opt.load_state_dict(ck["optimizer"])
+        plateau.load_state_dict(ck["plateau"])
+        _set_rng_state(ck["rng"], np_rng, gen)
+        start_epoch, step, best, since_best, rows = (ck["epoch"] + 1, ck["step"], ck["best"], ck["since_best"],
+                                                    ck["log"])
+    n_entries = len(train.targets_C)
+    views_of = [np.flatnonzero(train.entry == e) for e in range(n_entries)]
+    t0 = time.perf_counter()
+    elapsed0 = rows[-1]["time_s"] if rows else 0.0
+    bar = tqdm(range(start_epoch, cfg.max_epochs), desc=f"train {cfg.name}", unit="ep", disable=not progress)
+    for epoch in bar:
+        net.train()
+        pick = np.array([v[np_rng.integers(len(v))] for v in views_of])   # one cached view per placement
+        total, count = 0.0, 0
+        for idx in _batches(n_entries, cfg.batch_size, np_rng):
+            if len(idx) < 2:
+                continue  # BatchNorm needs two samples
+            s = pick[idx]
+            points, targets = yaw_batch(torch.from_numpy(train.points_C[s]), torch.from_numpy(train.targets_C[idx]),
+                                        gen, cfg.jitter_sigma)
+            mask = torch.from_numpy(train.target_mask[idx])
+            if cfg.warmup_steps and step < cfg.warmup_steps:
+                for g in opt.param_groups:
+                    g["lr"] = cfg.lr * (step + 1) / cfg.warmup_steps
+            loss = net.nll(net(points), targets, mask)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            step += 1
+            total, count = total + loss.item() * len(idx), count + len(idx)
+        metrics = evaluate(net, val, eps)
+        plateau.step(metrics["loss"])
+        elapsed = elapsed0 + time.perf_counter() - t0
+        rows.append({"epoch": epoch, "step": step, "lr": opt.param_groups[0]["lr"], "train_loss": total / max(count, 1),
+                     "val_loss": metrics["loss"], "val_success1": metrics["success1"], "time_s": round(elapsed, 1)})
+        improved = metrics["loss"] < best["loss"]
+        if improved:
+            best, since_best = {**metrics, "epoch": epoch}, 0
+        else:
+            since_best += 1
+        payload = {"model_args": model_args(cfg), "train_config": to_dict(cfg), "state_dict": net.state_dict(),
+                   "optimizer": opt.state_dict(), "plateau": plateau.state_dict(), "rng": _rng_state(np_rng, gen),
+                   "epoch": epoch, "step": step, "best": best, "since_best": since_best, "log": rows}
+        _save(last, payload)
+        if improved:
+            _save(run_dir / "best.pt", payload)
+        bar.set_postfix(loss=f"{rows[-1]['train_loss']:.3f}", val=f"{metrics['loss']:.3f}",
+                        s1=f"{metrics['success1']:.3f}")
+        if since_best >= cfg.early_stop_patience or (cfg.time_budget_min and elapsed > 60 * cfg.time_budget_min):
+            break
+    with open(run_dir / "log.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    _plot_curve(rows, run_dir / "curve.png")
+    return best
+
+
+def train_robustness_head(cfg: TrainConfig, net: PlacementPriorNet, train: ViewCache, val: ViewCache,
+                          targets_kind: str, progress: bool = True) -> tuple[RobustnessHead, dict]:
+    """Train one robustness head by BCE with the prior frozen; returns it and its best val BCE.
+
+    ``candidate_aligned``: inputs are the prior's top-k candidates, labelled with the
+    robustness of the nearest valid target within eps (else 0).  ``mode_supervised``:
+    inputs are the ground-truth target normals, labelled with their robustness.
+    """
+    if targets_kind not in ROBUSTNESS_TARGETS:
+        raise ValueError(f"targets_kind must be one of {ROBUSTNESS_TARGETS}, got {targets_kind!r}")
+    eps = math.radians(cfg.eps_deg)
+    torch.manual_seed(cfg.seed)
+    head = RobustnessHead(net.config.encoder.feature_dim, net.config.robustness_hidden)
+    opt = torch.optim.Adam(head.parameters(), lr=cfg.head_lr)
+    np_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2]))
+    gen = torch.Generator().manual_seed(cfg.seed + 1)
+    net.eval()
+
+    def pairs(points, targets, mask, robustness):
+        with torch.no_grad():
+            out = net(points)
+        if targets_kind == "candidate_aligned":
+            cands = net.propose(out, k=cfg.top_k)["normals"]
+            c, labels, m = cands, candidate_aligned_targets(cands, targets, mask, robustness, eps), None
+        else:
+            c, labels, m = mode_supervised_targets(targets, mask, robustness)
+        return out["h"], c, labels, m
+
+    def val_bce() -> float:
+        head.eval()
+        total = 0.0
+        with torch.no_grad():
+            for idx in _batches(len(val), 64, None):
+                e = val.entry[idx]
+                h, c, labels, m = pairs(torch.from_numpy(val.points_C[idx]), torch.from_numpy(val.targets_C[e]),
+                                        torch.from_numpy(val.target_mask[e]), torch.from_numpy(val.robustness[e]))
+                total += float(robustness_bce(head(h, c), labels, m)) * len(idx)
+        return total / len(val)
+
+    n_entries = len(train.targets_C)
+    views_of = [np.flatnonzero(train.entry == e) for e in range(n_entries)]
+    best, best_state, since = math.inf, None, 0
+    for _ in tqdm(range(cfg.head_epochs), desc=f"robustness head ({targets_kind})", unit="ep", disable=not progress):
+        head.train()
+        pick = np.array([v[np_rng.integers(len(v))] for v in views_of])
+        for idx in _batches(n_entries, cfg.batch_size, np_rng):
+            if len(idx) < 2:
+                continue
+            points, targets = yaw_batch(torch.from_numpy(train.points_C[pick[idx]]),
+                                        torch.from_numpy(train.targets_C[idx]), gen, cfg.jitter_sigma)
+            h, c, labels, m = pairs(points, targets, torch.from_numpy(train.target_mask[idx]),
+                                    torch.from_numpy(train.robustness[idx]))
+            loss = robustness_bce(head(h, c), labels, m)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+        v = val_bce()
+        if v < best:
+            best, best_state, since = v, {k: t.clone() for k, t in head.state_dict().items()}, 0
+        else:
+            since += 1
+            if since >= cfg.head_patience:
+                break
+    head.load_state_dict(best_state)
+    return head, {"val_bce": best}
+
+
+def run(cfg: TrainConfig, progress: bool = True) -> Path:
+    """Train everything ``cfg`` asks for; returns the path of the final checkpoint (``model.pt``)."""
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    table = GroundTruthTable.load(cfg.data)
+    run_dir = Path(cfg.out_dir) / cfg.name
+    run_dir.mkdir(parents=True, exist_ok=True)
+    caches = {split: build_view_cache(table, [split], views, cfg.n_points, cfg.seed, cfg.cache_dir, cfg.workers,
+                                      progress=progress)
+              for split, views in (("train", cfg.train_views), ("val", None))}
+    net = build_net(model_args(cfg))
+    best = train_prior(cfg, net, caches["train"], caches["val"], run_dir, progress)
+    ck = load_checkpoint(run_dir / "best.pt")
+    net.load_state_dict(ck["state_dict"])
+    final = {"model_args": ck["model_args"], "train_config": ck["train_config"], "state_dict": ck["state_dict"],
+             "table_digest": table.header["config_digest"], "val": best, "robustness_heads": {}}
+    if cfg.method not in REGRESSORS:
+        for kind in ROBUSTNESS_TARGETS:
+            head, metrics = train_robustness_head(cfg, net, caches["train"], caches["val"], kind, progress)
+            final["robustness_heads"][kind] = {"state_dict": head.state_dict(), "val": metrics}
+    _save(run_dir / "model.pt", final)
+    return run_dir / "model.pt"

@@ -1,0 +1,189 @@
+"""Tests for the channels-last PointNet++ encoder, its classic reference twin, and BatchNormReLU."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from fliptosee.models.batchnorm import BatchNormReLU, batch_norm_relu, batch_norm_relu_naive
+from fliptosee.models.pointnet2 import PointNet2Config, PointNet2Encoder
+from fliptosee.models.pointnet2_reference import PointNet2Reference, copy_weights
+
+# A small configuration for the slow (train-mode, float64) checks: same code paths.
+SMALL = PointNet2Config(npoint=(64, 16), radius=(0.3, 0.6), nsample=(16, 8), width=0.25, feature_dim=32)
+
+
+def cloud(B: int, N: int, seed: int, dtype=torch.float32) -> torch.Tensor:
+    """Zero-mean points inside the unit ball, like a normalised view."""
+    g = torch.Generator().manual_seed(seed)
+    p = torch.randn(B, N, 3, generator=g, dtype=dtype)
+    p = p - p.mean(1, keepdim=True)
+    return p / p.norm(dim=-1).amax(1).view(B, 1, 1)
+
+
+def randomise_batchnorm(model: torch.nn.Module, seed: int) -> None:
+    """Non-trivial affine parameters and running statistics, so eval mode tests them."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for m in model.modules():
+            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                for t, lo, hi in ((m.weight, 0.5, 1.5), (m.bias, -0.2, 0.2), (m.running_mean, -0.3, 0.3),
+                                  (m.running_var, 0.5, 2.0)):
+                    t.copy_(torch.rand(t.shape, generator=g) * (hi - lo) + lo)
+
+
+# ---------------------------------------------------------------- BatchNormReLU
+
+def test_batch_norm_relu_matches_naive_in_float64():
+    g = torch.Generator().manual_seed(0)
+    x = (torch.randn(300, 7, generator=g, dtype=torch.float64) * 0.2 + 1.0).requires_grad_()
+    w = torch.rand(7, generator=g, dtype=torch.float64).add(0.5).requires_grad_()
+    b = torch.randn(7, generator=g, dtype=torch.float64).requires_grad_()
+    dy = torch.randn(300, 7, generator=g, dtype=torch.float64)
+    outs = []
+    for fn in (batch_norm_relu, batch_norm_relu_naive):
+        y, mean, var = fn(x, w, b)
+        grads = torch.autograd.grad(y, (x, w, b), dy)
+        outs.append((y, mean, var, *grads))
+    for fast, naive in zip(*outs):
+        torch.testing.assert_close(fast, naive, rtol=1e-12, atol=1e-12)   # float64 rounding only
+    assert torch.autograd.gradcheck(lambda x, w, b: batch_norm_relu(x, w, b)[0],
+                                    (x[:20].detach().requires_grad_(), w, b))
+
+
+@pytest.mark.parametrize("fused", [False, True])
+def test_batch_norm_relu_module_is_batchnorm1d_plus_relu(fused):
+    g = torch.Generator().manual_seed(1)
+    ours, ref = BatchNormReLU(5, fused=fused), torch.nn.BatchNorm1d(5)
+    randomise_batchnorm(ref, 2)
+    ours.load_state_dict(ref.state_dict())                    # interchangeable state dicts
+    for _ in range(3):                                        # running-stat updates (momentum 0.1)
+        x = torch.randn(4, 6, 5, generator=g, dtype=torch.float64) + 2.0
+        ours.double(), ref.double()
+        torch.testing.assert_close(ours(x), F.relu(ref(x.reshape(-1, 5))).reshape(x.shape))  # float64
+    for name, buf in ref.state_dict().items():
+        torch.testing.assert_close(ours.state_dict()[name], buf, rtol=1e-12, atol=0)
+    ours.eval(), ref.eval()
+    x = torch.randn(9, 5, generator=g, dtype=torch.float64)
+    torch.testing.assert_close(ours(x), F.relu(ref(x)))
+    with pytest.raises(ValueError, match=">= 2 rows"):
+        ours.train()(torch.randn(1, 5, dtype=torch.float64))
+
+
+def test_batch_norm_relu_float32_accuracy():
+    """Much closer to float64 than the fused CPU kernel on long rows with a large mean.
+
+    The rows (R = 262,144 as in SA1 at batch 16, mean/std = 17) make nn.BatchNorm1d's
+    sequential float32 accumulation lose ~1e-4; the two-pass statistics keep ~1e-5.
+    """
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(262_144, 8, generator=g) * 0.03 + 0.5
+    w, b = torch.ones(8), torch.zeros(8)
+    exact = batch_norm_relu_naive(x.double(), w.double(), b.double())[0]
+    err = (batch_norm_relu(x, w, b)[0].double() - exact).abs().max().item()
+    assert err < 2e-5                                          # measured ~4e-6
+    # bf16 in (autocast), bf16 out; statistics in float32, so the only error is the
+    # rounding of y to bf16 (8 significant bits): at most 2^-8 relative, plus float32 noise.
+    x16 = x.bfloat16()
+    y16 = batch_norm_relu(x16, w, b)[0]
+    assert y16.dtype == torch.bfloat16
+    exact16 = batch_norm_relu_naive(x16.double(), w.double(), b.double())[0]
+    assert ((y16.double() - exact16).abs() <= 2.0 ** -8 * exact16.abs() + 1e-5).all()
+
+
+# ---------------------------------------------------------------- encoder
+
+def test_config_widths_and_validation():
+    assert PointNet2Config().mlps() == ((64, 64, 128), (128, 128, 256), (256, 512, 512))
+    assert PointNet2Config.lite().mlps() == ((32, 32, 64), (64, 64, 128), (128, 256, 512))
+    assert PointNet2Config(npoint=[256, 64]).npoint == (256, 64)          # lists from YAML
+    with pytest.raises(ValueError, match="radius"):
+        PointNet2Config(radius=(0.2, -1.0))
+    with pytest.raises(ValueError, match="npoint"):
+        PointNet2Config(npoint=(128, 512))
+
+
+def test_encoder_matches_reference_eval_mode():
+    torch.manual_seed(0)
+    enc = PointNet2Encoder()
+    randomise_batchnorm(enc, 0)
+    ref = PointNet2Reference()
+    copy_weights(enc, ref)
+    enc.eval(), ref.eval()
+    points = cloud(1, 1024, 0)
+    with torch.no_grad():
+        h, h_ref = enc(points), ref(points)
+    assert h.shape == (1, 512)
+    # Same indices, same maths; float32 rounding differs (per-point first layer, Linear vs
+    # Conv2d blocking): measured <= 3e-7 absolute on |h| ~ 1, so 1e-5 is a wide margin.
+    torch.testing.assert_close(h, h_ref, rtol=1e-5, atol=1e-5)
+
+
+def test_encoder_matches_reference_train_mode_float64():
+    """Train mode (batch statistics) and gradients agree to float64 rounding."""
+    torch.manual_seed(0)
+    enc = PointNet2Encoder(SMALL).double()
+    ref = PointNet2Reference(SMALL).double()
+    copy_weights(enc, ref)
+    points = cloud(3, 256, 1, torch.float64)
+    r = torch.randn(3, 32, dtype=torch.float64)
+    (enc(points) * r).sum().backward()
+    (ref(points) * r).sum().backward()
+    torch.testing.assert_close(enc(points), ref(points), rtol=1e-10, atol=1e-10)
+    for (name, p), (_, q) in zip(enc.named_parameters(), ref.named_parameters()):
+        if name.endswith("bias") and ".linears." in name:
+            continue            # a bias in front of train-mode BN has zero gradient: pure rounding
+        torch.testing.assert_close(p.grad, q.grad.reshape(p.shape), rtol=1e-8, atol=1e-10, msg=name)
+    for name, buf in ref.state_dict().items():               # running statistics updated alike
+        if "running" in name:
+            torch.testing.assert_close(enc.state_dict()[name.replace("mlp_bns", "norms")], buf)
+
+
+def test_copy_weights_round_trip_and_mismatch():
+    torch.manual_seed(0)
+    a, b, c = PointNet2Encoder(SMALL), PointNet2Encoder(SMALL), PointNet2Reference(SMALL)
+    copy_weights(a, c)
+    copy_weights(c, b)
+    for (n, p), (_, q) in zip(a.state_dict().items(), b.state_dict().items()):
+        assert torch.equal(p, q), n
+    with pytest.raises(ValueError, match="architectures differ|vs"):
+        copy_weights(a, PointNet2Reference())
+
+
+def test_cached_indices_give_the_same_features():
+    torch.manual_seed(0)
+    enc = PointNet2Encoder(SMALL).eval()
+    points = cloud(2, 256, 2)
+    idx = enc.indices(points)
+    assert idx[0].centres.shape == (2, 64) and idx[0].neighbours.shape == (2, 64, 16)
+    assert idx[1].centres.shape == (2, 16) and idx[1].neighbours.shape == (2, 16, 8)
+    with torch.no_grad():
+        assert torch.equal(enc(points, idx), enc(points))
+    # Per-view caches stack like a DataLoader batch (NamedTuples of tensors).
+    one = [enc.indices(points[i:i + 1]) for i in range(2)]
+    stacked = torch.utils.data.default_collate([tuple(type(s)(*(t[0] for t in s)) for s in o) for o in one])
+    with torch.no_grad():
+        assert torch.equal(enc(points, stacked), enc(points))
+
+
+def test_indices_ignore_autocast():
+    enc = PointNet2Encoder(SMALL)
+    points = cloud(2, 256, 3)
+    fp32 = enc.indices(points)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        bf16 = enc.indices(points)
+    for a, b in zip(fp32, bf16):
+        assert torch.equal(a.centres, b.centres) and torch.equal(a.neighbours, b.neighbours)
+
+
+def test_encoder_indices_invariant_to_rotation_about_z():
+    """Rotating the view about gravity leaves every FPS / ball-query index unchanged (float64)."""
+    enc = PointNet2Encoder()
+    points = cloud(1, 1024, 4, torch.float64)
+    c, s = math.cos(1.1), math.sin(1.1)
+    R_AC = torch.tensor([[c, -s, 0], [s, c, 0], [0, 0, 1]], dtype=torch.float64)
+    for a, b in zip(enc.indices(points), enc.indices(points @ R_AC.T)):
+        assert torch.equal(a.centres, b.centres) and torch.equal(a.neighbours, b.neighbours)

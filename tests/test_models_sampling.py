@@ -1,0 +1,111 @@
+"""Tests for fliptosee.models.sampling: fast FPS / ball query against their loop twins."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from fliptosee.models.pointnet2 import gather
+from fliptosee.models.sampling import (ball_query, ball_query_naive, farthest_point_sample,
+                                       farthest_point_sample_naive, square_distance)
+
+
+def cloud(B: int, N: int, seed: int, dtype=torch.float32) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(B, N, 3, generator=g, dtype=dtype) * 2 - 1
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fps_matches_naive_on_random_clouds(seed):
+    points = cloud(2, 48, seed)
+    assert torch.equal(farthest_point_sample(points, 16), farthest_point_sample_naive(points, 16))
+
+
+def test_fps_start_and_properties():
+    points = cloud(3, 40, 3)
+    start = torch.tensor([0, 5, 39])
+    idx = farthest_point_sample(points, 40, start)
+    assert torch.equal(idx[:, 0], start)
+    assert torch.equal(idx, farthest_point_sample_naive(points, 40, start))
+    # n = N visits every point exactly once (all distances are > 0 on a random cloud).
+    assert all(len(set(row.tolist())) == 40 for row in idx)
+    # The second sample is the point farthest from the first.
+    d = ((points - points[torch.arange(3), start].unsqueeze(1)) ** 2).sum(-1)
+    assert torch.equal(idx[:, 1], d.argmax(1))
+
+
+def test_fps_duplicate_points():
+    # Points 0..7 repeated 4 times: the 8 distinct points come first (lowest index among
+    # duplicates), then every remaining distance is 0 and argmax picks index 0 again.
+    base = cloud(1, 8, 4)
+    points = base.repeat(1, 4, 1)
+    idx = farthest_point_sample(points, 12)
+    assert torch.equal(idx, farthest_point_sample_naive(points, 12))
+    assert sorted(idx[0, :8].tolist()) == list(range(8))
+    assert idx[0, 8:].tolist() == [0, 0, 0, 0]
+
+
+def test_fps_rejects_bad_n():
+    with pytest.raises(ValueError, match="n must be"):
+        farthest_point_sample(cloud(1, 4, 0), 5)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("radius,nsample", [(0.3, 8), (0.6, 16), (1.0, 4)])
+def test_ball_query_matches_naive_on_random_clouds(seed, radius, nsample):
+    points = cloud(2, 64, seed)
+    centres = gather(points, farthest_point_sample(points, 10))
+    assert torch.equal(ball_query(points, centres, radius, nsample),
+                       ball_query_naive(points, centres, radius, nsample))
+
+
+def test_ball_query_edge_cases():
+    points = torch.tensor([[[0.0, 0, 0], [5, 0, 0], [5.01, 0, 0], [0, 5, 0], [0.0, 0, 0], [5, 0.02, 0]]])
+    centres = torch.tensor([[[0.0, 0, 0], [5, 0, 0], [0, 5, 0], [9, 9, 9]]])
+    got = ball_query(points, centres, 0.1, 4)
+    assert torch.equal(got, ball_query_naive(points, centres, 0.1, 4))
+    assert got[0, 0].tolist() == [0, 4, 0, 0]         # duplicate point at the origin, padded with first
+    assert got[0, 1].tolist() == [1, 2, 5, 1]         # first found by index, padded
+    assert got[0, 2].tolist() == [3, 3, 3, 3]         # a ball with a single point
+    assert got[0, 3].tolist() == [0, 0, 0, 0]         # empty ball -> 0, like the CUDA kernel
+    # A radius covering everything takes the first nsample indices in order ...
+    assert ball_query(points, centres, 100.0, 3)[0].tolist() == [[0, 1, 2]] * 4
+    # ... and nsample > N pads the full list with its first entry.
+    full = ball_query(points, centres, 100.0, 8)
+    assert torch.equal(full, ball_query_naive(points, centres, 100.0, 8))
+    assert full[0, 0].tolist() == [0, 1, 2, 3, 4, 5, 0, 0]
+
+
+def test_ball_is_strict():
+    # A point exactly on the sphere (d^2 == r^2 in float) is outside, as in the CUDA kernel.
+    points = torch.tensor([[[0.0, 0, 0], [0.5, 0, 0]]])
+    assert ball_query(points, points[:, :1], 0.5, 2)[0, 0].tolist() == [0, 0]
+
+
+def rot_z(theta: float, dtype) -> torch.Tensor:
+    c, s = math.cos(theta), math.sin(theta)
+    return torch.tensor([[c, -s, 0], [s, c, 0], [0, 0, 1]], dtype=dtype)
+
+
+@pytest.mark.parametrize("theta", [0.7, 2.0, -1.3])
+def test_indices_invariant_to_rotation_about_z(theta):
+    """FPS and ball query depend only on distances, which a rotation about gravity keeps.
+
+    float64, because in float32 a rotated distance moves by ~1e-7 and, with ~500k
+    (centre, point) pairs, about one of them is that close to the ball boundary.
+    """
+    points = cloud(2, 1024, 7, torch.float64)
+    R_AC = rot_z(theta, torch.float64)
+    points_A = points @ R_AC.T
+    fps, fps_A = farthest_point_sample(points, 128), farthest_point_sample(points_A, 128)
+    assert torch.equal(fps, fps_A)
+    assert torch.equal(ball_query(points, gather(points, fps), 0.2, 32),
+                       ball_query(points_A, gather(points_A, fps_A), 0.2, 32))
+
+
+def test_square_distance():
+    a, b = cloud(2, 5, 0, torch.float64), cloud(2, 7, 1, torch.float64)
+    expected = ((a.unsqueeze(2) - b.unsqueeze(1)) ** 2).sum(-1)
+    torch.testing.assert_close(square_distance(a, b), expected, rtol=0, atol=1e-14)  # float64 rounding

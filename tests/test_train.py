@@ -1,0 +1,46 @@
+"""End-to-end training on the tiny table: CLI, checkpoint contents, resume."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+from fliptosee.config import TrainConfig, load_config
+from fliptosee.models.train import build_net, load_checkpoint, run
+
+
+def test_cli_train_writes_a_complete_checkpoint(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "fliptosee.cli", "train", "--config", "configs/train_tiny.yaml",
+                          "--set", f"out_dir={tmp_path}/runs", f"cache_dir={tmp_path}/cache", "max_epochs=2",
+                          "head_epochs=1", "--quiet"], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    ck = load_checkpoint(tmp_path / "runs/tiny_vmf/model.pt")   # weights_only=True
+    assert set(ck["robustness_heads"]) == {"candidate_aligned", "mode_supervised"}
+    assert ck["train_config"]["method"] == "vmf" and ck["table_digest"]
+    net = build_net(ck["model_args"])
+    net.load_state_dict(ck["state_dict"])
+    for name in ("log.csv", "curve.png", "best.pt", "last.pt"):
+        assert (tmp_path / "runs/tiny_vmf" / name).is_file()
+
+
+def test_resume_continues_where_it_stopped(tmp_path):
+    base = ["configs/train_tiny.yaml"]
+    over = [f"out_dir={tmp_path}/runs", f"cache_dir={tmp_path}/cache", "head_epochs=1", "method=gmm"]
+    run(load_config(TrainConfig, *base, over + ["max_epochs=1"]), progress=False)
+    first = load_checkpoint(tmp_path / "runs/tiny_vmf/last.pt")
+    run(load_config(TrainConfig, *base, over + ["max_epochs=2"]), progress=False)
+    second = load_checkpoint(tmp_path / "runs/tiny_vmf/last.pt")
+    assert first["epoch"] == 0 and second["epoch"] == 1
+    # The resumed run kept the first epoch's log row and continued the step count.
+    assert second["log"][0] == first["log"][0] and second["step"] > first["step"]
+
+
+def test_bad_train_config_names_the_field():
+    import pytest
+
+    with pytest.raises(ValueError, match="method"):
+        TrainConfig(method="flow")
+    with pytest.raises(ValueError, match="npoint"):
+        TrainConfig(n_points=256)
+    with pytest.raises(FileNotFoundError, match="checkpoint not found"):
+        load_checkpoint("nope.pt")
