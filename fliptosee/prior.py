@@ -1,0 +1,145 @@
+"""``PlacementPrior``: the pretrained prior on your own point clouds.
+
+    from fliptosee import PlacementPrior
+    prior = PlacementPrior.load()                      # or .load("runs/x/model.pt")
+    for p in prior.propose(points_C, k=5, ranking="joint"):
+        print(p.normal_C, p.density, p.robustness, p.score)
+
+``points_C`` is an (N, 3) cloud of one object resting on a table, in a frame
+whose +z points against gravity (any origin, any unit).  Non-finite points are
+dropped, the rest resampled to the model's point count and normalised (zero
+mean, unit max radius), so proposals are unit support normals n in that same
+frame: rotate the object so that n points along gravity [0, 0, -1].
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from fliptosee.models.regression import RegressionNet
+from fliptosee.models.robustness import RANKINGS, RobustnessHead
+from fliptosee.models.train import build_net, load_checkpoint
+
+DEFAULT_WEIGHTS = Path(__file__).parent / "weights" / "vmf_blocks.pt"
+MIN_POINTS = 32
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """One ranked support-normal proposal.
+
+    Attributes:
+        normal_C: (3,) unit normal in the input frame.
+        density: the mixture's density score of the component (log pi + log C3 + kappa for vMF).
+        robustness: q in [0, 1] from the robustness head, or None without one.
+        score: the ranking score (density, log q or their sum).
+    """
+
+    normal_C: np.ndarray
+    density: float
+    robustness: float | None
+    score: float
+
+    def to_dict(self) -> dict:
+        return {"normal": [round(float(x), 6) for x in self.normal_C], "density": round(self.density, 6),
+                "robustness": None if self.robustness is None else round(self.robustness, 6),
+                "score": round(self.score, 6)}
+
+
+def prepare_cloud(points: np.ndarray, n_points: int, seed: int = 0) -> np.ndarray:
+    """Validate, clean, resample and normalise one cloud.
+
+    Args:
+        points: (N, 3) array-like.  n_points: output size.  seed: resampling seed.
+    Returns:
+        (n_points, 3) float32, zero mean, max radius 1.
+    Raises:
+        ValueError: wrong shape, fewer than 32 finite points, or all points identical.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"a point cloud must have shape (N, 3), got {points.shape}")
+    finite = points[np.all(np.isfinite(points), axis=1)]
+    if len(finite) < MIN_POINTS:
+        raise ValueError(f"need at least {MIN_POINTS} finite points, got {len(finite)} "
+                         f"(of {len(points)}; NaN/inf rows are dropped)")
+    rng = np.random.default_rng(seed)
+    if len(finite) >= n_points:
+        idx = rng.choice(len(finite), n_points, replace=False)
+    else:  # keep every point once, then repeat random ones
+        idx = np.concatenate([np.arange(len(finite)), rng.choice(len(finite), n_points - len(finite))])
+    cloud = finite[np.sort(idx)]
+    cloud = cloud - cloud.mean(axis=0)
+    radius = np.linalg.norm(cloud, axis=1).max()
+    if radius < 1e-12:
+        raise ValueError("all points are identical: the cloud has no extent")
+    return (cloud / radius).astype(np.float32)
+
+
+class PlacementPrior:
+    """A trained network (vMF/GMM prior with an optional robustness head, or a regressor)."""
+
+    def __init__(self, net: torch.nn.Module, checkpoint: dict, robustness: str | None):
+        self.net = net.eval()
+        self.checkpoint = checkpoint
+        self.robustness = robustness
+        self.n_points = int(checkpoint["train_config"]["n_points"])
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, robustness: str | None = "candidate_aligned") -> "PlacementPrior":
+        """Load a checkpoint (``model.pt`` of ``fliptosee train``); no path: the committed weights.
+
+        Args:
+            robustness: which robustness head to rank with (``candidate_aligned``,
+                ``mode_supervised``) or None for density only.
+        """
+        path = Path(path) if path is not None else DEFAULT_WEIGHTS
+        ck = load_checkpoint(path)
+        net = build_net(ck["model_args"])
+        net.load_state_dict(ck["state_dict"])
+        heads = ck.get("robustness_heads", {})
+        if isinstance(net, RegressionNet) or not heads:
+            robustness = None
+        elif robustness is not None:
+            if robustness not in heads:
+                raise ValueError(f"{path} has robustness heads {sorted(heads)}, not {robustness!r}")
+            head = RobustnessHead(net.config.encoder.feature_dim, net.config.robustness_hidden)
+            head.load_state_dict(heads[robustness]["state_dict"])
+            net.robustness = head.eval()
+        return cls(net, ck, robustness)
+
+    @torch.no_grad()
+    def propose_batch(self, clouds: Sequence[np.ndarray], k: int = 5, ranking: str = "joint",
+                      seed: int = 0) -> list[list[Proposal]]:
+        """Ranked proposals for each of several clouds (each (N_i, 3), any N_i)."""
+        if ranking not in RANKINGS:
+            raise ValueError(f"ranking must be one of {RANKINGS}, got {ranking!r}")
+        if ranking != "density" and self.robustness is None:
+            raise ValueError(f"ranking {ranking!r} needs a robustness head; this model has none "
+                             f"(use ranking='density')")
+        if not 1 <= k <= 20:
+            raise ValueError(f"k must be in [1, 20], got {k}")
+        batch = torch.from_numpy(np.stack([prepare_cloud(c, self.n_points, seed) for c in clouds]))
+        out = self.net(batch)
+        p = self.net.propose(out, k=k, ranking=ranking)
+        q = p["log_q"].exp() if "log_q" in p else None
+        return [[Proposal(p["normals"][b, j].numpy().astype(float), float(p["density"][b, j]),
+                          None if q is None else float(q[b, j]), float(p["scores"][b, j]))
+                 for j in range(p["normals"].shape[1])] for b in range(len(batch))]
+
+    def propose(self, points_C: np.ndarray, k: int = 5, ranking: str = "joint", seed: int = 0) -> list[Proposal]:
+        """Ranked proposals for one cloud (N, 3) with +z against gravity."""
+        return self.propose_batch([points_C], k, ranking, seed)[0]
+
+    def mixture(self, points_C: np.ndarray, seed: int = 0) -> dict[str, np.ndarray] | None:
+        """The mixture parameters for one cloud (None for regressors), e.g. for plotting."""
+        if isinstance(self.net, RegressionNet):
+            return None
+        with torch.no_grad():
+            out = self.net(torch.from_numpy(prepare_cloud(points_C, self.n_points, seed))[None])
+        return {k: v[0].numpy() for k, v in out.items() if k != "h"}

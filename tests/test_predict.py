@@ -1,0 +1,100 @@
+"""PlacementPrior and `fliptosee predict` on a checkpoint trained here on the tiny table."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from fliptosee.config import TrainConfig, load_config
+from fliptosee.models.train import run
+from fliptosee.prior import MIN_POINTS, PlacementPrior, prepare_cloud
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    root = tmp_path_factory.mktemp("prior")
+    cfg = load_config(TrainConfig, "configs/train_tiny.yaml",
+                      [f"out_dir={root}/runs", f"cache_dir={root}/cache", "max_epochs=1", "head_epochs=1"])
+    return run(cfg, progress=False)
+
+
+@pytest.fixture(scope="module")
+def cloud():
+    rng = np.random.default_rng(0)
+    box = rng.uniform(-1, 1, (3000, 3)) * [0.08, 0.04, 0.02]   # a flat box seen from anywhere
+    return box + [1.0, 2.0, 0.3]                               # any offset, metres
+
+
+def test_propose_returns_ranked_unit_normals(checkpoint, cloud):
+    prior = PlacementPrior.load(checkpoint)
+    for ranking in ("density", "robustness", "joint"):
+        props = prior.propose(cloud, k=5, ranking=ranking)
+        assert len(props) == 5
+        scores = [p.score for p in props]
+        assert scores == sorted(scores, reverse=True)
+        for p in props:
+            assert abs(np.linalg.norm(p.normal_C) - 1) < 1e-5 and 0 <= p.robustness <= 1
+    joint = prior.propose(cloud, ranking="joint")
+    for p in joint:
+        # joint = density + log q, within float32 rounding
+        assert p.score == pytest.approx(p.density + np.log(p.robustness), abs=1e-4)
+
+
+def test_invariant_to_offset_and_unit(checkpoint, cloud):
+    prior = PlacementPrior.load(checkpoint)
+    a = prior.propose(cloud, ranking="density")
+    b = prior.propose((cloud - 1.0) * 1000.0, ranking="density")  # same cloud in mm, shifted
+    np.testing.assert_allclose([p.normal_C for p in a], [p.normal_C for p in b], atol=1e-4)
+
+
+def test_batched_equals_single(checkpoint, cloud):
+    prior = PlacementPrior.load(checkpoint)
+    other = cloud[:, [1, 0, 2]]
+    batch = prior.propose_batch([cloud, other], ranking="joint")
+    for single, batched in zip((prior.propose(cloud), prior.propose(other)), batch):
+        np.testing.assert_allclose([p.normal_C for p in single], [p.normal_C for p in batched], atol=1e-5)
+
+
+def test_bad_inputs_fail_clearly(checkpoint):
+    prior = PlacementPrior.load(checkpoint)
+    with pytest.raises(ValueError, match=r"shape \(N, 3\)"):
+        prior.propose(np.zeros((10, 2)))
+    with pytest.raises(ValueError, match="finite points"):
+        prior.propose(np.full((100, 3), np.nan))
+    with pytest.raises(ValueError, match="finite points"):
+        prior.propose(np.zeros((MIN_POINTS - 1, 3)))
+    with pytest.raises(ValueError, match="identical"):
+        prior.propose(np.ones((100, 3)))
+    with pytest.raises(ValueError, match="ranking"):
+        prior.propose(np.random.default_rng(0).normal(size=(100, 3)), ranking="best")
+    with pytest.raises(FileNotFoundError, match="checkpoint not found"):
+        PlacementPrior.load("missing.pt")
+
+
+def test_prepare_cloud_drops_nan_and_resamples():
+    rng = np.random.default_rng(1)
+    pts = rng.normal(size=(500, 3))
+    pts[::7] = np.nan
+    out = prepare_cloud(pts, 1024)
+    assert out.shape == (1024, 3) and np.isfinite(out).all()
+    np.testing.assert_allclose(out.mean(0), 0, atol=1e-6)  # float32 rounding of a centred cloud
+    assert np.linalg.norm(out, axis=1).max() == pytest.approx(1.0, abs=1e-6)
+
+
+def test_cli_predict_json_and_plot(checkpoint, cloud, tmp_path):
+    path = tmp_path / "cloud.npy"
+    np.save(path, cloud)
+    png = tmp_path / "pred.png"
+    out = subprocess.run([sys.executable, "-m", "fliptosee.cli", "predict", str(path), "--weights", str(checkpoint),
+                          "--json", "--k", "3", "--plot", str(png)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    props = json.loads(out.stdout)["proposals"]
+    assert len(props) == 3 and set(props[0]) == {"normal", "density", "robustness", "score"}
+    assert png.stat().st_size > 10_000
+    bad = subprocess.run([sys.executable, "-m", "fliptosee.cli", "predict", str(tmp_path / "none.ply"),
+                          "--weights", str(checkpoint)], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "not found" in bad.stderr
