@@ -1,0 +1,32 @@
+"""Every shipped YAML config loads and validates; overrides and errors behave."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from fliptosee.config import DatasetConfig, TrainConfig, load_config
+
+CONFIGS = sorted(Path("configs").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
+def test_shipped_config_loads(path):
+    cls = TrainConfig if path.stem.startswith("train_") else DatasetConfig
+    cfg = load_config(cls, path)
+    assert cfg.name
+
+
+def test_overrides_nest_and_parse_yaml():
+    cfg = load_config(DatasetConfig, "configs/tiny.yaml", ["physics.time_step=0.005", "tilts_deg=[1, 2]"])
+    assert cfg.physics.time_step == 0.005 and cfg.tilts_deg == (1, 2)
+
+
+def test_errors_name_the_field():
+    with pytest.raises(ValueError, match="unknown field"):
+        load_config(DatasetConfig, "configs/tiny.yaml", ["n_drop=3"])
+    with pytest.raises(ValueError, match="PhysicsConfig.time_step"):
+        load_config(DatasetConfig, None, ["physics.time_step=-1"])
+    with pytest.raises(FileNotFoundError, match="config file not found"):
+        load_config(TrainConfig, "configs/nope.yaml")
