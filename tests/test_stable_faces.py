@@ -174,3 +174,15 @@ def test_bad_shape_raises(points):
 def test_com_outside_hull_raises():
     with pytest.raises(ValueError, match="centre of mass"):
         stable_faces(box_corners(1, 1, 1) + [2.0, 0.0, 0.0])
+
+
+def test_support_area_of_box_faces_and_edges():
+    from fliptosee.geometry.stable_faces import support_area
+
+    box = trimesh.creation.box([2.0, 1.0, 0.5]).vertices
+    # Resting on a face, the support polygon is that face: exact up to float rounding.
+    assert support_area(box, [0, 0, -1]) == pytest.approx(2.0, rel=1e-12)
+    assert support_area(box, [1, 0, 0]) == pytest.approx(0.5, rel=1e-12)
+    # Balanced on an edge the support is a segment, and on a corner a point: zero area.
+    assert support_area(box, np.array([1.0, 1.0, 0.0]) / np.sqrt(2)) == 0.0
+    assert support_area(box, np.array([2.0, 1.0, 0.5])) == 0.0

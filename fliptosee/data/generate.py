@@ -20,7 +20,9 @@ from tqdm import tqdm
 
 from fliptosee.config import DatasetConfig, to_dict
 from fliptosee.data.table import SCHEMA, TABLE_NAME, TIMINGS_NAME, build_object, dumps_table, write_atomic
+from fliptosee.geometry.objects import RigidObject
 from fliptosee.geometry.polycubes import split_counts, unique_polycubes
+from fliptosee.geometry.stable_faces import support_area
 from fliptosee.geometry.ycb import list_ycb_ids, resolve_ycb_dir
 
 
@@ -83,14 +85,22 @@ def _run_unit(config: DatasetConfig, spec: dict) -> str:
     return spec["id"]
 
 
-def ycb_filter(record: dict, config: DatasetConfig) -> dict:
-    """Keep a YCB object with >= N major modes (by frequency and support area) covering enough drops."""
+def ycb_filter(record: dict, config: DatasetConfig, obj: RigidObject) -> dict:
+    """Keep a YCB object with >= N major modes (by frequency and support area) covering enough drops.
+
+    A mode is major when its drop frequency and its support-polygon area (as a share
+    of the hull's surface area, :func:`~fliptosee.geometry.stable_faces.support_area`
+    on the contact points) both pass the config thresholds.
+    """
+    points = obj.contact_points_O(config.physics.max_contact_points)
+    hull_area = obj.mesh_O.convex_hull.area
+    areas = [support_area(points, m["normal_O"]) / hull_area for m in record["modes"]]
     major = [k for k, m in enumerate(record["modes"])
-             if m["frequency"] >= config.ycb_major_frequency
-             and (m["support_area_fraction"] or 0.0) >= config.ycb_major_area_fraction]
+             if m["frequency"] >= config.ycb_major_frequency and areas[k] >= config.ycb_major_area_fraction]
     coverage = float(sum(record["modes"][k]["frequency"] for k in major))
     keep = len(major) >= config.ycb_min_major_modes and coverage >= config.ycb_min_major_coverage
-    return {"keep": keep, "major_modes": major, "coverage": round(coverage, 6)}
+    return {"keep": keep, "major_modes": major, "coverage": round(coverage, 6),
+            "support_area_fraction": [round(a, 6) for a in areas]}
 
 
 def generate(config: DatasetConfig, progress: bool = True) -> Path:
@@ -122,7 +132,7 @@ def merge(config: DatasetConfig, specs: list[dict]) -> Path:
             raise RuntimeError(f"shard for {spec['id']} is missing; rerun `fliptosee dataset generate`")
         record = shard["record"]
         if record["kind"] == "ycb":
-            record["ycb_filter"] = ycb_filter(record, config)
+            record["ycb_filter"] = ycb_filter(record, config, build_object(spec, to_dict(config), config.ycb_dir))
         records.append(record)
         timings[spec["id"]] = round(shard["wall_time_s"], 3)
     out = Path(config.out_dir)

@@ -16,7 +16,8 @@ File ``<out_dir>/ground_truth.json`` (schema ``fliptosee.ground_truth/1``)::
                    "support_area_fraction": float | null}, ...],   # sorted by count
         "analytic_faces": [{"normal_O", "probability", "margin", "area", "mode"}, ...],
         "disagreements": {"modes_without_face": [...], "faces_without_mode": [...]},
-        "ycb_filter": {"keep": bool, "major_modes": [...], "coverage": float}   # ycb only
+        "ycb_filter": {"keep": bool, "major_modes": [...], "coverage": float,  # ycb only
+                       "support_area_fraction": [...]}   # per mode, support polygon / hull area
        }, ...]}
 
 Frame O of a polycube: voxel lattice times the edge length, shifted to the

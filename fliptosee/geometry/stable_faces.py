@@ -182,3 +182,30 @@ def stable_faces(vertices_O: np.ndarray, margin: float = 1e-3,
     faces = [HullFace(normals[k], float(areas[k]), float(margins[k]), bool(stable[k]),
                       float(prob[k]), float(heights[k])) for k in range(n_groups)]
     return sorted(faces, key=lambda f: (-f.probability, -f.area))
+
+
+def support_area(points_O: np.ndarray, n_O: np.ndarray, tol: float = 2e-3) -> float:
+    """Area (m^2) of the support polygon when resting with support normal ``n_O``.
+
+    The support polygon is the 2-D convex hull of the points within ``tol`` of the
+    supporting plane (the plane normal to ``n_O`` through the farthest point along
+    it).  Unlike a merged hull face, it does not depend on how near-coplanar scan
+    facets were merged, so it measures a drop mode directly.
+
+    Args:
+        points_O: (V, 3) hull (or contact) points in O.  n_O: (3,) unit support normal.
+    """
+    n = unit(np.asarray(n_O, dtype=float))
+    points_O = np.asarray(points_O, dtype=float)
+    height = points_O @ n
+    touching = points_O[height >= height.max() - tol]
+    if len(touching) < 3:
+        return 0.0
+    u = unit(np.cross(n, np.eye(3)[np.argmin(np.abs(n))]))
+    uv = np.stack([touching @ u, touching @ np.cross(n, u)], axis=1)
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        return float(ConvexHull(uv).volume)  # in 2-D, "volume" is the area
+    except QhullError:  # collinear contacts: a line support
+        return 0.0
