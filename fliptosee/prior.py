@@ -98,6 +98,9 @@ class PlacementPrior:
             robustness: which robustness head to rank with (``candidate_aligned``,
                 ``mode_supervised``) or None for density only.
         """
+        if path is None and not DEFAULT_WEIGHTS.is_file():
+            raise FileNotFoundError(f"no committed weights at {DEFAULT_WEIGHTS} yet; train one with "
+                                    f"`fliptosee train --config configs/train_vmf.yaml` and pass its model.pt")
         path = Path(path) if path is not None else DEFAULT_WEIGHTS
         ck = load_checkpoint(path)
         net = build_net(ck["model_args"])

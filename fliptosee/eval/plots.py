@@ -46,7 +46,7 @@ def plot_prediction(points_C: np.ndarray, proposals: list, mixture: dict | None,
         fig.colorbar(sc, ax=ax2, shrink=0.6, label="p(n)")
     else:
         ax2.scatter(*sphere.T, s=1, c="lightgrey")
-    for rank, p in enumerate(proposals):
+    for p in proposals:
         ax2.scatter(*p.normal_C, s=60, c="cyan", edgecolors="k")
     ax2.set_title("mixture density over the support normal")
     ax2.set_box_aspect((1, 1, 1))

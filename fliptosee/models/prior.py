@@ -14,7 +14,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
-import torch
 from torch import Tensor, nn
 
 from fliptosee.models.candidates import top_k_candidates
