@@ -229,6 +229,9 @@ class TrainConfig:
         method: ``vmf`` (the paper's vMF-MDN), ``gmm``, ``mlp`` or ``lsg``.
         width: encoder width multiplier (1.0 = PointNet++ SSG; 0.5 = lite).
         npoint, nsample: FPS centres and ball neighbours of the two sampled encoder layers.
+        fused_batchnorm: PyTorch's built-in BatchNorm (2.24x the reference in training, lite)
+            instead of the two-pass exact one (1.55x); see BUILD-NOTES.
+        compile: ``torch.compile`` the network for training steps (~25 s to compile).
         n_points: points per cloud.
         n_components: mixture components M.  kappa_max: vMF concentration cap.
         train_views: cached views per training placement (of the 32-camera lattice).
@@ -251,6 +254,8 @@ class TrainConfig:
     width: float = 0.5
     npoint: tuple = (512, 128)
     nsample: tuple = (32, 64)
+    fused_batchnorm: bool = True
+    compile: bool = False
     n_points: int = 1024
     n_components: int = 14
     kappa_max: float = 150.0

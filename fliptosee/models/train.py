@@ -38,7 +38,8 @@ ROBUSTNESS_TARGETS = ("candidate_aligned", "mode_supervised")
 
 def model_args(cfg: TrainConfig) -> dict:
     """Constructor arguments of the network, as stored in checkpoints."""
-    encoder = PointNet2Config(npoint=tuple(cfg.npoint), nsample=tuple(cfg.nsample), width=cfg.width)
+    encoder = PointNet2Config(npoint=tuple(cfg.npoint), nsample=tuple(cfg.nsample), width=cfg.width,
+                              fused_batchnorm=cfg.fused_batchnorm)
     if cfg.method in REGRESSORS:
         return {"method": cfg.method, "encoder": encoder.to_dict(), "n_hypotheses": cfg.top_k}
     prior = PriorConfig(encoder=encoder, head=cfg.method, n_components=cfg.n_components, kappa_max=cfg.kappa_max)
@@ -160,6 +161,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
                                                     ck["log"])
     n_entries = len(train.targets_C)
     views_of = [np.flatnonzero(train.entry == e) for e in range(n_entries)]
+    step_fn = torch.compile(net) if cfg.compile else net   # shares parameters; state_dict keys unchanged
     t0 = time.perf_counter()
     elapsed0 = rows[-1]["time_s"] if rows else 0.0
     bar = tqdm(range(start_epoch, cfg.max_epochs), desc=f"train {cfg.name}", unit="ep", disable=not progress)
@@ -177,7 +179,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
             if cfg.warmup_steps and step < cfg.warmup_steps:
                 for g in opt.param_groups:
                     g["lr"] = cfg.lr * (step + 1) / cfg.warmup_steps
-            loss = net.nll(net(points), targets, mask)
+            loss = net.nll(step_fn(points), targets, mask)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
