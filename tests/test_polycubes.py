@@ -196,3 +196,16 @@ def test_split_counts_invariants():
             # Val and test round to nearest (ties: at most one less to keep train >= 0).
             assert abs(parts[1] - count * fractions[1]) <= 0.5 + 1e-9
             assert abs(parts[2] - count * fractions[2]) <= 1.0 + 1e-9
+
+
+def test_voxel_surface_is_outward_for_every_shape():
+    """Regression: some shapes with edge-only voxel contacts came out inside-out.
+
+    A signed volume of exactly V a^3 means every quad is wound counter-clockwise from
+    outside; 200 seeded 9-voxel shapes include many edge-only contacts.
+    """
+    from fliptosee.geometry.polycubes import voxel_surface_mesh
+
+    for vox in unique_polycubes(9, 200, np.random.default_rng(7)):
+        mesh = voxel_surface_mesh(vox, 0.04)
+        assert mesh.volume == pytest.approx(9 * 0.04**3, rel=1e-9)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -19,6 +20,9 @@ def test_cli_train_writes_a_complete_checkpoint(tmp_path):
     assert ck["train_config"]["method"] == "vmf" and ck["table_digest"]
     net = build_net(ck["model_args"])
     net.load_state_dict(ck["state_dict"])
+    card = json.loads((tmp_path / "runs/tiny_vmf/model.json").read_text())
+    assert card["table_digest"] == ck["table_digest"] and card["seed"] == 0
+    assert 0 <= card["val"]["prior"]["success1"] <= 1 and "robustness_candidate_aligned" in card["val"]
     for name in ("log.csv", "curve.png", "best.pt", "last.pt"):
         assert (tmp_path / "runs/tiny_vmf" / name).is_file()
 

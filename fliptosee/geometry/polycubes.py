@@ -94,13 +94,15 @@ def voxel_surface_mesh(voxels: np.ndarray, edge: float) -> trimesh.Trimesh:
     """
     occupied = set(map(tuple, np.asarray(voxels).tolist()))
     verts, faces = [], []
-    # Quad corners of the +axis face of a unit voxel at the origin, counter-clockwise seen from outside.
     for v in occupied:
         for d in _FACE_DIRS:
             if tuple(np.add(v, d)) in occupied:
                 continue
+            # Cyclic (u, w) axes give u x w = +axis, so the quad is counter-clockwise seen
+            # from outside; swapping them flips it for the -axis face.  No repair pass is
+            # needed (and trimesh's fix_normals can invert meshes with non-manifold edges).
             axis = int(np.argmax(np.abs(d)))
-            u_ax, w_ax = [a for a in range(3) if a != axis]
+            u_ax, w_ax = (axis + 1) % 3, (axis + 2) % 3
             if d[axis] < 0:
                 u_ax, w_ax = w_ax, u_ax
             base = np.array(v, dtype=float) + (d > 0)
@@ -114,7 +116,8 @@ def voxel_surface_mesh(voxels: np.ndarray, edge: float) -> trimesh.Trimesh:
             verts.extend(corners)
             faces.extend([[k, k + 1, k + 2], [k, k + 2, k + 3]])
     mesh = trimesh.Trimesh(np.array(verts) * edge, np.array(faces), process=True)
-    mesh.fix_normals(multibody=True)
+    if not mesh.volume > 0:
+        raise RuntimeError("voxel surface came out inside-out (a winding bug)")
     return mesh
 
 

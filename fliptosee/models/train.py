@@ -280,6 +280,20 @@ def train_robustness_head(cfg: TrainConfig, net: PlacementPriorNet, train: ViewC
     return head, {"val_bce": best}
 
 
+def model_card(checkpoint: dict) -> dict:
+    """The JSON model card of a final checkpoint: data version, config, seed, metrics, command."""
+    cfg = checkpoint["train_config"]
+    overrides = " ".join(f"{k}={json.dumps(v)}" for k, v in sorted(cfg.items()))
+    return {
+        "method": checkpoint["model_args"]["method"],
+        "data": cfg["data"], "table_digest": checkpoint["table_digest"], "seed": cfg["seed"],
+        "val": {"prior": checkpoint["val"],
+                **{f"robustness_{k}": v["val"] for k, v in checkpoint["robustness_heads"].items()}},
+        "train_config": cfg, "model_args": checkpoint["model_args"],
+        "command": f"fliptosee train --config <any> --set {overrides}",
+    }
+
+
 def run(cfg: TrainConfig, progress: bool = True) -> Path:
     """Train everything ``cfg`` asks for; returns the path of the final checkpoint (``model.pt``)."""
     torch.set_num_threads(cfg.threads)
@@ -301,4 +315,5 @@ def run(cfg: TrainConfig, progress: bool = True) -> Path:
             head, metrics = train_robustness_head(cfg, net, caches["train"], caches["val"], kind, progress)
             final["robustness_heads"][kind] = {"state_dict": head.state_dict(), "val": metrics}
     _save(run_dir / "model.pt", final)
+    (run_dir / "model.json").write_text(json.dumps(model_card(final), indent=1, sort_keys=True) + "\n")
     return run_dir / "model.pt"
