@@ -83,6 +83,16 @@ def _batches(n: int, size: int, rng: np.random.Generator | None):
         yield order[i:i + size]
 
 
+def _views_per_entry(cache: ViewCache) -> list[np.ndarray]:
+    """Cache rows of each placement entry, for drawing one view per placement per epoch."""
+    return [np.flatnonzero(cache.entry == e) for e in range(len(cache.targets_C))]
+
+
+def _pick_views(views_of: list[np.ndarray], rng: np.random.Generator) -> np.ndarray:
+    """(E,) one random cached view (cache row) per placement."""
+    return np.array([v[rng.integers(len(v))] for v in views_of])
+
+
 @torch.no_grad()
 def evaluate(net: nn.Module, cache: ViewCache, eps_rad: float, batch_size: int = 64) -> dict:
     """Mean val loss and Success@1 proxy over every cached cloud (eval mode, no augmentation)."""
@@ -160,14 +170,14 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
         start_epoch, step, best, since_best, rows = (ck["epoch"] + 1, ck["step"], ck["best"], ck["since_best"],
                                                     ck["log"])
     n_entries = len(train.targets_C)
-    views_of = [np.flatnonzero(train.entry == e) for e in range(n_entries)]
+    views_of = _views_per_entry(train)
     step_fn = torch.compile(net) if cfg.compile else net   # shares parameters; state_dict keys unchanged
     t0 = time.perf_counter()
     elapsed0 = rows[-1]["time_s"] if rows else 0.0
     bar = tqdm(range(start_epoch, cfg.max_epochs), desc=f"train {cfg.name}", unit="ep", disable=not progress)
     for epoch in bar:
         net.train()
-        pick = np.array([v[np_rng.integers(len(v))] for v in views_of])   # one cached view per placement
+        pick = _pick_views(views_of, np_rng)
         total, count = 0.0, 0
         for idx in _batches(n_entries, cfg.batch_size, np_rng):
             if len(idx) < 2:
@@ -253,11 +263,11 @@ def train_robustness_head(cfg: TrainConfig, net: PlacementPriorNet, train: ViewC
         return total / len(val)
 
     n_entries = len(train.targets_C)
-    views_of = [np.flatnonzero(train.entry == e) for e in range(n_entries)]
+    views_of = _views_per_entry(train)
     best, best_state, since = math.inf, None, 0
     for _ in tqdm(range(cfg.head_epochs), desc=f"robustness head ({targets_kind})", unit="ep", disable=not progress):
         head.train()
-        pick = np.array([v[np_rng.integers(len(v))] for v in views_of])
+        pick = _pick_views(views_of, np_rng)
         for idx in _batches(n_entries, cfg.batch_size, np_rng):
             if len(idx) < 2:
                 continue
