@@ -1,11 +1,18 @@
-# gmm on Block ID train (val for early stopping), lite encoder, CPU budget ~100 min.
+# gmm on Block ID train (val for early stopping), on 2 CPU cores: lite encoder (width 0.5)
+# with 256/64 FPS centres, bf16 autocast + torch.compile, cached indices; see BUILD-NOTES
+# "Training on CPU" for the accuracy-versus-compute study behind these settings.
 # Paper settings: Adam 2e-4, batch 16, plateau x0.5, patience 50/150 (prior) and 20/50 (head).
 name: blocks_gmm
 data: data/blocks
 out_dir: runs
 method: gmm
 width: 0.5
-train_views: 8
+npoint: [256, 64]
+nsample: [32, 64]
+bf16: true
+compile: true
+train_views: 4
+val_clouds: 2000
 batch_size: 16
 lr: 2.0e-4
 warmup_steps: 200
@@ -13,5 +20,5 @@ plateau_patience: 50
 early_stop_patience: 150
 head_patience: 50
 max_epochs: 2000
-time_budget_min: 100
+time_budget_min: 15
 seed: 0

@@ -69,6 +69,42 @@ def _predict(args: argparse.Namespace) -> int:
     return 0
 
 
+def _evaluate(args: argparse.Namespace) -> int:
+    from fliptosee.config import load_config
+    from fliptosee.eval.config import EvalConfig, with_user_inputs
+    from fliptosee.eval.runner import run
+
+    config = with_user_inputs(load_config(EvalConfig, args.config, args.set), tuple(args.checkpoint), args.name,
+                              tuple(args.ranking), tuple(args.robustness), args.table, args.split, args.mesh_dir)
+    out = run(config, progress=not args.quiet)
+    print(f"{out['objects']} objects, {out['views']} views, {out['drops']} drops simulated, "
+          f"verification cache hit rate {out['hit_rate']:.1%}, {out['seconds']:.1f} s")
+    for path in out["reports"]:
+        print(path)
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from fliptosee.config import load_config
+    from fliptosee.robot.config import DemoConfig
+    from fliptosee.robot.demo import run
+
+    overrides = list(args.set)
+    for key, value in (("station.object", args.object), ("regrasps", args.regrasps), ("html", args.html),
+                       ("method", args.method), ("out_dir", args.out_dir), ("seed", args.seed)):
+        if value is not None:
+            overrides.append(f"{key}={value}")
+    if args.meshcat:
+        overrides.append("meshcat=true")
+    result = run(load_config(DemoConfig, args.config, overrides), progress=not args.quiet)
+    print(f"demo: {len(result.steps) - 1} regrasp steps in {result.seconds:.1f} s; coverage "
+          + " -> ".join(f"{100 * c:.1f} %" for c in result.coverages))
+    for path in [result.html, *result.pngs]:
+        if path is not None:
+            print(path)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="fliptosee", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -99,6 +135,37 @@ def main(argv: list[str] | None = None) -> int:
     pr.add_argument("--json", action="store_true", help="print JSON")
     pr.add_argument("--plot", default=None, metavar="OUT.png", help="draw the cloud, proposals and density")
     pr.set_defaults(func=_predict)
+
+    ev = sub.add_parser("evaluate", help="verify every method's proposals in Drake; write results, tables, figures")
+    ev.add_argument("--config", required=True, help="configs/eval_<set>.yaml")
+    ev.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="config overrides, e.g. --set max_objects=3 workers=1")
+    ev.add_argument("--checkpoint", nargs="*", default=[], metavar="MODEL.pt",
+                    help="add a learned method from these checkpoints (one per seed)")
+    ev.add_argument("--name", default="user", help="method name of --checkpoint (default: user)")
+    ev.add_argument("--ranking", nargs="*", default=["density"], choices=["density", "robustness", "joint"],
+                    help="rankings of --checkpoint (default: density)")
+    ev.add_argument("--robustness", nargs="*", default=["candidate_aligned"],
+                    choices=["candidate_aligned", "mode_supervised"], help="robustness heads of --checkpoint")
+    ev.add_argument("--table", default=None, help="evaluate this ground-truth table directory instead ...")
+    ev.add_argument("--split", default=None, help="... on this split (with --table)")
+    ev.add_argument("--mesh-dir", default=None, help="mesh folder (<id>/textured.obj) of a YCB-style table")
+    ev.add_argument("--quiet", action="store_true", help="no progress bar")
+    ev.set_defaults(func=_evaluate)
+
+    dm = sub.add_parser("demo", help="UR10e + RG6 exploratory regrasps in simulation; Meshcat replay + cloud PNGs")
+    dm.add_argument("--config", default=None, help="configs/demo*.yaml (default: built-in L block, 2 regrasps)")
+    dm.add_argument("--object", default=None, help="l_block (default), l_small, or a YCB id (needs FLIPTOSEE_YCB_DIR)")
+    dm.add_argument("--regrasps", type=int, default=None, help="exploratory regrasps (default 2)")
+    dm.add_argument("--html", default=None, metavar="OUT.html", help="static Meshcat replay (default demo.html)")
+    dm.add_argument("--method", default=None, choices=["vmf", "chsa", "bbf", "rpf", "flip", "random"],
+                    help="proposal method (default chsa; vmf needs fliptosee/weights/vmf_blocks.pt)")
+    dm.add_argument("--out-dir", default=None, help="where the per-step cloud PNGs go (default demo_out)")
+    dm.add_argument("--seed", type=int, default=None, help="the run's seed (default 0)")
+    dm.add_argument("--meshcat", action="store_true", help="serve Meshcat live on localhost; wait for Ctrl-C")
+    dm.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides, e.g. planner.ik_starts=4")
+    dm.add_argument("--quiet", action="store_true", help="no per-step progress lines")
+    dm.set_defaults(func=_demo)
 
     args = parser.parse_args(argv)
     try:

@@ -188,6 +188,12 @@ def _build(cls, data: dict):
             value = tuple(value)
         elif hint is dict and isinstance(value, dict):
             value = {int(k): int(v) for k, v in value.items()}
+        elif hint is float and isinstance(value, (str, int)) and not isinstance(value, bool):
+            # YAML 1.1 reads "2e-4" (no dot) as a string.
+            try:
+                value = float(value)
+            except ValueError:
+                raise ValueError(f"{cls.__name__}.{key} must be a number, got {value!r}") from None
         kwargs[key] = value
     return cls(**kwargs)
 
@@ -231,7 +237,9 @@ class TrainConfig:
         npoint, nsample: FPS centres and ball neighbours of the two sampled encoder layers.
         fused_batchnorm: PyTorch's built-in BatchNorm (2.24x the reference in training, lite)
             instead of the two-pass exact one (1.55x); see BUILD-NOTES.
-        compile: ``torch.compile`` the network for training steps (~25 s to compile).
+        compile: ``torch.compile`` the encoder for training steps (~25 s to compile).
+        bf16: run the encoder under bfloat16 autocast in training (the heads and losses stay
+            float32); 1.5-1.8x on CPUs with AMX / AVX512-BF16, see BUILD-NOTES.
         n_points: points per cloud.
         n_components: mixture components M.  kappa_max: vMF concentration cap.
         train_views: cached views per training placement (of the 32-camera lattice).
@@ -242,6 +250,7 @@ class TrainConfig:
         jitter_sigma: Gaussian point jitter (cloud units).
         head_epochs, head_lr, head_patience: robustness-head training (prior frozen).
         eps_deg: tolerance of the val Success@1 proxy and candidate-aligned targets.
+        val_clouds: validate each epoch on this many val clouds (a fixed seeded subset; 0: all).
         top_k: candidates per cloud.  seed: the one seed of the run.
         threads: torch intra-op threads.  workers: render-cache processes.
         cache_dir: where rendered view caches live (outside git).
@@ -256,6 +265,7 @@ class TrainConfig:
     nsample: tuple = (32, 64)
     fused_batchnorm: bool = True
     compile: bool = False
+    bf16: bool = False
     n_points: int = 1024
     n_components: int = 14
     kappa_max: float = 150.0
@@ -273,6 +283,7 @@ class TrainConfig:
     head_lr: float = 2e-4
     head_patience: int = 50
     eps_deg: float = 10.0
+    val_clouds: int = 0
     top_k: int = 5
     seed: int = 0
     threads: int = 2
@@ -290,6 +301,8 @@ class TrainConfig:
                              f"each, with npoint <= n_points ({self.n_points})")
         if self.train_views > 32:
             raise ValueError(f"TrainConfig.train_views must be <= 32 (the camera lattice), got {self.train_views}")
+        if self.val_clouds < 0:
+            raise ValueError(f"TrainConfig.val_clouds must be >= 0, got {self.val_clouds}")
         if self.time_budget_min < 0 or self.warmup_steps < 0 or self.weight_decay < 0 or self.jitter_sigma < 0:
             raise ValueError("TrainConfig: time_budget_min, warmup_steps, weight_decay and jitter_sigma "
                              f"must be >= 0, got {self.time_budget_min}, {self.warmup_steps}, "

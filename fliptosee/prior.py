@@ -145,4 +145,4 @@ class PlacementPrior:
             return None
         with torch.no_grad():
             out = self.net(torch.from_numpy(prepare_cloud(points_C, self.n_points, seed))[None])
-        return {k: v[0].numpy() for k, v in out.items() if k != "h"}
+        return {k: v[0].numpy() for k, v in self.net.mixture_C(out).items()}

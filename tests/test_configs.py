@@ -7,20 +7,27 @@ from pathlib import Path
 import pytest
 
 from fliptosee.config import DatasetConfig, TrainConfig, load_config
+from fliptosee.eval.config import EvalConfig
+from fliptosee.robot.config import DemoConfig
 
 CONFIGS = sorted(Path("configs").glob("*.yaml"))
 
 
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
 def test_shipped_config_loads(path):
-    cls = TrainConfig if path.stem.startswith("train_") else DatasetConfig
-    cfg = load_config(cls, path)
-    assert cfg.name
+    prefix = path.stem.split("_")[0]
+    cls = {"train": TrainConfig, "eval": EvalConfig, "demo": DemoConfig}.get(prefix, DatasetConfig)
+    cfg = load_config(cls, path)   # raises on unknown keys and invalid values
+    assert isinstance(cfg, cls) and getattr(cfg, "name", path.stem)
 
 
 def test_overrides_nest_and_parse_yaml():
     cfg = load_config(DatasetConfig, "configs/tiny.yaml", ["physics.time_step=0.005", "tilts_deg=[1, 2]"])
     assert cfg.physics.time_step == 0.005 and cfg.tilts_deg == (1, 2)
+    # YAML 1.1 reads "2e-3" as a string; float fields take it as the number.
+    assert load_config(TrainConfig, None, ["lr=2e-3"]).lr == 0.002
+    with pytest.raises(ValueError, match="TrainConfig.lr must be a number"):
+        load_config(TrainConfig, None, ["lr=fast"])
 
 
 def test_errors_name_the_field():

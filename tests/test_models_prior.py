@@ -10,6 +10,7 @@ import torch.nn.functional as F
 
 from fliptosee.models.pointnet2 import PointNet2Config
 from fliptosee.models.prior import PlacementPriorNet, PriorConfig
+from fliptosee.models.canonical import to_K
 from fliptosee.models.robustness import mode_supervised_targets, robustness_bce
 
 SMALL = PointNet2Config(npoint=(64, 16), radius=(0.3, 0.6), nsample=(16, 8), width=0.25, feature_dim=32)
@@ -62,11 +63,11 @@ def test_forward_and_propose(head):
 
 
 # Golden numbers of test_golden_training_step (float32; generated with torch 2.13.0 CPU, 2 threads, AVX-512).
-GOLDEN_LOSS = 4.00290060043335
-GOLDEN_NLL = 3.3005826473236084
-GOLDEN_BCE = 0.7023181319236755
-GOLDEN_GRAD_NORM = 97.39302825927734
-GOLDEN_LOSS_AFTER_STEP = 3.9003794193267822
+GOLDEN_LOSS = 3.7958526611328125
+GOLDEN_NLL = 3.095078468322754
+GOLDEN_BCE = 0.7007741332054138
+GOLDEN_GRAD_NORM = 78.4266128540039
+GOLDEN_LOSS_AFTER_STEP = 3.406977653503418
 
 
 def test_golden_training_step():
@@ -98,7 +99,7 @@ def test_golden_training_step():
             out = net(points)
             nll = net.nll(out, targets, mask)
             c, labels, m = mode_supervised_targets(targets, mask, robustness)
-            bce = robustness_bce(net.robustness(out["h"], c), labels, m)
+            bce = robustness_bce(net.robustness(out["h"], to_K(c, out["R_CK"])), labels, m)
             return nll + bce, nll, bce
 
         loss, nll, bce = loss_fn()

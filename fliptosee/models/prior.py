@@ -3,6 +3,11 @@
     points_C (B, N, 3) --PointNet++--> h (B, 512) --MDN head--> {log_weights, means, kappa | sigma}
                                           \\--robustness head on [h; c]--> q(c)
 
+The network works in the cloud's canonical yaw frame K (:mod:`fliptosee.models.canonical`):
+the encoder sees ``points_K``, the mixture parameters are in K, and targets (in the loss)
+and proposals (out of :meth:`PlacementPriorNet.propose`) are mapped between K and C
+by the ``R_CK`` each output carries, so predictions rotate exactly with the input's yaw.
+
 The support normal n_C is the body direction, in the observation frame C of the
 points, that must point along gravity g = [0, 0, -1] for the object to rest on
 another face.  ``PriorConfig`` holds every constructor argument so a checkpoint can
@@ -17,6 +22,7 @@ from dataclasses import asdict, dataclass, field
 from torch import Tensor, nn
 
 from fliptosee.models.candidates import top_k_candidates
+from fliptosee.models.canonical import canonical_yaw, to_C, to_K
 from fliptosee.models.mdn import GmmMdnHead, VmfMdnHead
 from fliptosee.models.pointnet2 import PointNet2Config, PointNet2Encoder, SAIndices
 from fliptosee.models.robustness import RANKINGS, RobustnessHead, rank
@@ -86,15 +92,25 @@ class PlacementPriorNet(nn.Module):
         Args:
             points: (B, N, 3) in C.  indices: cached :meth:`indices` of these points, or None.
         Returns:
-            h: (B, D) and the head's parameters: log_weights (B, M), means (B, M, 3), and
-            kappa (B, M) (vmf) or sigma (B, M, 3) (gmm).
+            h: (B, D), R_CK: (B, 3, 3) and the head's parameters, in K: log_weights (B, M),
+            means (B, M, 3), and kappa (B, M) (vmf) or sigma (B, M, 3) (gmm).
         """
-        h = self.encoder(points, indices)
-        return {"h": h, **self.head(h)}
+        R_CK = canonical_yaw(points)
+        return self.decode(self.encoder(to_K(points, R_CK), indices), R_CK)
+
+    def decode(self, h: Tensor, R_CK: Tensor) -> dict[str, Tensor]:
+        """The outputs of :meth:`forward` from the feature h (B, D) of ``points_K``."""
+        return {"h": h, "R_CK": R_CK, **self.head(h)}
 
     def nll(self, out: dict[str, Tensor], targets: Tensor, mask: Tensor) -> Tensor:
-        """Mixture NLL over the valid targets (B, T, 3) with mask (B, T) -> () scalar."""
-        return self.head.nll(out, targets, mask)
+        """Mixture NLL over the valid targets (B, T, 3) in C with mask (B, T) -> () scalar."""
+        return self.head.nll(out, to_K(targets, out["R_CK"]), mask)
+
+    def mixture_C(self, out: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The mixture weights, means (in C) and concentrations (vmf) of :meth:`forward`'s output."""
+        params = {k: v for k, v in out.items() if k not in ("h", "R_CK")}
+        params["means"] = to_C(out["means"], out["R_CK"])
+        return params
 
     def propose(self, out: dict[str, Tensor], k: int = 5, ranking: str = "density") -> dict[str, Tensor]:
         """Top-k candidate support normals of every sample, reranked.
@@ -105,15 +121,16 @@ class PlacementPriorNet(nn.Module):
         (density + log q), see :func:`fliptosee.models.robustness.rank`.
 
         Returns:
-            normals: (B, k, 3) unit, in C.  scores: (B, k) descending ranking scores.
+            normals: (B, k, 3) unit, in C (the robustness head reads them in K).  scores: (B, k) descending ranking scores.
             density: (B, k) density scores.  log_q: (B, k) (only with a robustness head).
             component: (B, k) long component indices.
         """
         if ranking not in RANKINGS:
             raise ValueError(f"ranking must be one of {RANKINGS}, got {ranking!r}")
-        means, density = self.head.scores(out)
-        normals, dens, comp = top_k_candidates(means, density, k)
-        log_q = self.robustness.log_q(out["h"], normals) if self.robustness is not None else None
+        means_K, density = self.head.scores(out)
+        normals_K, dens, comp = top_k_candidates(means_K, density, k)
+        log_q = self.robustness.log_q(out["h"], normals_K) if self.robustness is not None else None
+        normals = to_C(normals_K, out["R_CK"])
         score, order = rank(dens, log_q, ranking)
 
         def take(x: Tensor) -> Tensor:

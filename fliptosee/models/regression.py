@@ -8,6 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from fliptosee.models.baselines import LatentSetGenerator, MlpRegressor
+from fliptosee.models.canonical import canonical_yaw, to_C, to_K
 from fliptosee.models.pointnet2 import PointNet2Config, PointNet2Encoder, SAIndices
 
 REGRESSORS = ("mlp", "lsg")
@@ -16,7 +17,9 @@ REGRESSORS = ("mlp", "lsg")
 class RegressionNet(nn.Module):
     """points_C (B, N, 3) -> h -> unit normal hypotheses (B, K, 3) (K = 1 for ``mlp``).
 
-    Hypotheses carry no density, so their rank is their output order.
+    Hypotheses carry no density, so their rank is their output order.  Like the
+    mixture priors, the network works in the canonical yaw frame K and maps its
+    hypotheses back to C.
     """
 
     def __init__(self, method: str, encoder: PointNet2Config, n_hypotheses: int = 5):
@@ -32,9 +35,14 @@ class RegressionNet(nn.Module):
         return self.encoder.indices(points)
 
     def forward(self, points: Tensor, indices: Sequence[SAIndices] | None = None) -> dict[str, Tensor]:
-        h = self.encoder(points, indices)
+        R_CK = canonical_yaw(points)
+        return self.decode(self.encoder(to_K(points, R_CK), indices), R_CK)
+
+    def decode(self, h: Tensor, R_CK: Tensor) -> dict[str, Tensor]:
+        """The outputs of :meth:`forward` from the feature h (B, D) of ``points_K``: hypotheses in C."""
         hyps = self.head(h)
-        return {"h": h, "hypotheses": hyps.unsqueeze(1) if hyps.dim() == 2 else hyps}
+        hyps = hyps.unsqueeze(1) if hyps.dim() == 2 else hyps
+        return {"h": h, "R_CK": R_CK, "hypotheses": to_C(hyps, R_CK)}
 
     def nll(self, out: dict[str, Tensor], targets: Tensor, mask: Tensor) -> Tensor:
         """The method's own training loss (cosine-to-all or cosine-Chamfer), named ``nll`` for the loop."""

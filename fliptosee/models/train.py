@@ -1,11 +1,16 @@
 """``fliptosee train``: the prior, then its robustness heads, on CPU, top to bottom.
 
-1. Render caches (train: ``train_views`` views per placement; val: the 4 eval views).
+1. Render caches (train: ``train_views`` views per placement; val: the 4 eval views),
+   then the FPS / ball-query indices of every cached cloud, once.  Both depend on
+   distances only, so they stay valid under the yaw augmentation; the jitter is
+   applied after them (it perturbs the points, not the neighbourhoods).
 2. Prior: Adam + linear warm-up + ReduceLROnPlateau (x0.5 on val loss) + early
    stopping; one epoch = one random cached view of every training placement,
-   yawed about gravity and jittered, with targets yawed identically.
-3. Robustness heads (vMF and GMM priors only), the prior frozen: one trained on
-   candidate-aligned targets, one mode-supervised.
+   yawed about gravity and jittered, with targets yawed identically.  The encoder
+   may run compiled and under bf16 autocast; heads and losses stay float32.
+3. Robustness heads (vMF and GMM priors only), the prior frozen: its float32
+   features and top-k candidates of every cached view are computed once, then one
+   head is trained on candidate-aligned targets and one mode-supervised.
 Each epoch writes ``last.pt`` (resumable) and the best one ``best.pt``; a
 checkpoint carries the model args, the train config, the RNG states and the
 table digest.  ``log.csv`` and ``curve.png`` record the run.
@@ -17,6 +22,7 @@ import csv
 import json
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +33,8 @@ from tqdm import tqdm
 from fliptosee.config import TrainConfig, to_dict
 from fliptosee.data.cache import ViewCache, build_view_cache
 from fliptosee.data.table import GroundTruthTable
-from fliptosee.models.pointnet2 import PointNet2Config
+from fliptosee.models.canonical import canonical_yaw, to_K
+from fliptosee.models.pointnet2 import PointNet2Config, SAIndices
 from fliptosee.models.prior import PlacementPriorNet, PriorConfig
 from fliptosee.models.regression import REGRESSORS, RegressionNet
 from fliptosee.models.robustness import (RobustnessHead, candidate_aligned_targets, mode_supervised_targets,
@@ -94,18 +101,65 @@ def _pick_views(views_of: list[np.ndarray], rng: np.random.Generator) -> np.ndar
 
 
 @torch.no_grad()
-def evaluate(net: nn.Module, cache: ViewCache, eps_rad: float, batch_size: int = 64) -> dict:
-    """Mean val loss and Success@1 proxy over every cached cloud (eval mode, no augmentation)."""
+def cache_indices(net: nn.Module, points: np.ndarray, chunk: int = 256, progress: bool = False,
+                  desc: str = "indices") -> tuple[np.ndarray, ...]:
+    """FPS / ball-query indices of every cloud (S, N, 3), as int16 arrays (c1, n1, c2, n2)."""
+    if points.shape[1] > np.iinfo(np.int16).max:
+        raise ValueError(f"clouds of {points.shape[1]} points do not fit int16 indices")
+    parts: list[list[np.ndarray]] = [[], [], [], []]
+    for i in tqdm(range(0, len(points), chunk), desc=desc, unit="chunk", disable=not progress):
+        idx1, idx2 = net.indices(torch.from_numpy(points[i:i + chunk]))
+        for part, t in zip(parts, (*idx1, *idx2)):
+            part.append(t.to(torch.int16).numpy())
+    return tuple(np.concatenate(p) for p in parts)
+
+
+def take_indices(cached: tuple[np.ndarray, ...], rows: np.ndarray) -> tuple[SAIndices, SAIndices]:
+    """The cached indices of some clouds, as the encoder takes them."""
+    c1, n1, c2, n2 = (torch.from_numpy(a[rows]).long() for a in cached)
+    return SAIndices(c1, n1), SAIndices(c2, n2)
+
+
+def forward(net: nn.Module, encoder, points: Tensor, indices, bf16: bool) -> dict[str, Tensor]:
+    """``net(points, indices)`` through ``encoder`` (e.g. compiled), optionally under bf16 autocast.
+
+    Autocast covers the encoder only: the heads and losses run in float32.
+    """
+    R_CK = canonical_yaw(points)
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        h = encoder(to_K(points, R_CK), indices)
+    return net.decode(h.float(), R_CK)
+
+
+@torch.no_grad()
+def evaluate(net: nn.Module, cache: ViewCache, eps_rad: float, rows: np.ndarray | None = None,
+             indices: tuple[np.ndarray, ...] | None = None, bf16: bool = False, batch_size: int = 64) -> dict:
+    """Mean val loss and Success@1 proxy over cached clouds (eval mode, no augmentation).
+
+    Args:
+        rows: the cache rows to evaluate (default all).  indices: :func:`cache_indices`
+            of exactly those rows, in that order (default: computed on the fly).
+    """
     net.eval()
+    rows = np.arange(len(cache)) if rows is None else rows
     losses, hits = [], []
-    for idx in _batches(len(cache), batch_size, None):
+    for b in _batches(len(rows), batch_size, None):
+        idx = rows[b]
         points = torch.from_numpy(cache.points_C[idx])
         e = cache.entry[idx]
         targets, mask = torch.from_numpy(cache.targets_C[e]), torch.from_numpy(cache.target_mask[e])
-        out = net(points)
+        out = forward(net, net.encoder, points, take_indices(indices, b) if indices else None, bf16)
         losses.append(float(net.nll(out, targets, mask)) * len(idx))
         hits.append(success_at_1(net, out, targets, mask, eps_rad))
-    return {"loss": sum(losses) / len(cache), "success1": float(torch.cat(hits).float().mean())}
+    return {"loss": sum(losses) / len(rows), "success1": float(torch.cat(hits).float().mean())}
+
+
+def val_rows(cfg: TrainConfig, val: ViewCache) -> np.ndarray:
+    """The fixed, seeded val subset checked every epoch (``cfg.val_clouds``; all if 0)."""
+    if not cfg.val_clouds or cfg.val_clouds >= len(val):
+        return np.arange(len(val))
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 3]))
+    return np.sort(rng.choice(len(val), cfg.val_clouds, replace=False))
 
 
 def _rng_state(np_rng: np.random.Generator, gen: torch.Generator) -> dict:
@@ -171,7 +225,10 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
                                                     ck["log"])
     n_entries = len(train.targets_C)
     views_of = _views_per_entry(train)
-    step_fn = torch.compile(net) if cfg.compile else net   # shares parameters; state_dict keys unchanged
+    train_idx = cache_indices(net, train.points_C, progress=progress, desc="train indices")
+    vrows = val_rows(cfg, val)
+    val_idx = cache_indices(net, val.points_C[vrows], progress=progress, desc="val indices")
+    encoder = torch.compile(net.encoder) if cfg.compile else net.encoder   # shares parameters
     t0 = time.perf_counter()
     elapsed0 = rows[-1]["time_s"] if rows else 0.0
     bar = tqdm(range(start_epoch, cfg.max_epochs), desc=f"train {cfg.name}", unit="ep", disable=not progress)
@@ -189,13 +246,14 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
             if cfg.warmup_steps and step < cfg.warmup_steps:
                 for g in opt.param_groups:
                     g["lr"] = cfg.lr * (step + 1) / cfg.warmup_steps
-            loss = net.nll(step_fn(points), targets, mask)
+            out = forward(net, encoder, points, take_indices(train_idx, s), cfg.bf16)
+            loss = net.nll(out, targets, mask)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             step += 1
             total, count = total + loss.item() * len(idx), count + len(idx)
-        metrics = evaluate(net, val, eps)
+        metrics = evaluate(net, val, eps, vrows, val_idx, cfg.bf16)
         plateau.step(metrics["loss"])
         elapsed = elapsed0 + time.perf_counter() - t0
         rows.append({"epoch": epoch, "step": step, "lr": opt.param_groups[0]["lr"], "train_loss": total / max(count, 1),
@@ -223,13 +281,45 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
     return best
 
 
+@dataclass(frozen=True)
+class Features:
+    """The frozen prior's float32 outputs on every cloud of a cache (robustness-head inputs).
+
+    h: (S, D) global features.  candidates_C: (S, k, 3) its top-k candidate normals (density
+    order) in C.  R_CK: (S, 3, 3) the canonical yaw frames; the head reads normals in K.
+    """
+
+    h: Tensor
+    candidates_C: Tensor
+    R_CK: Tensor
+
+
+@torch.no_grad()
+def prior_features(net: PlacementPriorNet, cache: ViewCache, k: int, batch_size: int = 128,
+                   progress: bool = False, desc: str = "features") -> Features:
+    """Features of every cached cloud, float32 and un-augmented, as at inference."""
+    net.eval()
+    hs, cands, frames = [], [], []
+    for idx in tqdm(list(_batches(len(cache), batch_size, None)), desc=desc, unit="batch", disable=not progress):
+        out = net(torch.from_numpy(cache.points_C[idx]))
+        hs.append(out["h"])
+        cands.append(net.propose(out, k=k)["normals"])
+        frames.append(out["R_CK"])
+    return Features(torch.cat(hs), torch.cat(cands), torch.cat(frames))
+
+
 def train_robustness_head(cfg: TrainConfig, net: PlacementPriorNet, train: ViewCache, val: ViewCache,
-                          targets_kind: str, progress: bool = True) -> tuple[RobustnessHead, dict]:
+                          targets_kind: str, features: tuple[Features, Features], progress: bool = True
+                          ) -> tuple[RobustnessHead, dict]:
     """Train one robustness head by BCE with the prior frozen; returns it and its best val BCE.
 
     ``candidate_aligned``: inputs are the prior's top-k candidates, labelled with the
     robustness of the nearest valid target within eps (else 0).  ``mode_supervised``:
     inputs are the ground-truth target normals, labelled with their robustness.
+    One epoch draws one cached view per training placement.
+
+    Args:
+        features: :func:`prior_features` of ``train`` and ``val``.
     """
     if targets_kind not in ROBUSTNESS_TARGETS:
         raise ValueError(f"targets_kind must be one of {ROBUSTNESS_TARGETS}, got {targets_kind!r}")
@@ -238,43 +328,31 @@ def train_robustness_head(cfg: TrainConfig, net: PlacementPriorNet, train: ViewC
     head = RobustnessHead(net.config.encoder.feature_dim, net.config.robustness_hidden)
     opt = torch.optim.Adam(head.parameters(), lr=cfg.head_lr)
     np_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2]))
-    gen = torch.Generator().manual_seed(cfg.seed + 1)
-    net.eval()
 
-    def pairs(points, targets, mask, robustness):
-        with torch.no_grad():
-            out = net(points)
+    def batch(cache: ViewCache, feats: Features, rows: np.ndarray):
+        e = cache.entry[rows]
+        targets, mask = torch.from_numpy(cache.targets_C[e]), torch.from_numpy(cache.target_mask[e])
+        robustness = torch.from_numpy(cache.robustness[e])
+        h, R_CK = feats.h[rows], feats.R_CK[rows]
         if targets_kind == "candidate_aligned":
-            cands = net.propose(out, k=cfg.top_k)["normals"]
-            c, labels, m = cands, candidate_aligned_targets(cands, targets, mask, robustness, eps), None
-        else:
-            c, labels, m = mode_supervised_targets(targets, mask, robustness)
-        return out["h"], c, labels, m
+            c_C = feats.candidates_C[rows]
+            return h, to_K(c_C, R_CK), candidate_aligned_targets(c_C, targets, mask, robustness, eps), None
+        c_C, labels, m = mode_supervised_targets(targets, mask, robustness)
+        return h, to_K(c_C, R_CK), labels, m
 
     def val_bce() -> float:
         head.eval()
-        total = 0.0
         with torch.no_grad():
-            for idx in _batches(len(val), 64, None):
-                e = val.entry[idx]
-                h, c, labels, m = pairs(torch.from_numpy(val.points_C[idx]), torch.from_numpy(val.targets_C[e]),
-                                        torch.from_numpy(val.target_mask[e]), torch.from_numpy(val.robustness[e]))
-                total += float(robustness_bce(head(h, c), labels, m)) * len(idx)
-        return total / len(val)
+            h, c, labels, m = batch(val, features[1], np.arange(len(val)))
+            return float(robustness_bce(head(h, c), labels, m))
 
-    n_entries = len(train.targets_C)
     views_of = _views_per_entry(train)
     best, best_state, since = math.inf, None, 0
     for _ in tqdm(range(cfg.head_epochs), desc=f"robustness head ({targets_kind})", unit="ep", disable=not progress):
         head.train()
         pick = _pick_views(views_of, np_rng)
-        for idx in _batches(n_entries, cfg.batch_size, np_rng):
-            if len(idx) < 2:
-                continue
-            points, targets = yaw_batch(torch.from_numpy(train.points_C[pick[idx]]),
-                                        torch.from_numpy(train.targets_C[idx]), gen, cfg.jitter_sigma)
-            h, c, labels, m = pairs(points, targets, torch.from_numpy(train.target_mask[idx]),
-                                    torch.from_numpy(train.robustness[idx]))
+        for idx in _batches(len(pick), cfg.batch_size, np_rng):
+            h, c, labels, m = batch(train, features[0], pick[idx])
             loss = robustness_bce(head(h, c), labels, m)
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -315,14 +393,19 @@ def run(cfg: TrainConfig, progress: bool = True) -> Path:
                                       progress=progress)
               for split, views in (("train", cfg.train_views), ("val", None))}
     net = build_net(model_args(cfg))
-    best = train_prior(cfg, net, caches["train"], caches["val"], run_dir, progress)
+    train_prior(cfg, net, caches["train"], caches["val"], run_dir, progress)
     ck = load_checkpoint(run_dir / "best.pt")
     net.load_state_dict(ck["state_dict"])
+    # The card's val metrics: float32 (as at inference) on every val cloud.
+    val = {**evaluate(net, caches["val"], math.radians(cfg.eps_deg)), "epoch": ck["best"]["epoch"]}
     final = {"model_args": ck["model_args"], "train_config": ck["train_config"], "state_dict": ck["state_dict"],
-             "table_digest": table.header["config_digest"], "val": best, "robustness_heads": {}}
+             "table_digest": table.header["config_digest"], "val": val, "robustness_heads": {}}
     if cfg.method not in REGRESSORS:
+        features = tuple(prior_features(net, caches[split], cfg.top_k, progress=progress, desc=f"{split} features")
+                         for split in ("train", "val"))
         for kind in ROBUSTNESS_TARGETS:
-            head, metrics = train_robustness_head(cfg, net, caches["train"], caches["val"], kind, progress)
+            head, metrics = train_robustness_head(cfg, net, caches["train"], caches["val"], kind, features,
+                                                  progress)
             final["robustness_heads"][kind] = {"state_dict": head.state_dict(), "val": metrics}
     _save(run_dir / "model.pt", final)
     (run_dir / "model.json").write_text(json.dumps(model_card(final), indent=1, sort_keys=True) + "\n")

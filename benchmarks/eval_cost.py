@@ -1,0 +1,84 @@
+"""Wall time of a Table I evaluation and the verification-cache hit rate, cold then warm.
+
+    .venv/bin/python benchmarks/eval_cost.py                                   # full Table I (hours cold)
+    .venv/bin/python benchmarks/eval_cost.py --max-objects 2 --geometric-only  # minutes
+
+Table I = every method with the density ranking, plus FlipToSee (vMF, joint,
+candidate-aligned), on the sets of ``--config`` (Block ID test + Block OOD).
+The cold run starts from an empty verification cache in a temporary folder
+(proposals shared within the run still hit); the warm runs reuse it, so they
+simulate nothing and cost rendering + proposing + scoring.  Reported: wall time
+(median over ``--repeats`` warm runs), drops simulated, hit rate, and for a
+subset run an extrapolation to the whole sets (per-object task time x objects
+in the sets / workers; an estimate, labelled as such).  Not a test: prints figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from fliptosee.config import load_config
+from fliptosee.eval.config import EvalConfig
+from fliptosee.eval.runner import run
+
+
+def table_one(config: EvalConfig, geometric_only: bool) -> EvalConfig:
+    """Only what Table I needs: density ranking, plus joint/candidate-aligned for vMF (FlipToSee)."""
+    methods = []
+    for m in config.methods:
+        if not m.learned:
+            methods.append(m)
+        elif not geometric_only:
+            rankings = ("density", "joint") if m.name == "vmf" and "joint" in m.rankings else ("density",)
+            methods.append(dataclasses.replace(m, rankings=rankings, heads=("candidate_aligned",)))
+    return dataclasses.replace(config, methods=tuple(methods))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default="configs/eval_blocks.yaml")
+    ap.add_argument("--max-objects", type=int, default=0, help="objects per set (0: all)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3, help="warm runs (median reported)")
+    ap.add_argument("--geometric-only", action="store_true", help="drop learned methods (no weights needed)")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="eval_cost_") as tmp:
+        config = load_config(EvalConfig, args.config, args.set)
+        config = dataclasses.replace(table_one(config, args.geometric_only), max_objects=args.max_objects,
+                                     workers=args.workers, cache_dir=str(Path(tmp) / "verify"),
+                                     results_dir=str(Path(tmp) / "results"))
+        print(f"config {args.config}: sets {[s.name for s in config.sets]}, "
+              f"methods {[m.name for m in config.methods]}, max_objects {config.max_objects}, "
+              f"workers {config.workers}")
+        runs = []
+        for i in range(1 + args.repeats):
+            t0 = time.perf_counter()
+            out = run(config, progress=False)
+            out["wall"] = time.perf_counter() - t0
+            runs.append(out)
+            print(f"{'cold' if i == 0 else 'warm'} run {i}: {out['wall']:.1f} s wall, {out['objects']} objects, "
+                  f"{out['views']} views, {out['drops']} drops, hit rate {out['hit_rate']:.3f}, "
+                  f"per-object task time {out['object_seconds']:.1f} s")
+        cold, warm = runs[0], runs[1:]
+        warm_wall = statistics.median(r["wall"] for r in warm) if warm else float("nan")
+        print(f"cold: {cold['wall']:.1f} s, hit rate {cold['hit_rate']:.3f} ({cold['drops']} drops, "
+              f"{1e3 * cold['object_seconds'] / max(cold['drops'], 1):.1f} ms task time per drop incl. "
+              f"proposing)")
+        print(f"warm: median {warm_wall:.1f} s over {len(warm)} runs, hit rate "
+              f"{statistics.median(r['hit_rate'] for r in warm) if warm else float('nan'):.3f}")
+        if cold["objects"] < cold["objects_in_sets"]:
+            scale = cold["objects_in_sets"] / cold["objects"] / config.workers
+            warm_obj = statistics.median(r["object_seconds"] for r in warm) if warm else float("nan")
+            print(f"extrapolated to all {cold['objects_in_sets']} objects on {config.workers} workers "
+                  f"(estimate): cold {cold['object_seconds'] * scale / 60:.1f} min, "
+                  f"warm {warm_obj * scale / 60:.1f} min")
+
+
+if __name__ == "__main__":
+    main()

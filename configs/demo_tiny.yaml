@@ -1,0 +1,13 @@
+# Smoke scenario for tests: the 3-voxel L, one regrasp, no Meshcat.
+regrasps: 1
+method: chsa
+k: 5
+html: null
+out_dir: /tmp/fliptosee_demo_tiny
+seed: 0
+station:
+  object: l_small
+planner:
+  placement_samples: 4
+  max_attempts: 3
+  ik_starts: 1

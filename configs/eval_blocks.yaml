@@ -1,0 +1,23 @@
+# Tables I and II on Block ID (test split) and Block OOD, every method, committed weights.
+# Several training seeds of one method: list one checkpoint per seed (mean ± std).
+# Smoke run: --set max_objects=3
+name: blocks
+sets:
+  - {name: id, table: data/blocks, split: test}
+  - {name: ood, table: data/blocks, split: ood}
+methods:
+  - {name: chsa}
+  - {name: bbf}
+  - {name: rpf}
+  - {name: mlp, label: MLP, checkpoints: [fliptosee/weights/mlp_blocks.pt]}
+  - {name: lsg, label: LSG, checkpoints: [fliptosee/weights/lsg_blocks.pt]}
+  - {name: gmm, label: GMM-MDN, checkpoints: [fliptosee/weights/gmm_blocks.pt],
+     rankings: [density, robustness, joint], heads: [mode_supervised, candidate_aligned]}
+  - {name: vmf, label: vMF-MDN, checkpoints: [fliptosee/weights/vmf_blocks.pt],
+     rankings: [density, robustness, joint], heads: [mode_supervised, candidate_aligned]}
+  - {name: flip}
+  - {name: random}
+workers: 2
+cache_dir: cache/verify
+results_dir: results
+seed: 0

@@ -1,0 +1,21 @@
+# Zero-shot YCB (the 33 kept scans; meshes from $FLIPTOSEE_YCB_DIR or --mesh-dir):
+# the YCB columns of Table II and the Success@k / Recall@k figure (results/curves_ycb.png).
+name: ycb
+sets:
+  - {name: ycb, table: data/ycb, split: ycb}
+methods:
+  - {name: chsa}
+  - {name: bbf}
+  - {name: rpf}
+  - {name: mlp, label: MLP, checkpoints: [fliptosee/weights/mlp_blocks.pt]}
+  - {name: lsg, label: LSG, checkpoints: [fliptosee/weights/lsg_blocks.pt]}
+  - {name: gmm, label: GMM-MDN, checkpoints: [fliptosee/weights/gmm_blocks.pt],
+     rankings: [density, robustness, joint], heads: [mode_supervised, candidate_aligned]}
+  - {name: vmf, label: vMF-MDN, checkpoints: [fliptosee/weights/vmf_blocks.pt],
+     rankings: [density, robustness, joint], heads: [mode_supervised, candidate_aligned]}
+  - {name: flip}
+  - {name: random}
+workers: 2
+cache_dir: cache/verify
+results_dir: results
+seed: 0

@@ -1,0 +1,227 @@
+"""``EvalConfig``: what ``fliptosee evaluate`` runs (sets x methods), loaded from YAML.
+
+Kept in the eval package (not ``fliptosee/config.py``) so that the evaluation
+stage is self-contained; it is loaded with the shared
+:func:`fliptosee.config.load_config`, so ``--set key=value`` overrides work as
+for every other stage.  Lists of sets and methods are read as tuples of
+mappings and turned into :class:`EvalSet` / :class:`MethodSpec` here.
+
+Example (``configs/eval_blocks.yaml``)::
+
+    name: blocks
+    sets:
+      - {name: id, table: data/blocks, split: test}
+      - {name: ood, table: data/blocks, split: ood}
+    methods:
+      - {name: chsa}
+      - {name: vmf, label: vMF-MDN, checkpoints: [fliptosee/weights/vmf_blocks.pt],
+         rankings: [density, robustness, joint], heads: [mode_supervised, candidate_aligned]}
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from dataclasses import dataclass
+
+from fliptosee.baselines.geometric import GEOMETRIC_METHODS
+
+RANKINGS = ("density", "robustness", "joint")          # fliptosee.models.robustness.RANKINGS
+HEADS = ("candidate_aligned", "mode_supervised")       # robustness heads in a model.pt
+_NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+
+@dataclass(frozen=True)
+class EvalSet:
+    """One evaluation set: a split of a ground-truth table.
+
+    Attributes:
+        name: label in tables and result file names; ``id``, ``ood`` and ``ycb``
+            are the columns of the paper's tables.
+        table: ground-truth table directory (``ground_truth.json``).
+        split: the split to evaluate (``test``, ``ood``, ``ycb``, ...).
+        ycb_dir: mesh folder of a ``ycb`` table (``<id>/textured.obj``); None:
+            ``$FLIPTOSEE_YCB_DIR``.  Ignored for polycube tables.
+    """
+
+    name: str
+    table: str
+    split: str
+    ycb_dir: str | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not _NAME.match(self.name):
+            raise ValueError(f"EvalSet.name must match {_NAME.pattern}, got {self.name!r}")
+        for f in ("table", "split"):
+            if not isinstance(getattr(self, f), str) or not getattr(self, f):
+                raise ValueError(f"EvalSet.{f} must be a non-empty string, got {getattr(self, f)!r}")
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """One method: a geometric baseline, or a learned prior given by checkpoints.
+
+    Attributes:
+        name: a key of ``GEOMETRIC_METHODS`` (chsa, bbf, rpf, flip, random) when
+            ``checkpoints`` is empty; any label for a learned method.
+        label: display name in tables (default: ``name``).
+        checkpoints: ``model.pt`` files of ``fliptosee train``, one per training
+            seed; results are reported as mean +- std over them.
+        rankings: rankings to evaluate (density | robustness | joint); non-density
+            rankings need a checkpoint with robustness heads (vmf, gmm).
+        heads: robustness heads for the non-density rankings (candidate_aligned |
+            mode_supervised).  The density ranking does not use a head, so it is
+            evaluated once, whatever ``heads`` says.
+    """
+
+    name: str
+    label: str = ""
+    checkpoints: tuple = ()
+    rankings: tuple = ("density",)
+    heads: tuple = ("candidate_aligned",)
+
+    def __post_init__(self):
+        for f in ("checkpoints", "rankings", "heads"):
+            v = getattr(self, f)
+            if isinstance(v, str):
+                v = (v,)
+            object.__setattr__(self, f, tuple(v))
+        if not isinstance(self.name, str) or not _NAME.match(self.name):
+            raise ValueError(f"MethodSpec.name must match {_NAME.pattern}, got {self.name!r}")
+        if not self.checkpoints and self.name not in GEOMETRIC_METHODS:
+            raise ValueError(f"unknown method {self.name!r}: geometric methods are "
+                             f"{sorted(GEOMETRIC_METHODS)}; a learned method needs checkpoints: [...]")
+        if self.checkpoints and self.name in GEOMETRIC_METHODS:
+            raise ValueError(f"MethodSpec {self.name!r} is a geometric method and takes no checkpoints")
+        bad = [r for r in self.rankings if r not in RANKINGS]
+        if bad or not self.rankings:
+            raise ValueError(f"MethodSpec {self.name!r}: rankings must be a non-empty subset of "
+                             f"{RANKINGS}, got {self.rankings}")
+        bad = [h for h in self.heads if h not in HEADS]
+        if bad or not self.heads:
+            raise ValueError(f"MethodSpec {self.name!r}: heads must be a non-empty subset of {HEADS}, "
+                             f"got {self.heads}")
+        if not self.checkpoints and self.rankings != ("density",):
+            raise ValueError(f"MethodSpec {self.name!r}: geometric methods have one ranking "
+                             f"(their own score); leave rankings unset, got {self.rankings}")
+        if not self.label:
+            object.__setattr__(self, "label", self.name)
+
+    @property
+    def learned(self) -> bool:
+        return bool(self.checkpoints)
+
+    def variants(self) -> list[tuple[str, str, str | None]]:
+        """(variant id, ranking, head) triples: ``vmf`` (density) and ``vmf-joint-candidate_aligned``."""
+        out = []
+        for r in self.rankings:
+            if r == "density":
+                out.append((self.name, r, None))
+            else:
+                out.extend((f"{self.name}-{r}-{h}", r, h) for h in self.heads)
+        return out
+
+
+def _as(cls, value):
+    if isinstance(value, cls):
+        return value
+    if not isinstance(value, dict):
+        raise ValueError(f"{cls.__name__}: expected a mapping, got {value!r}")
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(value) - names
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown field(s) {sorted(unknown)}; valid: {sorted(names)}")
+    return cls(**value)
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """An evaluation run (``fliptosee evaluate``).
+
+    Attributes:
+        name: run name (Markdown summary ``<results_dir>/<name>.md``).
+        sets: :class:`EvalSet` mappings.  methods: :class:`MethodSpec` mappings.
+        ks: the k of Success@k, Checks@k and Recall@k; each method proposes max(ks).
+        workers: processes (spawned) across objects; 1 runs in this process.
+        threads: torch threads per worker.
+        cache_dir: verification cache root (outside git); "" disables it.
+        results_dir: where ``<set>__<variant>.json``, the tables and the figures go.
+        max_objects: evaluate only the first n objects of each set (0: all), for smoke runs.
+        n_points: points per rendered view (the eval dataset's clouds; learned
+            methods resample to their own ``n_points``).
+        seed: seeds the eval views (as ``PlacementDataset`` in eval mode) and the random methods.
+        stop_at_first_success: verify proposals in rank order only until one
+            succeeds; the rest are recorded as False.  Success@k and Checks@k
+            depend only on the first success, and Recall@k not on physics, so the
+            metrics are unchanged; only the per-rank success counts are lost.
+        max_targets: targets per placement (most frequent first), as in training.
+    """
+
+    name: str = "eval"
+    sets: tuple = ()
+    methods: tuple = ()
+    ks: tuple = (1, 2, 3, 4, 5)
+    workers: int = 2
+    threads: int = 1
+    cache_dir: str = "cache/verify"
+    results_dir: str = "results"
+    max_objects: int = 0
+    n_points: int = 1024
+    seed: int = 0
+    stop_at_first_success: bool = True
+    max_targets: int = 14
+
+    def __post_init__(self):
+        object.__setattr__(self, "sets", tuple(_as(EvalSet, s) for s in self.sets))
+        object.__setattr__(self, "methods", tuple(_as(MethodSpec, m) for m in self.methods))
+        object.__setattr__(self, "ks", tuple(self.ks))
+        if not self.sets:
+            raise ValueError("EvalConfig.sets is empty: give at least one {name, table, split}")
+        if not self.methods:
+            raise ValueError("EvalConfig.methods is empty: give at least one method")
+        for what, names in (("sets", [s.name for s in self.sets]), ("methods", [m.name for m in self.methods])):
+            dup = sorted({n for n in names if names.count(n) > 1})
+            if dup:
+                raise ValueError(f"EvalConfig.{what}: duplicate names {dup}")
+        if not self.ks or any(isinstance(k, bool) or int(k) != k or k < 1 for k in self.ks) \
+                or list(self.ks) != sorted(set(self.ks)):
+            raise ValueError(f"EvalConfig.ks must be increasing positive integers, got {self.ks}")
+        if max(self.ks) > 20:
+            raise ValueError(f"EvalConfig.ks: max k is 20 (PlacementPrior's limit), got {max(self.ks)}")
+        for f in ("workers", "threads", "n_points", "max_targets"):
+            if int(getattr(self, f)) != getattr(self, f) or getattr(self, f) < 1:
+                raise ValueError(f"EvalConfig.{f} must be an integer >= 1, got {getattr(self, f)!r}")
+        for f in ("max_objects", "seed"):
+            if int(getattr(self, f)) != getattr(self, f) or getattr(self, f) < 0:
+                raise ValueError(f"EvalConfig.{f} must be an integer >= 0, got {getattr(self, f)!r}")
+        if not self.results_dir:
+            raise ValueError("EvalConfig.results_dir must be a directory, got ''")
+
+    @property
+    def k_max(self) -> int:
+        return int(max(self.ks))
+
+
+def with_user_inputs(config: EvalConfig, checkpoints: tuple = (), name: str = "user",
+                     rankings: tuple = ("density",), heads: tuple = ("candidate_aligned",),
+                     table: str | None = None, split: str | None = None,
+                     mesh_dir: str | None = None) -> EvalConfig:
+    """The config plus a user checkpoint (a learned method) and/or a user table / mesh folder.
+
+    Args:
+        checkpoints: one or more ``model.pt`` (seeds of one method) to add as method ``name``.
+        table, split: replace the config's sets by this one split (set name = split).
+        mesh_dir: YCB-style mesh folder for every set (``<id>/textured.obj``).
+    """
+    sets, methods = list(config.sets), list(config.methods)
+    if checkpoints:
+        methods = [m for m in methods if m.name != name]
+        methods.append(MethodSpec(name=name, checkpoints=tuple(checkpoints), rankings=tuple(rankings),
+                                  heads=tuple(heads)))
+    if (table is None) != (split is None):
+        raise ValueError("give --table and --split together")
+    if table is not None:
+        sets = [EvalSet(name=split, table=table, split=split)]
+    if mesh_dir is not None:
+        sets = [dataclasses.replace(s, ycb_dir=mesh_dir) for s in sets]
+    return dataclasses.replace(config, sets=tuple(sets), methods=tuple(methods))

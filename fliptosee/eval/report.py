@@ -1,0 +1,229 @@
+"""Markdown tables and figures from ``results/*.json``, with the paper's numbers beside ours.
+
+- ``table1.md``: the paper's Table I.  Density ranking for every method (plus
+  FlipToSee = vMF-MDN, joint ranking, candidate-aligned head, and the floors),
+  Block ID and Block OOD: Success@1, Checks@5, Recall@1, Recall@5.
+- ``table2.md``: the paper's Table II.  Density / robustness / joint ranking x
+  mode-supervised / candidate-aligned head for GMM-MDN and vMF-MDN: Success@1
+  on ID, OOD and YCB.  The density ranking uses no robustness head, so its row
+  is one number shown under both supervisions.
+- ``curves_<set>.png``: Success@k and Recall@k against k for every Table I row
+  (``curves_ycb.png`` is the paper's figure).
+- ``<run name>.md``: every variant of the run's sets, all k.
+
+Every result file in ``results_dir`` is used, so a blocks run and a YCB run
+written to the same folder fill one Table II.  Success and Recall are in %,
+Checks in checks; learned methods show mean +- sample std over their
+checkpoints (seeds).  Subset runs (``max_objects``) are flagged.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from fliptosee.data.table import write_atomic
+
+FLIPTOSEE = "vmf-joint-candidate_aligned"
+# Only the paper numbers this project was given (issue 6); every other cell stays blank.
+PAPER: dict[tuple[str, str, str], float] = {
+    ("vmf", "id", "success@1"): 96.93, ("vmf", "ood", "success@1"): 93.25,
+    (FLIPTOSEE, "id", "success@1"): 98.35, (FLIPTOSEE, "ood", "success@1"): 95.28,
+    (FLIPTOSEE, "ycb", "success@1"): 90.02,
+    (FLIPTOSEE, "id", "recall@5"): 52.18, (FLIPTOSEE, "ood", "recall@5"): 43.73,
+    (FLIPTOSEE, "id", "checks@5"): 1.05,
+}
+LABELS = {"chsa": "CHSA", "bbf": "BBF", "rpf": "RPF", "mlp": "MLP", "lsg": "LSG", "gmm": "GMM-MDN",
+          "vmf": "vMF-MDN", FLIPTOSEE: "FlipToSee (vMF, joint, cand.-aligned)", "flip": "flip (+z)",
+          "random": "random"}
+GEOMETRIC_ROWS = ("chsa", "bbf", "rpf")
+LEARNED_ROWS = ("mlp", "lsg", "gmm", "vmf", FLIPTOSEE)
+FLOOR_ROWS = ("flip", "random")
+
+
+def load_results(results_dir: str | Path) -> dict[tuple[str, str], dict]:
+    """Every result document in a folder, by (set, variant)."""
+    out = {}
+    for path in sorted(Path(results_dir).glob("*__*.json")):
+        doc = json.loads(path.read_text())
+        if doc.get("schema", "").startswith("fliptosee.eval_result/"):
+            out[(doc["set"], doc["variant"])] = doc
+    return out
+
+
+def metric(doc: dict | None, name: str) -> tuple[float, float] | None:
+    """(mean, std) of ``"success@1"``-style metric names (success/checks/recall @ k), or None.
+
+    Success and Recall are returned in %, Checks as a count.
+    """
+    if doc is None:
+        return None
+    kind, k = name.split("@")
+    if int(k) not in doc["k"]:
+        return None
+    i = doc["k"].index(int(k))
+    scale = 1.0 if kind == "checks" else 100.0
+    return doc[kind]["mean"][i] * scale, doc[kind]["std"][i] * scale
+
+
+def cell(results: dict, set_name: str, variant: str, name: str, paper: bool = True) -> str:
+    """``97.10 ± 0.40 (paper 96.93)`` (the paper's value only with ``paper``); ``–`` without a result."""
+    doc = results.get((set_name, variant))
+    m = metric(doc, name)
+    digits = 2
+    text = "–" if m is None or not np.isfinite(m[0]) else (
+        f"{m[0]:.{digits}f} ± {m[1]:.{digits}f}" if doc["n_checkpoints"] > 1 else f"{m[0]:.{digits}f}")
+    ref = PAPER.get((variant, set_name, name)) if paper else None
+    return text if ref is None else f"{text} (paper {ref:.2f})"
+
+
+def _table_one_rows(results: dict) -> list[str]:
+    """Variant ids of Table I: known rows in the paper's order, then any other density-ranked method."""
+    known = GEOMETRIC_ROWS + LEARNED_ROWS + FLOOR_ROWS
+    extra = sorted({v for (_, v), d in results.items() if v not in known and d["ranking"] == "density"})
+    return list(GEOMETRIC_ROWS + LEARNED_ROWS) + extra + list(FLOOR_ROWS)
+
+
+def _label(results: dict, variant: str) -> str:
+    if variant in LABELS:
+        return LABELS[variant]
+    docs = [d for (_, v), d in results.items() if v == variant]
+    return docs[0]["label"] if docs else variant
+
+
+def _notes(results: dict, keys) -> list[str]:
+    subsets: dict[str, set] = {}
+    for key in keys:
+        d = results.get(key)
+        if d is not None and d["n_objects"] < d["n_objects_in_split"]:
+            subsets.setdefault(key[0], set()).add(f"{d['n_objects']} of {d['n_objects_in_split']}")
+    notes = [f"{s}: {' / '.join(sorted(n))} objects" for s, n in sorted(subsets.items())]
+    seeds = sorted({(d["label"], d["n_checkpoints"]) for k, d in results.items() if k in keys and d["learned"]})
+    lines = ["- Learned methods: mean ± sample std over checkpoints (seeds): "
+             + ", ".join(f"{label} {n}" for label, n in seeds) + "."] if seeds else []
+    if notes:
+        lines.append("- **Subset runs, not comparable with the paper:** " + "; ".join(notes) + ".")
+    return lines
+
+
+def table_one(results: dict) -> str:
+    """Markdown of Table I (density ranking; ID and OOD)."""
+    metrics = ("success@1", "checks@5", "recall@1", "recall@5")
+    head = ["Method"] + [f"{s.upper()} {m[0].upper()}{m[1:]}" for s in ("id", "ood") for m in metrics]
+    lines = ["# Table I: density ranking, Block ID (test) and Block OOD", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    rows = _table_one_rows(results)
+    for v in rows:
+        lines.append("| " + " | ".join([_label(results, v)] + [cell(results, s, v, m) for s in ("id", "ood")
+                                                                for m in metrics]) + " |")
+    lines += ["", "Success and Recall in %, Checks in verifications (capped at k = 5). ε = 10°.",
+              ("- (paper x): the paper's value, only where issue 6 gives it. The issue gives Recall@5 "
+               "(ID 52.18, OOD 43.73) and Checks@5 (ID 1.05) without naming the row; they are shown on "
+               "the FlipToSee row (Recall@5 of the vMF-MDN row is the same number for one checkpoint: "
+               "the joint ranking reorders the same top-5 candidates)."),
+              ("- flip has one proposal, so its Success@k = Success@1 and its Recall@k stays at the share of "
+               "modes that +z matches.")]
+    lines += _notes(results, [(s, v) for s in ("id", "ood") for v in rows])
+    return "\n".join(lines) + "\n"
+
+
+def table_two(results: dict) -> str:
+    """Markdown of Table II (ranking x supervision for GMM-MDN and vMF-MDN; Success@1)."""
+    sets = ("id", "ood", "ycb")
+    heads = (("mode_supervised", "mode-sup."), ("candidate_aligned", "cand.-aligned"))
+    head = ["Method", "Ranking"] + [f"{h} {s.upper()}" for _, h in heads for s in sets]
+    lines = ["# Table II: ranking × robustness supervision, Success@1 (%)", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    keys = []
+    for method in ("gmm", "vmf"):
+        for ranking in ("density", "robustness", "joint"):
+            row = [LABELS[method], ranking]
+            for h, _ in heads:
+                v = method if ranking == "density" else f"{method}-{ranking}-{h}"
+                row += [cell(results, s, v, "success@1") for s in sets]
+                keys += [(s, v) for s in sets]
+            lines.append("| " + " | ".join(row) + " |")
+    lines += ["", ("- The density ranking uses no robustness head: its row is one evaluation, shown under "
+                   "both supervisions."), "- (paper x): the paper's value, only where issue 6 gives it."]
+    lines += _notes(results, keys)
+    return "\n".join(lines) + "\n"
+
+
+def summary_table(results: dict, set_names) -> str:
+    """Markdown of every variant of the given sets at every k."""
+    lines = []
+    for s in set_names:
+        docs = sorted((d for (sn, _), d in results.items() if sn == s), key=lambda d: d["variant"])
+        if not docs:
+            continue
+        ks = docs[0]["k"]
+        head = ["Variant"] + [f"S@{k}" for k in ks] + [f"C@{ks[-1]}"] + [f"R@{k}" for k in ks] + \
+            ["objects", "views", "checks run"]
+        d0 = docs[0]
+        lines += [f"## {s}: {d0['table']} split {d0['split']}", "",
+                  "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for d in docs:
+            row = [d["variant"]] + [cell(results, s, d["variant"], f"success@{k}", False) for k in ks] + \
+                [cell(results, s, d["variant"], f"checks@{ks[-1]}", False)] + \
+                [cell(results, s, d["variant"], f"recall@{k}", False) for k in ks] + \
+                [f"{d['n_objects']}/{d['n_objects_in_split']}", str(d["n_views"]),
+                 str(sum(p["verifications"] for p in d["per_checkpoint"]))]
+            lines.append("| " + " | ".join(row) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def plot_curves(results: dict, set_name: str, path: str | Path) -> Path | None:
+    """Success@k and Recall@k against k for every Table I row of one set (PNG); None if no results."""
+    rows = [v for v in _table_one_rows(results) if (set_name, v) in results]
+    if not rows:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), sharex=True)
+    for i, v in enumerate(rows):
+        d = results[(set_name, v)]
+        k = np.array(d["k"])
+        style = {"linestyle": "--" if v in FLOOR_ROWS else "-", "marker": "o", "markersize": 3,
+                 "color": plt.cm.tab10(i % 10), "label": _label(results, v), "capsize": 2}
+        for ax, name in zip(axes, ("success", "recall")):
+            ax.errorbar(k, 100 * np.array(d[name]["mean"]), yerr=100 * np.array(d[name]["std"]), **style)
+    for ax, name in zip(axes, ("Success@k (%)", "Recall@k (%)")):
+        ax.set_xlabel("k")
+        ax.set_ylabel(name)
+        ax.set_xticks(k)
+        ax.grid(alpha=0.3)
+    d = results[(set_name, rows[0])]
+    subset = "" if d["n_objects"] == d["n_objects_in_split"] else \
+        f" (subset: {d['n_objects']}/{d['n_objects_in_split']} objects)"
+    fig.suptitle(f"{set_name}: {d['table']} split {d['split']}{subset}")
+    axes[1].legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def write_reports(results_dir: str | Path, run_name: str, set_names) -> list[Path]:
+    """Write table1.md, table2.md, ``<run_name>.md`` and ``curves_<set>.png``; return their paths."""
+    results_dir = Path(results_dir)
+    results = load_results(results_dir)
+    out = []
+    for name, text in (("table1.md", table_one(results)), ("table2.md", table_two(results)),
+                       (f"{run_name}.md", f"# Evaluation `{run_name}`\n\n" + summary_table(results, set_names))):
+        write_atomic(results_dir / name, text)
+        out.append(results_dir / name)
+    for s in set_names:
+        p = plot_curves(results, s, results_dir / f"curves_{s}.png")
+        if p is not None:
+            out.append(p)
+    return out

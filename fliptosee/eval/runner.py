@@ -1,0 +1,356 @@
+"""``fliptosee evaluate``: every method on every view, verified in Drake, scored as the paper does.
+
+For each set (a split of a ground-truth table) and each object in it, one task:
+
+1. Render the object's eval views: placements with at least one alternative,
+   the 4 fixed cameras ``EVAL_VIEWS``, each seeded by
+   ``SeedSequence([seed, object_index, placement, view])``.  They are drawn by
+   ``PlacementDataset(..., "eval")`` itself, so they are exactly the eval
+   dataset's (and the eval render cache's) clouds, with its targets (the
+   ``max_targets`` most frequent alternative modes).
+2. Propose max(ks) normals per view with every method variant: geometric
+   baselines (seeded per view and method), learned priors (one per checkpoint
+   and ranking / robustness head, batched over the object's views).
+3. Verify the proposals in rank order with
+   :func:`fliptosee.sim.drops.verify_proposal` on the true object at its
+   placement, through the persistent :mod:`~fliptosee.eval.verify_cache`.  With
+   ``stop_at_first_success`` the ranks after the first success are not
+   verified and recorded as False: Success@k and Checks@k depend only on the
+   first success, Recall@k not on physics, so no metric changes.
+4. Keep ``ViewRecord``\\ s; after all objects, :func:`evaluate_views` per (set,
+   variant, checkpoint) and mean +- std over checkpoints.
+
+Objects run in a spawned process pool (``workers``); results do not depend on
+worker count or order.  Outputs (all written atomically): ``<results_dir>/
+<set>__<variant>.json`` per (set, variant), then the tables and figures of
+:mod:`fliptosee.eval.report` over every result file in ``results_dir``.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import json
+import multiprocessing as mp
+import time
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from fliptosee.config import PhysicsConfig, SettleCriteria, to_dict
+from fliptosee.data.table import GroundTruthTable, write_atomic
+from fliptosee.eval.config import EvalConfig, MethodSpec
+from fliptosee.eval.metrics import ViewRecord, evaluate_views
+from fliptosee.eval.verify_cache import ObjectVerifyCache, quantise_normal
+
+RESULT_SCHEMA = "fliptosee.eval_result/1"
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One scored column of a method: (method, ranking, head), over its checkpoints.
+
+    Attributes:
+        id: ``vmf`` for density ranking, ``vmf-joint-candidate_aligned`` otherwise.
+        method: the :class:`MethodSpec`.  ranking, head: as evaluated (head None for density).
+    """
+
+    id: str
+    method: MethodSpec
+    ranking: str
+    head: str | None
+
+
+def variants(config: EvalConfig) -> list[Variant]:
+    """Every (method, ranking, head) of the config, in config order."""
+    return [Variant(vid, m, r, h) for m in config.methods for vid, r, h in m.variants()]
+
+
+# ---------------------------------------------------------------- preflight (main process)
+def _ycb_dir_for(eval_set, table: GroundTruthTable):
+    """The mesh folder a YCB table needs, or None for polycube tables; raises if it cannot be found."""
+    if not any(o.kind == "ycb" for o in table.objects):
+        return None
+    from fliptosee.geometry.ycb import resolve_ycb_dir
+
+    return str(resolve_ycb_dir(eval_set.ycb_dir or table.config.get("ycb_dir")))
+
+
+def check_inputs(config: EvalConfig) -> dict[str, GroundTruthTable]:
+    """Fail fast, before any process starts: tables, splits, mesh folders and checkpoints.
+
+    Returns:
+        the loaded table of each set, by set name.
+    Raises:
+        FileNotFoundError: a missing table, mesh folder or checkpoint.
+        ValueError: an unknown split, or a ranking the checkpoint cannot do.
+    """
+    tables = {}
+    for s in config.sets:
+        if not Path(s.table).exists():
+            raise FileNotFoundError(f"set {s.name!r}: table directory {s.table} does not exist")
+        table = GroundTruthTable.load(s.table)
+        if s.split not in table.splits():
+            raise ValueError(f"set {s.name!r}: split {s.split!r} is not in {s.table} "
+                             f"(splits: {sorted(table.splits())})")
+        _ycb_dir_for(s, table)
+        tables[s.name] = table
+    for m in config.methods:
+        for path in m.checkpoints:
+            if not Path(path).is_file():
+                raise FileNotFoundError(f"method {m.name!r}: checkpoint not found: {path}")
+        if m.learned and m.rankings != ("density",):
+            from fliptosee.models.train import load_checkpoint
+
+            for path in m.checkpoints:
+                heads = load_checkpoint(path).get("robustness_heads", {})
+                missing = [h for h in m.heads if h not in heads]
+                if missing:
+                    raise ValueError(f"method {m.name!r}: {path} has robustness heads {sorted(heads)}; "
+                                     f"rankings {list(m.rankings)} need {missing} (use rankings: [density])")
+    return tables
+
+
+def select_objects(config: EvalConfig, table: GroundTruthTable, split: str) -> list[int]:
+    """Indices into ``table.objects`` evaluated for a split: kept, with >= 1 alternative mode,
+    in table order, the first ``max_objects`` of them (all when 0)."""
+    out = [k for k, o in enumerate(table.objects)
+           if o.split == split and o.kept and len(o.raw["modes"]) >= 2]
+    return out[: config.max_objects] if config.max_objects else out
+
+
+# ---------------------------------------------------------------- worker
+_STATE: dict = {}
+
+
+def _init_worker(config: EvalConfig) -> None:
+    import torch
+
+    torch.set_num_threads(config.threads)
+    _STATE.clear()
+    _STATE["config"] = config
+
+
+def _dataset(set_index: int):
+    """The eval-mode PlacementDataset of a set (cached per worker)."""
+    key = ("dataset", set_index)
+    if key not in _STATE:
+        from fliptosee.data.dataset import PlacementDataset
+
+        config: EvalConfig = _STATE["config"]
+        s = config.sets[set_index]
+        table = GroundTruthTable.load(s.table)
+        _STATE[key] = PlacementDataset(table, s.split, "eval", config.n_points, config.seed,
+                                       ycb_dir=_ycb_dir_for(s, table), max_targets=config.max_targets)
+    return _STATE[key]
+
+
+def _prior(path: str, head: str | None):
+    key = ("prior", path, head)
+    if key not in _STATE:
+        from fliptosee.prior import PlacementPrior
+
+        _STATE[key] = PlacementPrior.load(path, robustness=head)
+    return _STATE[key]
+
+
+def _method_rng(seed: int, object_index: int, placement: int, view: int, method: str) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(
+        [seed, object_index, placement, view, zlib.crc32(method.encode())]))
+
+
+def _propose(config: EvalConfig, variant: Variant, checkpoint: str | None, draws) -> list[np.ndarray]:
+    """(K_v, 3) ranked proposals in C for each draw (view) of one object."""
+    k = config.k_max
+    if checkpoint is None:
+        from fliptosee.baselines.geometric import GEOMETRIC_METHODS
+
+        propose = GEOMETRIC_METHODS[variant.method.name]
+        return [np.asarray(propose(d.observation.points_C, k,
+                                   rng=_method_rng(config.seed, d.object_index, d.placement, d.view,
+                                                   variant.method.name))[0], dtype=float).reshape(-1, 3)
+                for d in draws]
+    prior = _prior(checkpoint, variant.head)
+    batch = prior.propose_batch([d.observation.points_C for d in draws], k, variant.ranking, seed=config.seed)
+    return [np.array([p.normal_C for p in props], dtype=float).reshape(-1, 3) for props in batch]
+
+
+def evaluate_object(set_index: int, object_index: int) -> dict:
+    """All views x variants x checkpoints of one object (runs in a worker, or inline).
+
+    Returns:
+        {"set", "object_index", "object_id", "rows": {(variant id, checkpoint #): [per-view dict]},
+         "hits", "misses", "drops", "seconds"}; a per-view dict holds placement, view,
+         success (K,), proposals_C (K, 3), targets_C (T, 3) and n_verified.
+    """
+    t0 = time.perf_counter()
+    config: EvalConfig = _STATE["config"]
+    ds = _dataset(set_index)
+    table = ds.table
+    record = table.objects[object_index]
+    draws = [ds.draw(i) for i, (e, _) in enumerate(ds.samples) if ds.entries[e].object_index == object_index]
+    dcfg = table.config
+    eps_rad = float(np.deg2rad(dcfg["eps_deg"]))
+    criteria = SettleCriteria(**dcfg["settle"])
+    physics = PhysicsConfig(**dcfg["physics"])
+    cache = ObjectVerifyCache(config.cache_dir or None, table.header["config_digest"], record.id)
+    R_WO = {e.placement: e.R_WO for e in ds.entries if e.object_index == object_index}
+    scene = None
+    drops = 0
+
+    def verify(placement: int, n_C: np.ndarray) -> bool:
+        nonlocal scene, drops
+        key, q_C = quantise_normal(n_C)
+        hit = cache.get(placement, key)
+        if hit is not None:
+            return hit.success
+        if scene is None:
+            from fliptosee.sim.plant import make_drop_scene
+
+            scene = make_drop_scene(ds.rigid_object(object_index), physics)
+        from fliptosee.sim.drops import verify_proposal
+
+        outcome = verify_proposal(scene, R_WO[placement], q_C, eps_rad, dcfg["clearance"], criteria)
+        drops += 1
+        cache.put(placement, key, outcome)
+        return outcome.success
+
+    rows: dict[tuple[str, int], list[dict]] = {}
+    try:
+        for v in variants(config):
+            for c, checkpoint in enumerate(v.method.checkpoints or (None,)):
+                out = []
+                for d, P in zip(draws, _propose(config, v, checkpoint, draws)):
+                    success = np.zeros(len(P), dtype=bool)
+                    n_verified = 0
+                    for i, n_C in enumerate(P):
+                        n_verified += 1
+                        success[i] = verify(d.placement, n_C)
+                        if success[i] and config.stop_at_first_success:
+                            break
+                    out.append({"placement": d.placement, "view": d.view, "success": success,
+                                "proposals_C": P, "targets_C": np.asarray(d.targets_C, dtype=float),
+                                "n_verified": n_verified})
+                rows[(v.id, c)] = out
+    except Exception as exc:
+        raise RuntimeError(f"set {config.sets[set_index].name!r}, object {record.id!r}: {exc}") from exc
+    finally:
+        cache.flush()
+    return {"set": set_index, "object_index": object_index, "object_id": record.id, "rows": rows,
+            "hits": cache.hits, "misses": cache.misses, "drops": drops,
+            "seconds": time.perf_counter() - t0}
+
+
+# ---------------------------------------------------------------- main
+def _summarise(config: EvalConfig, set_index: int, variant: Variant, objects: list[dict],
+               eps_rad: float, n_total: int, table: GroundTruthTable) -> dict:
+    """The result document of one (set, variant): metrics per checkpoint, mean and std."""
+    per_checkpoint = []
+    n_ck = max(1, len(variant.method.checkpoints))
+    for c in range(n_ck):
+        records, n_verified = [], 0
+        for o in objects:
+            for r in o["rows"][(variant.id, c)]:
+                records.append(ViewRecord(o["object_id"], r["placement"], r["success"], r["proposals_C"],
+                                          r["targets_C"]))
+                n_verified += r["n_verified"]
+        m = evaluate_views(records, config.ks, eps_rad)
+        per_checkpoint.append({"checkpoint": variant.method.checkpoints[c] if variant.method.learned else None,
+                               "success": m["success"].tolist(), "checks": m["checks"].tolist(),
+                               "recall": m["recall"].tolist(), "verifications": n_verified})
+    stats = {}
+    for name in ("success", "checks", "recall"):
+        a = np.array([p[name] for p in per_checkpoint])
+        stats[name] = {"mean": a.mean(axis=0).tolist(),
+                       "std": (a.std(axis=0, ddof=1) if len(a) > 1 else np.zeros(a.shape[1])).tolist()}
+    s = config.sets[set_index]
+    n_views = sum(len(o["rows"][(variant.id, 0)]) for o in objects)
+    return {"schema": RESULT_SCHEMA, "set": s.name, "table": s.table, "split": s.split,
+            "table_digest": table.header["config_digest"], "variant": variant.id,
+            "method": variant.method.name, "label": variant.method.label, "learned": variant.method.learned,
+            "ranking": variant.ranking, "head": variant.head, "k": list(config.ks),
+            "n_checkpoints": n_ck, "n_objects": len(objects), "n_objects_in_split": n_total,
+            "n_placements": len({(o["object_id"], r["placement"]) for o in objects
+                                 for r in o["rows"][(variant.id, 0)]}),
+            "n_views": n_views, "seed": config.seed, "n_points": config.n_points,
+            "stop_at_first_success": config.stop_at_first_success,
+            **stats, "per_checkpoint": per_checkpoint}
+
+
+def result_path(results_dir: str | Path, set_name: str, variant_id: str) -> Path:
+    return Path(results_dir) / f"{set_name}__{variant_id}.json"
+
+
+def run(config: EvalConfig, progress: bool = True) -> dict:
+    """Evaluate every set x method of ``config``; write results, tables and figures.
+
+    Returns:
+        {"results": [json paths], "reports": [md/png paths], "objects": n evaluated,
+         "objects_in_sets": n without max_objects, "object_seconds": summed per-object task time, "views": n,
+         "drops": verifications simulated, "cache_hits": n, "cache_misses": n,
+         "hit_rate": hits / (hits + misses), "seconds": wall time}.
+    """
+    t0 = time.perf_counter()
+    tables = check_inputs(config)
+    tasks = []
+    totals = {}
+    for si, s in enumerate(config.sets):
+        table = tables[s.name]
+        chosen = select_objects(config, table, s.split)
+        totals[si] = len(select_objects(dataclasses.replace(config, max_objects=0), table, s.split))
+        if not chosen:
+            raise ValueError(f"set {s.name!r}: no object of split {s.split!r} has two or more modes")
+        tasks.extend((si, k) for k in chosen)
+    bar = tqdm(total=len(tasks), desc=f"evaluate {config.name}", unit="obj", disable=not progress)
+    done: list[dict] = []
+    if config.workers == 1:
+        import torch
+
+        threads = torch.get_num_threads()
+        try:
+            _init_worker(config)
+            for si, k in tasks:
+                done.append(evaluate_object(si, k))
+                bar.update()
+        finally:
+            torch.set_num_threads(threads)
+            _STATE.clear()
+    else:
+        with cf.ProcessPoolExecutor(config.workers, mp_context=mp.get_context("spawn"),
+                                    initializer=_init_worker, initargs=(config,)) as pool:
+            futures = [pool.submit(evaluate_object, si, k) for si, k in tasks]
+            try:
+                for f in cf.as_completed(futures):
+                    done.append(f.result())
+                    bar.update()
+            except BaseException:  # a failed object (or Ctrl-C): do not wait for the rest
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+    bar.close()
+    done.sort(key=lambda o: (o["set"], o["object_index"]))
+
+    paths = []
+    for si, s in enumerate(config.sets):
+        objects = [o for o in done if o["set"] == si]
+        eps_rad = float(np.deg2rad(tables[s.name].config["eps_deg"]))
+        for v in variants(config):
+            doc = _summarise(config, si, v, objects, eps_rad, totals[si], tables[s.name])
+            path = result_path(config.results_dir, s.name, v.id)
+            write_atomic(path, json.dumps(doc, indent=1) + "\n")
+            paths.append(path)
+    from fliptosee.eval.report import write_reports
+
+    hits, misses = sum(o["hits"] for o in done), sum(o["misses"] for o in done)
+    summary = {"results": [str(p) for p in paths], "objects": len(done), "objects_in_sets": sum(totals.values()),
+               "object_seconds": sum(o["seconds"] for o in done),
+               "views": sum(len(o["rows"][next(iter(o["rows"]))]) for o in done),
+               "drops": sum(o["drops"] for o in done), "cache_hits": hits, "cache_misses": misses,
+               "hit_rate": hits / max(hits + misses, 1), "seconds": time.perf_counter() - t0,
+               "config": to_dict(config)}
+    summary["reports"] = [str(p) for p in write_reports(config.results_dir, config.name,
+                                                         [s.name for s in config.sets])]
+    summary["seconds"] = time.perf_counter() - t0
+    return summary

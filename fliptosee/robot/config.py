@@ -1,0 +1,207 @@
+"""Typed configs of the regrasp station and the demo (YAML in ``configs/demo*.yaml``).
+
+Loaded with :func:`fliptosee.config.load_config` (YAML plus dotted ``key=value``
+overrides); ``__post_init__`` raises ``ValueError`` naming the bad field.
+Frames: W is the world (table top is z = 0, +z up); positions are metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def _positive(cfg, *names: str) -> None:
+    for name in names:
+        value = getattr(cfg, name)
+        if not (isinstance(value, (int, float)) and value > 0):
+            raise ValueError(f"{type(cfg).__name__}.{name} must be positive, got {value!r}")
+
+
+def _vector(cfg, name: str, n: int) -> None:
+    value = getattr(cfg, name)
+    if len(value) != n or not all(np.isfinite(float(x)) for x in value):
+        raise ValueError(f"{type(cfg).__name__}.{name} must be {n} finite numbers, got {value!r}")
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """A Zivid 2 M70-like depth camera, scaled down for speed.
+
+    Zivid 2 M70 (data sheet, approximate): 1944 x 1200 px, field of view about
+    57 x 37 deg (770 x 480 mm at its 700 mm focus distance).  The default keeps the
+    field of view and divides the resolution by 4 (486 x 300 px): ~1.6 mm per pixel at
+    0.7 m, ample for a 5 mm coverage tolerance.
+
+    Attributes:
+        width, height: pixels.  fov_y_deg: vertical field of view (deg).
+        position_W: camera centre p_WK (m).  target_W: point it looks at (m).
+        depth_min, depth_max: valid depth range (m); outside it pixels are invalid.
+    """
+
+    width: int = 486
+    height: int = 300
+    fov_y_deg: float = 37.0
+    position_W: tuple = (1.10, 0.26, 0.50)
+    target_W: tuple = (0.65, 0.0, 0.03)
+    depth_min: float = 0.25
+    depth_max: float = 1.5
+
+    def __post_init__(self):
+        _positive(self, "width", "height", "fov_y_deg", "depth_min", "depth_max")
+        _vector(self, "position_W", 3)
+        _vector(self, "target_W", 3)
+        if self.depth_min >= self.depth_max:
+            raise ValueError(f"CameraConfig.depth_min ({self.depth_min}) must be < depth_max ({self.depth_max})")
+
+
+@dataclass(frozen=True)
+class StationConfig:
+    """The simulated station: UR10e + RG6 on a table, one object, one fixed depth camera.
+
+    Attributes:
+        object: ``l_block`` / ``l_small`` (embedded polycubes) or a YCB id (needs ``ycb_dir``
+            or ``$FLIPTOSEE_YCB_DIR``).
+        ycb_dir: YCB mesh root.  voxel_edge: polycube voxel edge (m).  density: kg/m^3.
+        object_xy: where the object starts on the table (m).  start_yaw_deg: its yaw (deg).
+        start_face: index of the starting stable face, by decreasing quasi-static probability.
+        time_step: SAP step (s).  friction: object-table Coulomb friction.
+        pad_friction: finger-pad friction.  contact_stiffness: point-contact stiffness (N/m).
+        contact_dissipation: Hunt-Crossley dissipation (s/m).
+        arm_kp, arm_kd: joint PD gains of the arm (N m/rad, N m s/rad).
+        grip_force: RG6 gripping force (N, data sheet range 25-120).
+        crop_min_W, crop_max_W: the box that segments the object's points from the scene.
+        seed: the station's seed (start pose noise is not used; kept for the config contract).
+    """
+
+    object: str = "l_block"
+    ycb_dir: str | None = None
+    voxel_edge: float = 0.04
+    density: float = 500.0
+    object_xy: tuple = (0.65, 0.0)
+    start_yaw_deg: float = 20.0
+    start_face: int = 0
+    time_step: float = 0.002
+    friction: float = 0.5
+    pad_friction: float = 1.0
+    contact_stiffness: float = 5e4
+    contact_dissipation: float = 5.0
+    arm_kp: float = 4000.0
+    arm_kd: float = 300.0
+    grip_force: float = 60.0
+    crop_min_W: tuple = (0.30, -0.40, 0.004)
+    crop_max_W: tuple = (1.00, 0.40, 0.40)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    seed: int = 0
+
+    def __post_init__(self):
+        if not isinstance(self.object, str) or not self.object:
+            raise ValueError(f"StationConfig.object must be a non-empty name, got {self.object!r}")
+        _positive(self, "voxel_edge", "density", "time_step", "friction", "pad_friction",
+                  "contact_stiffness", "contact_dissipation", "arm_kp", "arm_kd", "grip_force")
+        _vector(self, "object_xy", 2)
+        _vector(self, "crop_min_W", 3)
+        _vector(self, "crop_max_W", 3)
+        if self.start_face < 0:
+            raise ValueError(f"StationConfig.start_face must be >= 0, got {self.start_face}")
+        if self.time_step > 0.005:
+            raise ValueError(f"StationConfig.time_step must be <= 0.005 s for stable grasps, got {self.time_step}")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Feasibility checking of regrasps (``fliptosee.robot.planning``).
+
+    Attributes:
+        place_region_min, place_region_max: (x, y) box where placements are sampled (m).
+        placement_samples: (yaw, position) samples per proposal, ranked by visibility.
+        max_attempts: (grasp, placement) pairs checked with IK per proposal before giving up.
+        ik_starts: random restarts per IK after the seeded one.
+        min_distance: collision clearance (m) required of IK and trajectories.
+        approach_cone_deg: the gripper approach must be within this of straight down, at
+            pick and at place.
+        pregrasp_distance: retreat along the approach before grasping / after placing (m).
+        lift_height: lift above the grasp (m).  release_clearance: drop height at place (m).
+        kto_control_points: B-spline control points of each trajectory.
+        kto_collision_samples: path samples checked for collision.
+        max_grasps: best-scored antipodal grasps kept.
+    """
+
+    place_region_min: tuple = (0.55, -0.12)
+    place_region_max: tuple = (0.72, 0.12)
+    placement_samples: int = 6
+    max_attempts: int = 4
+    ik_starts: int = 2
+    min_distance: float = 0.004
+    approach_cone_deg: float = 60.0
+    pregrasp_distance: float = 0.08
+    lift_height: float = 0.15
+    release_clearance: float = 0.012
+    kto_control_points: int = 8
+    kto_collision_samples: int = 16
+    max_grasps: int = 24
+
+    def __post_init__(self):
+        _vector(self, "place_region_min", 2)
+        _vector(self, "place_region_max", 2)
+        if any(a > b for a, b in zip(self.place_region_min, self.place_region_max)):
+            raise ValueError(f"PlannerConfig.place_region_min {self.place_region_min} must be <= "
+                             f"place_region_max {self.place_region_max}")
+        _positive(self, "placement_samples", "max_attempts", "min_distance", "approach_cone_deg",
+                  "pregrasp_distance", "lift_height", "release_clearance", "kto_control_points",
+                  "kto_collision_samples", "max_grasps")
+        if self.ik_starts < 0:
+            raise ValueError(f"PlannerConfig.ik_starts must be >= 0, got {self.ik_starts}")
+        if self.kto_control_points < 4:
+            raise ValueError(f"PlannerConfig.kto_control_points must be >= 4 (cubic B-spline), "
+                             f"got {self.kto_control_points}")
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """``fliptosee demo``: sequential exploratory regrasps.
+
+    Attributes:
+        regrasps: exploratory regrasps to attempt.
+        method: proposal method: ``vmf`` (the committed learned prior) or a geometric
+            baseline (``chsa``, ``bbf``, ``rpf``, ``flip``, ``random``).
+        weights: checkpoint for ``vmf`` (default: the committed ``fliptosee/weights/vmf_blocks.pt``).
+        k: proposals per step.  ranking: ``density|robustness|joint`` (``vmf`` only).
+        max_tries: proposals executed per step at most when execution fails.
+        html: static Meshcat replay written here (None: no Meshcat at all).
+        out_dir: PNGs of the cumulative cloud per step go here.
+        meshcat: serve Meshcat live on localhost and wait for Ctrl-C at the end.
+        settle_time: simulated seconds to let the object settle after release.
+        registration: ``estimate`` (free-space-consistency search + ICP around the planned
+            motion; the simulator pose only when no estimate is consistent) or ``simulator``
+            (ground-truth poses, to separate registration error from exploration).
+        seed: the run's one seed (planning samples and random proposals derive from it).
+    """
+
+    regrasps: int = 2
+    method: str = "chsa"
+    weights: str | None = None
+    k: int = 5
+    ranking: str = "joint"
+    max_tries: int = 3
+    html: str | None = "demo.html"
+    out_dir: str = "demo_out"
+    meshcat: bool = False
+    settle_time: float = 1.5
+    registration: str = "estimate"
+    seed: int = 0
+    station: StationConfig = field(default_factory=StationConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+
+    def __post_init__(self):
+        if self.regrasps < 0:
+            raise ValueError(f"DemoConfig.regrasps must be >= 0, got {self.regrasps}")
+        _positive(self, "k", "max_tries", "settle_time")
+        if self.registration not in ("estimate", "simulator"):
+            raise ValueError(f"DemoConfig.registration must be estimate|simulator, got {self.registration!r}")
+        if self.ranking not in ("density", "robustness", "joint"):
+            raise ValueError(f"DemoConfig.ranking must be density|robustness|joint, got {self.ranking!r}")
+        known = ("vmf", "chsa", "bbf", "rpf", "flip", "random")
+        if self.method not in known:
+            raise ValueError(f"DemoConfig.method must be one of {'|'.join(known)}, got {self.method!r}")

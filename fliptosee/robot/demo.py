@@ -1,0 +1,115 @@
+"""``fliptosee demo``: sequential exploratory regrasps in the simulated station.
+
+    from fliptosee.robot.config import DemoConfig
+    from fliptosee.robot.demo import run
+    result = run(DemoConfig())          # L block, 2 regrasps, CHSA, demo.html + demo_out/*.png
+
+``run`` builds the station, lets the object settle, takes the first view (step 0),
+then performs ``regrasps`` exploration steps (:class:`fliptosee.robot.regrasp.Explorer`),
+writes one PNG of the cumulative cloud per step, the static Meshcat replay, and
+returns the step reports.  A step with no feasible or no successful proposal is
+reported and the run goes on.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from fliptosee.robot.config import DemoConfig
+
+
+@dataclass
+class DemoResult:
+    steps: list = field(default_factory=list)     # StepReport per step (0 = first view)
+    html: Path | None = None
+    pngs: list = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def coverages(self) -> list[float]:
+        return [s.coverage for s in self.steps]
+
+
+def run(config: DemoConfig, progress: bool = True) -> DemoResult:
+    """Run the demo (see the module docstring).
+
+    Raises:
+        ValueError / FileNotFoundError: bad object id, missing YCB folder or weights.
+    """
+    from pydrake.systems.analysis import Simulator
+
+    from fliptosee.robot import meshcat as mc
+    from fliptosee.robot.prior_system import make_proposer
+    from fliptosee.robot.regrasp import Explorer, StepReport
+    from fliptosee.robot.station import make_station
+
+    t_start = time.perf_counter()
+    say = print if progress else (lambda *a, **k: None)
+    proposer = make_proposer(config.method, config.k, config.ranking, config.weights, config.seed)
+    meshcat = mc.make_meshcat() if (config.html or config.meshcat) else None
+    if meshcat is not None and config.meshcat:
+        say(f"meshcat: {meshcat.web_url()}")
+    diagram = make_station(config.station, meshcat)
+    simulator = Simulator(diagram)
+    if meshcat is not None:
+        mc.start_recording(diagram)
+    simulator.AdvanceTo(0.5)   # let the object settle on its start face
+    rng = np.random.default_rng(np.random.SeedSequence([config.seed, 1]))
+    explorer = Explorer(diagram, simulator, proposer, config.planner, rng, config.settle_time, config.max_tries,
+                        config.registration == "simulator")
+
+    result = DemoResult()
+    out = Path(config.out_dir)
+    first = StepReport(0, executed="first view")
+    explorer.observe(first, np.eye(4))
+    result.steps.append(first)
+    result.pngs.append(mc.save_cloud_png(explorer.cloud_M, out / "step0_cloud.png", "step 0", first.coverage))
+    say(f"step 0: {first.n_points} points, coverage {100 * first.coverage:.1f} %")
+    for k in range(1, config.regrasps + 1):
+        report = explorer.step(k)
+        result.steps.append(report)
+        result.pngs.append(mc.save_cloud_png(explorer.cloud_M, out / f"step{k}_cloud.png", f"step {k}",
+                                             report.coverage if report.chosen is not None else None))
+        say(f"step {k}: {report.executed}; coverage {100 * report.coverage:.1f} % "
+            f"(planning {report.plan_seconds:.2f} s)")
+    if meshcat is not None:
+        mc.publish_recording(diagram)
+        mc.show_cloud(meshcat, "cumulative", explorer.cloud_M)
+        if config.html:
+            result.html = mc.save_html(meshcat, config.html)
+    result.seconds = time.perf_counter() - t_start
+    say(step_table(result.steps))
+    if meshcat is not None and config.meshcat:
+        say(f"meshcat is serving the replay at {meshcat.web_url()}; press Ctrl-C to exit")
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
+    return result
+
+
+def step_table(steps: list) -> str:
+    """The per-step report as a text table."""
+    lines = []
+    for s in steps:
+        lines.append(f"step {s.step}: coverage {100 * s.coverage:5.1f} %  points {s.n_points:5d}  "
+                     f"{s.executed}")
+        if s.step == 0:
+            continue
+        for i, p in enumerate(s.proposals):
+            mark = "*" if s.chosen == i else " "
+            n = ", ".join(f"{x:+.2f}" for x in p.normal_C)
+            vis = f"  new area {1e4 * p.visibility:6.1f} cm^2" if p.status == "feasible" else ""
+            lines.append(f"   {mark}{i + 1}  n_C = ({n})  score {p.score:7.3f}  {p.status}{vis}")
+        if s.chosen is not None:
+            reg = ("" if s.registration_error_deg is None else
+                   f"; registration error {s.registration_error_deg:.2f} deg / {s.registration_error_mm:.1f} mm"
+                   f" (ICP fitness {s.icp_fitness:.2f}; used: {s.registration})")
+            lines.append(f"    settled as predicted: {'yes' if s.settled_as_predicted else 'no'} "
+                         f"({s.settle_error_deg:.1f} deg from the proposal){reg}")
+    return "\n".join(lines)

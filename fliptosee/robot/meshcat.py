@@ -1,0 +1,75 @@
+"""Meshcat replay and cloud pictures of an exploration run.
+
+Meshcat is optional everywhere: with ``meshcat=None`` the station has no visualiser
+and these helpers are not called.  The replay is Drake's recording of the
+``MeshcatVisualizer`` (``StartRecording`` / ``PublishRecording``), saved with
+``Meshcat.StaticHtml()``: one self-contained HTML file (Drake inlines meshcat's
+JavaScript; no network is needed to open it).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+# Where the cumulative clouds are drawn in the replay: beside the table, off the robot's path.
+CLOUD_DISPLAY_OFFSET_W = np.array([0.65, 0.75, 0.0])
+
+
+def make_meshcat():
+    """A Meshcat server on localhost (first free port from 7000)."""
+    from pydrake.geometry import Meshcat
+
+    return Meshcat()
+
+
+def start_recording(diagram) -> None:
+    diagram.GetSubsystemByName("meshcat_visualizer").StartRecording(False)
+
+
+def publish_recording(diagram) -> None:
+    visualizer = diagram.GetSubsystemByName("meshcat_visualizer")
+    visualizer.StopRecording()
+    visualizer.PublishRecording()
+
+
+def show_cloud(meshcat, name: str, cloud: np.ndarray, rgba=(0.10, 0.35, 0.90, 1.0)) -> None:
+    """Draw a cloud (N, 3), shifted by :data:`CLOUD_DISPLAY_OFFSET_W` (centred on it)."""
+    from pydrake.geometry import Rgba
+    from pydrake.perception import PointCloud
+
+    pc = PointCloud(len(cloud))
+    pc.mutable_xyzs()[:] = (cloud - cloud.mean(axis=0) + CLOUD_DISPLAY_OFFSET_W + [0, 0, 0.1]).T
+    meshcat.SetObject(f"/clouds/{name}", pc, 0.004, Rgba(*rgba))
+
+
+def save_html(meshcat, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(meshcat.StaticHtml())
+    return path
+
+
+def save_cloud_png(cloud: np.ndarray, path: str | Path, title: str, coverage: float | None = None) -> Path:
+    """Three orthographic views of a cloud (N, 3) in the map frame, each coloured by the hidden axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    c = cloud - cloud.mean(axis=0)
+    fig, axes = plt.subplots(1, 3, figsize=(10, 3.6))
+    for ax, (i, j, label) in zip(axes, ((0, 1, "top (x, y)"), (0, 2, "front (x, z)"), (1, 2, "side (y, z)"))):
+        ax.scatter(c[:, i] * 100, c[:, j] * 100, s=1.5, c=c[:, 3 - i - j], cmap="viridis")
+        ax.set_aspect("equal")
+        ax.set_title(label, fontsize=9)
+        ax.set_xlabel("cm")
+    suffix = "" if coverage is None else f"  (coverage {100 * coverage:.1f} % of the true surface within 5 mm)"
+    fig.suptitle(f"{title}: {len(cloud)} points{suffix}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,466 @@
+"""Feasibility of ranked support normals: grasp, IK at five stages, trajectories between them.
+
+For a proposal n_C the object must turn by the minimal rotation taking n_C onto
+g = [0, 0, -1] (Rodrigues, :func:`fliptosee.geometry.rotations.rotation_aligning`),
+then by a free yaw about g, and land at a free table position; yaw and position are
+sampled (:func:`placement_motion`).  The motion is X_rel: the rigid transform that maps
+the object's current pose to its placed pose, ``X_WO_placed = X_rel X_WO_now``, so a
+grasp ``X_WT`` becomes ``X_rel X_WT`` at the place.
+
+A regrasp is feasible iff some grasp has collision-free IK (pydrake
+``InverseKinematics`` with a ``MinimumDistanceLowerBoundConstraint``, a seeded start
+and ``ik_starts`` random restarts) at every stage -- pre-grasp, grasp, lift, pre-place,
+place -- and ``KinematicTrajectoryOptimization`` finds collision-free paths between
+consecutive stages.  Collision geometry comes from what the robot has seen: the object
+is the convex hull of the cumulative cloud, in one of two planning plants (built once
+per step): ``free`` (object welded to W at a settable anchor) and ``carry`` (object
+welded to the TCP at the grasp).  Frame poses are Context parameters, so moving the
+anchor costs nothing.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.geometry import (
+    CollisionFilterDeclaration,
+    GeometrySet,
+    ProximityProperties,
+)
+from pydrake.math import BsplineBasis, KnotVectorType, RigidTransform, RotationMatrix
+from pydrake.multibody.inverse_kinematics import (
+    InverseKinematics,
+    MinimumDistanceLowerBoundConstraint,
+)
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.multibody.tree import FixedOffsetFrame, SpatialInertia, UnitInertia
+from pydrake.planning import KinematicTrajectoryOptimization
+from pydrake.solvers import Solve
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.trajectories import BsplineTrajectory, PiecewisePolynomial
+
+from fliptosee.geometry.rotations import GRAVITY_W, rot_z, rotation_aligning
+from fliptosee.robot.config import PlannerConfig
+from fliptosee.robot.grasps import TCP_OFFSET_G, Grasp, gripper_above_table
+from fliptosee.robot.models import ARM_JOINTS, TABLE_URL
+from fliptosee.robot.station import Q_HOME, Q_READY, add_robot, convex_from_points
+
+STAGES = ("pregrasp", "grasp", "lift", "preplace", "place")
+ARM_VELOCITY_LIMIT = 1.0   # rad/s, planned speed (UR10e allows 2.1-3.1; slower is gentler on the grasp)
+POSITION_TOL = 1e-3        # m, IK TCP position tolerance
+ORIENTATION_TOL = np.deg2rad(1.0)
+
+
+@dataclass
+class PlanningPlant:
+    """One planning plant (continuous, no dynamics) with its context and handles."""
+
+    diagram: object
+    plant: object
+    context: object          # the plant's context (owned by diagram_context)
+    diagram_context: object
+    anchor: FixedOffsetFrame
+    tcp: object
+    min_distance: MinimumDistanceLowerBoundConstraint
+    finger_index: np.ndarray  # position indices of the two finger joints
+    arm_index: np.ndarray
+
+    def set_anchor(self, X_PA: np.ndarray) -> None:
+        self.anchor.SetPoseInParentFrame(self.context, RigidTransform(X_PA))
+
+    def full_q(self, q_arm: np.ndarray, half_opening: float) -> np.ndarray:
+        q = np.zeros(self.plant.num_positions())
+        q[self.arm_index] = q_arm
+        q[self.finger_index] = half_opening
+        return q
+
+    def collision_free(self, q: np.ndarray, bound: float) -> bool:
+        return bool(self.min_distance.CheckSatisfied(q, 1e-6)) if bound > 0 else True
+
+
+def _build_planning_plant(hull_points_W: np.ndarray, carry: bool, min_distance: float) -> PlanningPlant:
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    parser = Parser(plant)
+    arm, gripper = add_robot(plant, parser)
+    table = parser.AddModels(url=TABLE_URL)[0]
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("table_top", table), RigidTransform([0.45, 0, -0.025]))
+    # Object frame P = W at the current placement: the hull is given in W coordinates.
+    obj_instance = plant.AddModelInstance("object")
+    body = plant.AddRigidBody("object", obj_instance, SpatialInertia(0.1, np.zeros(3), UnitInertia(1e-3, 1e-3, 1e-3)))
+    shape = convex_from_points(hull_points_W, "planning_object")
+    plant.RegisterCollisionGeometry(body, RigidTransform(), shape, "object", ProximityProperties())
+    parent = plant.GetFrameByName("base_link", gripper) if carry else plant.world_frame()
+    anchor = plant.AddFrame(FixedOffsetFrame("anchor", parent, RigidTransform()))
+    plant.WeldFrames(anchor, body.body_frame())
+    plant.Finalize()
+
+    ids = {plant.get_body(b).name(): plant.GetCollisionGeometriesForBody(plant.get_body(b))
+           for b in plant.GetBodyIndices(arm)}
+    gripper_ids = [g for b in plant.GetBodyIndices(gripper) for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))]
+    robot = GeometrySet([g for v in ids.values() for g in v] + gripper_ids)
+    # Self-collision: only the wrist and gripper against the base, shoulder and upper arm.
+    upper = GeometrySet(ids["base_link"] + ids["shoulder_link"] + ids["upper_arm_link"])
+    lower = GeometrySet(ids["wrist_2_link"] + ids["wrist_3_link"] + gripper_ids)
+    table_set = GeometrySet(plant.GetCollisionGeometriesForBody(plant.GetBodyByName("table_top", table)))
+    manager = scene_graph.collision_filter_manager()
+    manager.Apply(CollisionFilterDeclaration().ExcludeWithin(robot))
+    manager.Apply(CollisionFilterDeclaration().AllowBetween(upper, lower))
+    manager.Apply(CollisionFilterDeclaration().ExcludeBetween(table_set, GeometrySet(
+        ids["base_link"] + ids["shoulder_link"])))
+    # The fingers against the object are checked by the grasp filter (against the cloud and
+    # the uncarved hull, which allows concave grasps); carried, the whole gripper holds it.
+    fingers_ids = [g for n in ("left_finger", "right_finger")
+                   for g in plant.GetCollisionGeometriesForBody(plant.GetBodyByName(n, gripper))]
+    manager.Apply(CollisionFilterDeclaration().ExcludeBetween(
+        GeometrySet(gripper_ids if carry else fingers_ids), GeometrySet(plant.GetCollisionGeometriesForBody(body))))
+    diagram = builder.Build()
+    diagram_context = diagram.CreateDefaultContext()
+    context = plant.GetMyMutableContextFromRoot(diagram_context)
+    constraint = MinimumDistanceLowerBoundConstraint(plant, min_distance, context, None, 0.02)
+    fingers = np.array([plant.GetJointByName(n, gripper).position_start()
+                        for n in ("left_finger_joint", "right_finger_joint")])
+    arm_idx = np.array([plant.GetJointByName(n, arm).position_start() for n in ARM_JOINTS])
+    return PlanningPlant(diagram, plant, context, diagram_context, anchor,
+                         plant.GetFrameByName("base_link", gripper), constraint, fingers, arm_idx)
+
+
+@dataclass
+class PlanningScene:
+    """The two planning plants of one step (object = hull of the cumulative cloud, in W now)."""
+
+    free: PlanningPlant
+    carry: PlanningPlant
+    config: PlannerConfig
+
+    @classmethod
+    def build(cls, hull_points_W: np.ndarray, config: PlannerConfig) -> PlanningScene:
+        return cls(_build_planning_plant(hull_points_W, False, config.min_distance),
+                   _build_planning_plant(hull_points_W, True, config.min_distance), config)
+
+
+def X_WG_for(X_WT: np.ndarray) -> RigidTransform:
+    """Gripper base pose from a TCP pose (X_WG = X_WT X_TG)."""
+    X_TG = np.eye(4)
+    X_TG[2, 3] = -TCP_OFFSET_G
+    return RigidTransform(X_WT @ X_TG)
+
+
+def solve_ik(pp: PlanningPlant, X_WT: np.ndarray, half_opening: float, q_seed: np.ndarray,
+             rng: np.random.Generator, starts: int, min_distance: float) -> np.ndarray | None:
+    """Arm angles (6,) putting the TCP at ``X_WT`` collision-free, or None.
+
+    The first try starts at ``q_seed``; then ``starts`` random restarts within +-90 deg of
+    it.  A small cost toward ``q_seed`` keeps consecutive stages close together.
+    """
+    plant = pp.plant
+    X_WG = X_WG_for(X_WT)
+    for attempt in range(1 + starts):
+        ik = InverseKinematics(plant, pp.context, with_joint_limits=True)
+        q = ik.q()
+        ik.AddPositionConstraint(pp.tcp, np.zeros(3), plant.world_frame(),
+                                 X_WG.translation() - POSITION_TOL, X_WG.translation() + POSITION_TOL)
+        ik.AddOrientationConstraint(pp.tcp, RotationMatrix(), plant.world_frame(), X_WG.rotation(),
+                                    ORIENTATION_TOL)
+        prog = ik.get_mutable_prog()
+        for i in pp.finger_index:
+            prog.AddBoundingBoxConstraint(half_opening, half_opening, q[i])
+        q_nominal = pp.full_q(q_seed, half_opening)
+        prog.AddQuadraticErrorCost(0.01 * np.eye(len(q_nominal)), q_nominal, q)
+        if min_distance > 0:
+            prog.AddConstraint(pp.min_distance, q)
+        if attempt == 0:
+            guess = q_nominal
+        else:
+            lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+            guess = pp.full_q(q_seed + rng.uniform(-np.pi / 2, np.pi / 2, 6), half_opening)
+            guess = np.clip(guess, lo, hi)
+        result = Solve(prog, guess)
+        if result.is_success():
+            return result.GetSolution(q)[pp.arm_index]
+    return None
+
+
+def plan_segment(pp: PlanningPlant, q_arm_start: np.ndarray, q_arm_end: np.ndarray, half_opening: float,
+                 config: PlannerConfig) -> BsplineTrajectory | None:
+    """Collision-free joint trajectory between two arm configurations (KTO), or None.
+
+    First solved without collision constraints (from a straight-line guess); if any of
+    3 x ``kto_collision_samples`` path samples is in collision, minimum-distance
+    constraints are added at ``kto_collision_samples`` path points and it is re-solved.
+    Times start at 0; start and end velocities are zero.
+    """
+    plant = pp.plant
+    nq = plant.num_positions()
+    q0, q1 = pp.full_q(q_arm_start, half_opening), pp.full_q(q_arm_end, half_opening)
+    n_cp = config.kto_control_points
+    duration = max(0.5, 1.2 * np.abs(q1 - q0).max() / ARM_VELOCITY_LIMIT)
+
+    def guess_spline(points: np.ndarray, T: float) -> BsplineTrajectory:
+
+        basis = BsplineBasis(4, n_cp, KnotVectorType.kClampedUniform, 0.0, T)
+        return BsplineTrajectory(basis, [points[:, i:i + 1] for i in range(n_cp)])
+
+    straight = np.linspace(q0, q1, n_cp).T
+    guess = guess_spline(straight, duration)
+
+    def solve(with_collisions: bool, initial: BsplineTrajectory):
+        trajopt = KinematicTrajectoryOptimization(nq, n_cp, 4, initial.end_time())
+        prog = trajopt.get_mutable_prog()
+        lo, hi = plant.GetPositionLowerLimits().copy(), plant.GetPositionUpperLimits().copy()
+        lo[pp.finger_index] = hi[pp.finger_index] = half_opening
+        trajopt.AddPositionBounds(lo, hi)
+        vmax = np.full(nq, ARM_VELOCITY_LIMIT)
+        vmax[pp.finger_index] = 0.0
+        trajopt.AddVelocityBounds(-vmax, vmax)
+        trajopt.AddDurationConstraint(0.3, 10.0)
+        trajopt.AddDurationCost(1.0)
+        trajopt.AddPathLengthCost(1.0)
+        trajopt.AddPathPositionConstraint(q0, q0, 0.0)
+        trajopt.AddPathPositionConstraint(q1, q1, 1.0)
+        trajopt.AddPathVelocityConstraint(np.zeros(nq), np.zeros(nq), 0.0)
+        trajopt.AddPathVelocityConstraint(np.zeros(nq), np.zeros(nq), 1.0)
+        if with_collisions:
+            for s in np.linspace(0.0, 1.0, config.kto_collision_samples)[1:-1]:
+                trajopt.AddPathPositionConstraint(pp.min_distance, float(s))
+        trajopt.SetInitialGuess(initial)
+        result = Solve(prog)
+        return trajopt.ReconstructTrajectory(result) if result.is_success() else None
+
+    def path_clear(traj: BsplineTrajectory) -> bool:
+        ts = np.linspace(traj.start_time(), traj.end_time(), 3 * config.kto_collision_samples)
+        return all(pp.collision_free(traj.value(t).ravel(), config.min_distance) for t in ts[1:-1])
+
+    traj = solve(False, guess)
+    if traj is not None and path_clear(traj):
+        return traj
+    traj = solve(True, traj if traj is not None else guess)
+    if traj is not None and path_clear(traj):
+        return traj
+    return None
+
+
+def arm_trajectory(traj: BsplineTrajectory, arm_index: np.ndarray, n: int = 40) -> PiecewisePolynomial:
+    """The arm rows of a planned B-spline as a cubic Hermite PiecewisePolynomial (times from 0)."""
+    ts = np.linspace(traj.start_time(), traj.end_time(), n)
+    dtraj = traj.MakeDerivative()
+    Q = np.column_stack([traj.value(t).ravel()[arm_index] for t in ts])
+    V = np.column_stack([dtraj.value(t).ravel()[arm_index] for t in ts])
+    V[:, 0] = V[:, -1] = 0.0
+    return PiecewisePolynomial.CubicHermite(ts - ts[0], Q, V)
+
+
+def placement_motion(cloud_W: np.ndarray, n_C: np.ndarray, yaw: float, xy: np.ndarray,
+                     clearance: float) -> np.ndarray:
+    """X_rel (4, 4): rotate the object so ``n_C`` points along g, yaw it, set it down at ``xy``.
+
+    The rotation is about the cloud centroid; the placed cloud's lowest point is
+    ``clearance`` above the table (the unseen underside is bounded by the hull of
+    what has been seen, so this is an estimate).
+
+    Args:
+        cloud_W: (N, 3) the (cumulative) object cloud at its current pose, in W (m).
+        n_C: (3,) unit support normal in the world-aligned observation frame.
+    """
+    R = rot_z(yaw) @ rotation_aligning(np.asarray(n_C, float), GRAVITY_W)
+    c = cloud_W.mean(axis=0)
+    rotated = (cloud_W - c) @ R.T
+    p_new = np.array([xy[0], xy[1], clearance - rotated[:, 2].min()])
+    X = np.eye(4)
+    X[:3, :3] = R
+    X[:3, 3] = p_new - R @ c
+    return X
+
+
+def _up(X_WT: np.ndarray, dz: float) -> np.ndarray:
+    X = X_WT.copy()
+    X[2, 3] += dz
+    return X
+
+
+def _back(X_WT: np.ndarray, d: float) -> np.ndarray:
+    X = X_WT.copy()
+    X[:3, 3] -= d * X[:3, 2]
+    return X
+
+
+@dataclass
+class RegraspPlan:
+    """A feasible regrasp: the grasp, the predicted object motion and the joint plan.
+
+    Attributes:
+        X_rel: (4, 4) predicted object motion in W (placed = X_rel @ now).
+        yaw, xy: the sampled placement.  visibility: its objective value (m^2).
+        q: arm angles (6,) per stage.  segments: (name, PiecewisePolynomial, opening (m)).
+    """
+
+    grasp: Grasp
+    X_rel: np.ndarray
+    yaw: float
+    xy: np.ndarray
+    visibility: float
+    q: dict = field(default_factory=dict)
+    segments: list = field(default_factory=list)
+
+
+@dataclass
+class Feasibility:
+    """Verdict on one proposal: ``feasible`` with a ``plan``, or the ``reason`` it is not."""
+
+    proposal: object
+    feasible: bool
+    reason: str
+    plan: RegraspPlan | None = None
+    seconds: float = 0.0
+    attempts: int = 0
+
+
+class RegraspPlanner:
+    """Checks ranked proposals against one step's planning scene; caches pick-side work per grasp."""
+
+    def __init__(self, scene: PlanningScene, cloud_W: np.ndarray, grasps: list[Grasp], rng: np.random.Generator,
+                 q_start: np.ndarray = Q_HOME):
+        self.scene, self.cloud_W, self.grasps, self.rng = scene, np.asarray(cloud_W, float), grasps, rng
+        self.config = scene.config
+        self.q_start = np.asarray(q_start, float)
+        self._pick: dict[int, tuple | None] = {}
+
+    def _pick_side(self, gi: int):
+        """(q per pick stage, segments) for grasp ``gi``, or a reason string; cached."""
+        if gi in self._pick:
+            return self._pick[gi]
+        cfg, g = self.config, self.grasps[gi]
+        free, carry = self.scene.free, self.scene.carry
+        free.set_anchor(np.eye(4))
+        X_grasp = g.X_WT
+        X_pre = _back(X_grasp, cfg.pregrasp_distance)
+        X_lift = _up(X_grasp, cfg.lift_height)
+        X_WG = X_WG_for(X_grasp).GetAsMatrix4()
+        carry.set_anchor(np.linalg.inv(X_WG))   # X_GP with P = W at the current placement
+        open_half, closed_half = g.opening / 2, max(g.width / 2 - 0.002, 0.0)
+        out = None
+        q_pre = solve_ik(free, X_pre, open_half, Q_READY, self.rng, cfg.ik_starts, cfg.min_distance)
+        if q_pre is None:
+            out = "IK failed at pregrasp"
+        else:
+            q_grasp = solve_ik(free, X_grasp, open_half, q_pre, self.rng, cfg.ik_starts, cfg.min_distance)
+            if q_grasp is None:
+                out = "IK failed at grasp"
+            else:
+                q_lift = solve_ik(carry, X_lift, closed_half, q_grasp, self.rng, cfg.ik_starts, cfg.min_distance)
+                if q_lift is None:
+                    out = "IK failed at lift"
+                else:
+                    s1 = plan_segment(free, q_pre, q_grasp, open_half, cfg)
+                    free.set_anchor(_far_away())   # the lifted object moves with the gripper
+                    s2 = plan_segment(free, q_grasp, q_lift, closed_half, cfg) if s1 is not None else None
+                    free.set_anchor(np.eye(4))
+                    if s1 is None:
+                        out = "no trajectory pregrasp->grasp"
+                    elif s2 is None:
+                        out = "no trajectory grasp->lift"
+                    else:
+                        out = ({"pregrasp": q_pre, "grasp": q_grasp, "lift": q_lift},
+                               [("approach", s1, g.opening), ("lift", s2, g.width)])
+        self._pick[gi] = out
+        return out
+
+    def check(self, proposal, visibility: Callable[[np.ndarray], float] | None = None) -> Feasibility:
+        """Feasibility of one proposal (anything with ``normal_C``)."""
+        t0 = time.perf_counter()
+        cfg = self.config
+        n_C = np.asarray(proposal.normal_C, float)
+        cos_cone = np.cos(np.deg2rad(cfg.approach_cone_deg))
+        lo, hi = np.asarray(cfg.place_region_min), np.asarray(cfg.place_region_max)
+        placements = []
+        for _ in range(cfg.placement_samples):
+            yaw = float(self.rng.uniform(-np.pi, np.pi))
+            xy = self.rng.uniform(lo, hi)
+            X_rel = placement_motion(self.cloud_W, n_C, yaw, xy, cfg.release_clearance)
+            placements.append((visibility(X_rel) if visibility else 0.0, yaw, xy, X_rel))
+        placements.sort(key=lambda p: -p[0])
+        # Grasps whose approach still points down after the rotation (yaw keeps the angle).
+        R = placements[0][3][:3, :3]
+        usable = [i for i, g in enumerate(self.grasps) if -(R @ g.approach_W)[2] >= cos_cone]
+        if not usable:
+            return Feasibility(proposal, False, "no grasp keeps a downward approach after the flip",
+                               seconds=time.perf_counter() - t0)
+        reasons: list[str] = []
+        attempts = 0
+        carry = self.scene.carry
+        for vis, yaw, xy, X_rel in placements:
+            for gi in usable:
+                g = self.grasps[gi]
+                X_place = X_rel @ g.X_WT
+                if not gripper_above_table(X_place, g.opening):
+                    reasons.append("gripper hits the table at place")
+                    continue
+                if attempts >= cfg.max_attempts:
+                    break
+                attempts += 1
+                pick = self._pick_side(gi)
+                if isinstance(pick, str):
+                    reasons.append(pick)
+                    continue
+                q_pick, segs = pick
+                carry.set_anchor(np.linalg.inv(X_WG_for(g.X_WT).GetAsMatrix4()))
+                closed_half = max(g.width / 2 - 0.002, 0.0)
+                X_pre = _up(X_place, cfg.lift_height)
+                q_pre = solve_ik(carry, X_pre, closed_half, q_pick["lift"], self.rng, cfg.ik_starts, cfg.min_distance)
+                if q_pre is None:
+                    reasons.append("IK failed at preplace")
+                    continue
+                q_place = solve_ik(carry, X_place, closed_half, q_pre, self.rng, cfg.ik_starts, cfg.min_distance)
+                if q_place is None:
+                    reasons.append("IK failed at place")
+                    continue
+                s3 = plan_segment(carry, q_pick["lift"], q_pre, closed_half, cfg)
+                if s3 is None:
+                    reasons.append("no trajectory lift->preplace")
+                    continue
+                s4 = plan_segment(carry, q_pre, q_place, closed_half, cfg)
+                if s4 is None:
+                    reasons.append("no trajectory preplace->place")
+                    continue
+                plan = RegraspPlan(g, X_rel, yaw, np.asarray(xy), vis,
+                                   {**q_pick, "preplace": q_pre, "place": q_place},
+                                   segs + [("carry", s3, g.width), ("lower", s4, g.width)])
+                return Feasibility(proposal, True, "ok", plan, time.perf_counter() - t0, attempts)
+            if attempts >= cfg.max_attempts:
+                break
+        reason = max(set(reasons), key=reasons.count) if reasons else "no attempt"
+        return Feasibility(proposal, False, reason, None, time.perf_counter() - t0, attempts)
+
+    def retreat(self, plan: RegraspPlan) -> list:
+        """Segments after the place: open, back off along the approach, go home (best effort)."""
+        cfg, free = self.config, self.scene.free
+        free.set_anchor(plan.X_rel)
+        g = plan.grasp
+        X_back = _back(plan.X_rel @ g.X_WT, cfg.pregrasp_distance)
+        q_back = solve_ik(free, X_back, g.opening / 2, plan.q["place"], self.rng, cfg.ik_starts, cfg.min_distance)
+        segments = []
+        if q_back is not None:
+            s = plan_segment(free, plan.q["place"], q_back, g.opening / 2, cfg)
+            if s is not None:
+                segments.append(("retreat", s, g.opening))
+                home = plan_segment(free, q_back, Q_HOME, g.opening / 2, cfg)
+                if home is not None:
+                    segments.append(("home", home, g.opening))
+        free.set_anchor(np.eye(4))
+        return segments
+
+    def approach_from(self, q_now: np.ndarray, plan: RegraspPlan):
+        """Segment from the current arm pose to the plan's pre-grasp, or None."""
+        free = self.scene.free
+        free.set_anchor(np.eye(4))
+        return plan_segment(free, q_now, plan.q["pregrasp"], plan.grasp.opening / 2, self.config)
+
+
+def _far_away() -> np.ndarray:
+    X = np.eye(4)
+    X[:3, 3] = [0.0, 0.0, -50.0]
+    return X

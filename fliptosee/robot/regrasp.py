@@ -1,0 +1,315 @@
+"""Sequential exploratory regrasps: observe, propose, filter by feasibility, choose, execute, merge.
+
+One step (:func:`exploration_step`):
+  1. the cumulative cloud (map frame M, fixed to the object) is brought into W with
+     the current registration ``X_MW``;
+  2. the proposer ranks support normals on the *latest* view (the prior is trained on
+     single views); proposals already visited (within 10 deg in M) are dropped;
+  3. antipodal grasps on the cumulative cloud; each proposal is checked by the
+     :class:`RegraspPlanner`, whose placement samples are ranked by the visibility
+     objective (:class:`VisibilityObjective`);
+  4. the feasible proposal with the largest expected newly observed area is executed
+     in the station simulator: the object is carried physically by friction between
+     the finger pads and the object, released ``release_clearance`` above the table and
+     left to settle;
+  5. a new cloud is captured, registered by ICP seeded with the planned motion, and
+     merged.  A failed execution is reported and the next proposal is tried.
+Ground truth (simulator poses) is used only for reporting: settled-where-predicted
+and coverage of the true surface.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import ConvexHull, cKDTree
+
+from fliptosee.geometry.rotations import GRAVITY_W, angle_between
+from fliptosee.robot.grasps import antipodal_grasps, sample_hull_surface
+from fliptosee.robot.perception import (
+    DepthView,
+    carved,
+    consistency_cost,
+    coverage,
+    estimate_normals,
+    register_view,
+    surface_samples,
+    voxel_down,
+)
+from fliptosee.robot.planning import (
+    Feasibility,
+    PlanningScene,
+    RegraspPlanner,
+    arm_trajectory,
+)
+from fliptosee.robot.station import Q_HOME, StationParts, camera_pose_W
+
+EPS_RAD = np.deg2rad(10.0)   # the paper's placement tolerance: same face / settled as predicted
+COVERAGE_TOL = 0.005         # m, a true-surface point is covered if a cloud point is this close
+MERGE_VOXEL = 0.0025         # m, cumulative cloud resolution
+# A registration is trusted when its free-space inconsistency (perception.consistency_cost)
+# is at most this.  At the true pose it measured -0.42 to -0.03 (L block, seeds 0 and 1);
+# alignments from a plan whose object fell onto another face scored 0.5-0.9.
+MAX_REGISTRATION_COST = 0.0
+
+
+def transform(X: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Apply a (4, 4) rigid transform to points (N, 3)."""
+    return p @ X[:3, :3].T + X[:3, 3]
+
+
+class VisibilityObjective:
+    """Expected newly observed surface (m^2) if the object moves by X_rel.
+
+    The object is approximated by the convex hull of the cumulative cloud (in W now).
+    Hull samples farther than 5 mm from every observed point, and not in carved free
+    space, are *unobserved*; after the motion, those whose outward normal faces the
+    camera and that are above the table count, each weighing hull area / samples.
+    """
+
+    def __init__(self, cloud_W: np.ndarray, views_W: list[DepthView], camera_W: np.ndarray,
+                 rng: np.random.Generator, n_samples: int = 3000):
+        hull = ConvexHull(cloud_W)
+        points, normals, _ = sample_hull_surface(hull, n_samples, rng)
+        seen = cKDTree(cloud_W).query(points, distance_upper_bound=COVERAGE_TOL)[0] < np.inf
+        free = carved(points, views_W)
+        keep = ~seen & ~free
+        self.points, self.normals = points[keep], normals[keep]
+        self.area_each = hull.area / n_samples
+        self.camera_W = np.asarray(camera_W, float)
+
+    def __call__(self, X_rel: np.ndarray) -> float:
+        p = transform(X_rel, self.points)
+        n = self.normals @ X_rel[:3, :3].T
+        facing = np.einsum("ij,ij->i", n, self.camera_W - p) > 0
+        return float(np.sum(facing & (p[:, 2] > 0.005)) * self.area_each)
+
+
+def make_planner(cloud_W: np.ndarray, views_W: list[DepthView], camera_W: np.ndarray, config,
+                 rng: np.random.Generator, q_start: np.ndarray = Q_HOME) -> tuple[RegraspPlanner, VisibilityObjective]:
+    """Everything one step plans with: grasps on the cumulative cloud, the two planning
+    plants, the planner and the visibility objective.
+
+    Args:
+        cloud_W: (N, 3) cumulative cloud at the object's current pose (m).
+        views_W: past depth views expressed at the current pose (for free-space carving).
+        camera_W: (3,) camera position.  config: PlannerConfig.
+    """
+    normals_W = estimate_normals(cloud_W, camera_W)
+    hull_points, _, _ = sample_hull_surface(ConvexHull(cloud_W), 2000, rng)
+    obstacles = np.concatenate([cloud_W, hull_points[~carved(hull_points, views_W)]])
+    grasps = antipodal_grasps(cloud_W, normals_W, rng, obstacles, max_grasps=config.max_grasps,
+                              approach_cone_deg=config.approach_cone_deg)
+    planner = RegraspPlanner(PlanningScene.build(cloud_W, config), cloud_W, grasps, rng, q_start)
+    return planner, VisibilityObjective(cloud_W, views_W, camera_W, rng)
+
+
+@dataclass
+class ProposalReport:
+    normal_C: np.ndarray
+    score: float
+    status: str          # "feasible", "infeasible: <reason>", "visited", "not checked"
+    visibility: float = 0.0
+
+
+@dataclass
+class StepReport:
+    """One exploration step (step 0 is the first observation, no regrasp)."""
+
+    step: int
+    proposals: list = field(default_factory=list)
+    chosen: int | None = None
+    executed: str = ""
+    settled_as_predicted: bool | None = None
+    settle_error_deg: float | None = None
+    coverage: float = 0.0
+    registration_error_deg: float | None = None
+    registration_error_mm: float | None = None
+    icp_fitness: float | None = None
+    registration: str = ""
+    registration_cost: float | None = None
+    registration_cost_at_truth: float | None = None
+    n_points: int = 0
+    plan_seconds: float = 0.0
+
+
+class Explorer:
+    """State of an exploration run over a station simulator (see the module docstring)."""
+
+    def __init__(self, diagram, simulator, proposer, planner_config, rng: np.random.Generator,
+                 settle_time: float = 1.5, max_tries: int = 3, use_simulator_pose: bool = False):
+        self.diagram, self.simulator = diagram, simulator
+        self.parts = StationParts.of(diagram)
+        self.context = simulator.get_mutable_context()
+        self.proposer, self.config, self.rng = proposer, planner_config, rng
+        self.settle_time, self.max_tries = settle_time, max_tries
+        self.use_simulator_pose = use_simulator_pose
+        camera = diagram.station_config.camera
+        self.X_WK = camera_pose_W(camera).GetAsMatrix4()
+        self.fov_y = np.deg2rad(camera.fov_y_deg)
+        obj = self.parts.obj
+        self.surface_O = surface_samples(obj.mesh_O, 4000, seed=0)
+        self.X_WO0 = self.parts.object_pose(self.context).GetAsMatrix4()   # truth, for reports only
+        self.X_MW = np.eye(4)           # estimated; M = W at the first observation
+        self.cloud_M = np.zeros((0, 3))
+        self.views: list[DepthView] = []
+        self.visited_M: list[np.ndarray] = []
+        self.latest_W = np.zeros((0, 3))
+        self.coverage_now = 0.0
+
+    # ---------------------------------------------------------------- perception
+    def capture(self) -> tuple[np.ndarray, np.ndarray]:
+        """(object cloud in W (N, 3), depth image (H, W))."""
+        cloud = self.diagram.GetOutputPort("object_cloud").Eval(self.context).xyzs().T
+        depth = np.array(self.diagram.GetOutputPort("depth_image").Eval(self.context).data)[:, :, 0]
+        return voxel_down(cloud, MERGE_VOXEL), depth
+
+    def observe(self, report: StepReport, X_MW_guess: np.ndarray) -> None:
+        """Capture, register (ICP from the guess; the first view defines M), merge, evaluate."""
+        cloud_W, depth = self.capture()
+        if len(cloud_W) < 32:
+            report.executed += " | capture saw < 32 points"
+            return
+        if len(self.cloud_M) == 0:
+            X_MW = np.eye(4)
+        else:
+            reg, cost = register_view(cloud_W, self.cloud_M, X_MW_guess, self.views,
+                                      DepthView(depth, self.X_WK, self.fov_y))
+            X_MW_true = self.X_WO0 @ np.linalg.inv(self.parts.object_pose(self.context).GetAsMatrix4())
+            report.icp_fitness = reg.fitness
+            report.registration_cost = cost
+            report.registration_cost_at_truth = consistency_cost(X_MW_true, cloud_W, self.cloud_M, self.views,
+                                                                 DepthView(depth, self.X_WK, self.fov_y))
+            if cost <= MAX_REGISTRATION_COST and not self.use_simulator_pose:
+                X_MW = reg.X_MW
+                report.registration = f"registered (cost {cost:.3f})"
+            else:   # documented fallback: the simulator's pose (as the issue allows)
+                X_MW = X_MW_true
+                report.registration = ("simulator pose (by config)" if self.use_simulator_pose else
+                                       f"simulator pose (registration cost {cost:.2f} > {MAX_REGISTRATION_COST})")
+            E = np.linalg.inv(X_MW_true) @ reg.X_MW   # the ICP estimate's error, used or not
+            report.registration_error_deg = float(np.rad2deg(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1, 1))))
+            # Translation error where it matters: the mean displacement of the object's points.
+            report.registration_error_mm = float(1e3 * np.mean(np.linalg.norm(transform(E, cloud_W) - cloud_W, axis=1)))
+        self.X_MW = X_MW
+        self.latest_W = cloud_W
+        self.cloud_M = voxel_down(np.concatenate([self.cloud_M, transform(X_MW, cloud_W)]), MERGE_VOXEL)
+        self.views.append(DepthView(depth, X_MW @ self.X_WK, self.fov_y))
+        self.visited_M.append(X_MW[:3, :3] @ GRAVITY_W)
+        cloud_O = transform(np.linalg.inv(self.X_WO0), self.cloud_M)
+        report.coverage = self.coverage_now = coverage(self.surface_O, cloud_O, COVERAGE_TOL)
+        report.n_points = len(self.cloud_M)
+
+    def views_W(self) -> list[DepthView]:
+        X_WM = np.linalg.inv(self.X_MW)
+        return [DepthView(v.depth, X_WM @ v.X_MK, v.fov_y) for v in self.views]
+
+    # ---------------------------------------------------------------- one step
+    def step(self, index: int) -> StepReport:
+        import time
+
+        report = StepReport(index)
+        report.coverage, report.n_points = self.coverage_now, len(self.cloud_M)   # until a new view
+        cloud_W = transform(np.linalg.inv(self.X_MW), self.cloud_M)
+        views_W = self.views_W()
+        proposals = self.proposer(self.latest_W)
+        t0 = time.perf_counter()
+        planner, visibility = make_planner(cloud_W, views_W, self.X_WK[:3, 3], self.config, self.rng,
+                                           self.parts.arm_q(self.context))
+        grasps = planner.grasps
+        verdicts: list[Feasibility | None] = []
+        for p in proposals:
+            n_M = self.X_MW[:3, :3] @ np.asarray(p.normal_C)
+            if any(angle_between(n_M, v) <= EPS_RAD for v in self.visited_M):
+                report.proposals.append(ProposalReport(p.normal_C, p.score, "visited"))
+                verdicts.append(None)
+                continue
+            f = planner.check(p, visibility) if grasps else Feasibility(p, False, "no antipodal grasp")
+            verdicts.append(f)
+            report.proposals.append(ProposalReport(
+                p.normal_C, p.score, "feasible" if f.feasible else f"infeasible: {f.reason}",
+                f.plan.visibility if f.feasible else 0.0))
+        report.plan_seconds = time.perf_counter() - t0
+        order = sorted((i for i, f in enumerate(verdicts) if f is not None and f.feasible),
+                       key=lambda i: -verdicts[i].plan.visibility)
+        if not order:
+            report.executed = "no feasible proposal"
+            return report
+        for tries, i in enumerate(order[: self.max_tries]):
+            f = verdicts[i]
+            X_WO_before = self.parts.object_pose(self.context).GetAsMatrix4()
+            outcome = self.execute(planner, f.plan)
+            report.executed = (report.executed + "; " if report.executed else "") + f"#{i + 1}: {outcome}"
+            if outcome != "ok":
+                self.go_home(planner)
+                self.observe(report, self.X_MW)   # the object may have been disturbed
+                continue
+            report.chosen = i
+            X_WO_after = self.parts.object_pose(self.context).GetAsMatrix4()
+            n_pred_O = X_WO_before[:3, :3].T @ np.asarray(f.proposal.normal_C)
+            n_now_O = X_WO_after[:3, :3].T @ GRAVITY_W
+            err = float(angle_between(n_pred_O, n_now_O))
+            report.settle_error_deg = float(np.rad2deg(err))
+            report.settled_as_predicted = bool(err <= EPS_RAD)
+            self.observe(report, self.X_MW @ np.linalg.inv(f.plan.X_rel))
+            return report
+        return report
+
+    # ---------------------------------------------------------------- execution
+    def follow(self, trajectory) -> None:
+        t = self.context.get_time()
+        self.parts.arm_command.set_trajectory(self.context, trajectory, t)
+        self.simulator.AdvanceTo(t + trajectory.end_time() + 0.15)
+
+    def gripper(self, opening: float, wait: float = 0.3) -> None:
+        duration = self.parts.gripper_command.set_opening(self.context, opening, self.parts.opening(self.context))
+        self.simulator.AdvanceTo(self.context.get_time() + duration + wait)
+
+    def execute(self, planner: RegraspPlanner, plan) -> str:
+        """Run one planned regrasp in the simulator; returns "ok" or what went wrong."""
+        arm = planner.scene.free.arm_index
+        approach = planner.approach_from(self.parts.arm_q(self.context), plan)
+        if approach is None:
+            return "no path from the current pose to the pre-grasp"
+        self.gripper(plan.grasp.opening, 0.0)
+        self.follow(arm_trajectory(approach, arm))
+        for name, segment, _ in plan.segments:
+            if name == "lift":
+                self.gripper(0.0, 0.4)   # close: the target goes through the object; force = effort limit
+                if self.parts.opening(self.context) < 0.004:
+                    return "grasp missed (fingers closed on nothing)"
+            self.follow(arm_trajectory(segment, arm))
+            if name == "carry" and self.parts.opening(self.context) < 0.004:
+                return "object dropped while carried"
+        self.gripper(plan.grasp.opening, 0.2)
+        for name, segment, _ in planner.retreat(plan):
+            self.follow(arm_trajectory(segment, arm))
+        self.go_home(planner)
+        self.simulator.AdvanceTo(self.context.get_time() + self.settle_time)
+        return "ok"
+
+    def go_home(self, planner: RegraspPlanner) -> None:
+        """Back to Q_HOME: a planned path if one exists, else a slow joint-space move."""
+        q = self.parts.arm_q(self.context)
+        if np.abs(q - Q_HOME).max() < 1e-2:
+            return
+        from pydrake.trajectories import PiecewisePolynomial
+
+        from fliptosee.robot.planning import plan_segment
+
+        planner.scene.free.set_anchor(_far())   # plan for the arm only
+        seg = plan_segment(planner.scene.free, q, Q_HOME, max(self.parts.opening(self.context) / 2, 0.0), self.config)
+        planner.scene.free.set_anchor(np.eye(4))
+        if seg is not None:
+            self.follow(arm_trajectory(seg, planner.scene.free.arm_index))
+        else:
+            T = max(1.0, np.abs(q - Q_HOME).max() / 0.5)
+            self.follow(PiecewisePolynomial.CubicWithContinuousSecondDerivatives(
+                [0.0, T], np.column_stack([q, Q_HOME]), np.zeros(6), np.zeros(6)))
+
+
+def _far() -> np.ndarray:
+    X = np.eye(4)
+    X[:3, 3] = [0.0, 0.0, -50.0]
+    return X

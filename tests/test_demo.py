@@ -1,0 +1,75 @@
+"""End-to-end smoke runs of the regrasp demo, its CLI, and the static Meshcat replay in Chromium."""
+
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pydrake")
+
+from fliptosee.config import load_config
+from fliptosee.robot.config import DemoConfig
+from fliptosee.robot.demo import run
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = REPO / "configs" / "demo_tiny.yaml"
+
+
+def test_one_regrasp_on_a_small_block_reveals_new_surface(tmp_path):
+    config = load_config(DemoConfig, TINY, [f"out_dir={tmp_path}"])
+    result = run(config, progress=False)
+    first, step = result.steps
+    assert step.proposals and all(p.status for p in step.proposals)
+    assert step.chosen is not None, step.executed
+    chosen = step.proposals[step.chosen]
+    assert chosen.status == "feasible"
+    # The visibility objective picked the feasible proposal with the most expected new area.
+    assert chosen.visibility == max(p.visibility for p in step.proposals if p.status == "feasible")
+    assert step.settled_as_predicted is True and step.settle_error_deg <= 10.0
+    # One view covers about half of the block; flipping it must reveal a good deal more.
+    assert step.coverage > first.coverage + 0.15
+    assert [p.name for p in result.pngs] == ["step0_cloud.png", "step1_cloud.png"]
+    assert all(p.stat().st_size > 5000 for p in result.pngs)
+
+
+def test_cli_demo_runs_and_rejects_a_bad_object(tmp_path):
+    cmd = [sys.executable, "-m", "fliptosee.cli", "demo", "--config", str(TINY), "--regrasps", "0",
+           "--out-dir", str(tmp_path), "--quiet"]
+    ok = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=300, check=False)
+    assert ok.returncode == 0, ok.stderr
+    assert "coverage" in ok.stdout
+    bad = subprocess.run(cmd + ["--object", "no_such_thing"], capture_output=True, text=True, cwd=REPO, timeout=300, check=False)
+    assert bad.returncode == 2
+    assert "unknown object 'no_such_thing'" in bad.stderr
+
+
+def _chromium() -> str | None:
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.mark.skipif(_chromium() is None, reason="chromium is not installed (setup.sh installs Debian's "
+                                                "'chromium' when run as root)")
+def test_static_html_replay_renders_the_robot_in_headless_chromium(tmp_path):
+    import matplotlib.image as mpimg
+
+    html = tmp_path / "replay.html"
+    run(load_config(DemoConfig, TINY, [f"out_dir={tmp_path}", "regrasps=0", f"html={html}"]), progress=False)
+    assert html.stat().st_size > 100_000      # meshcat's JavaScript is inlined
+    shot = tmp_path / "shot.png"
+    with tempfile.TemporaryDirectory() as profile:
+        subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                        f"--user-data-dir={profile}", "--virtual-time-budget=5000", f"--screenshot={shot}",
+                        "--window-size=960,720", html.as_uri()], capture_output=True, timeout=120, check=False)
+    assert shot.is_file()
+    img = mpimg.imread(shot)[:, :, :3]
+    assert img.std() > 0.05                   # not a blank page
+    # The UR10e's joint caps are "ur_blue" (0.09, 0.45, 0.76); shading moves it, so take a box around it.
+    blue = (np.abs(img[:, :, 0] - 0.09) < 0.12) & (np.abs(img[:, :, 1] - 0.45) < 0.15) & (img[:, :, 2] > 0.6)
+    assert blue.sum() > 50
+    # ... and the table top (0.62, 0.50, 0.36).
+    table = (np.abs(img[:, :, 0] - 0.62) < 0.15) & (np.abs(img[:, :, 1] - 0.50) < 0.15) & (np.abs(img[:, :, 2] - 0.36) < 0.15)
+    assert table.sum() > 500

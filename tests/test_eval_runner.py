@@ -1,0 +1,256 @@
+"""The evaluation runner: verification cache, config, closed-form box results, `fliptosee evaluate`.
+
+Metric definitions (hierarchical means, bipartite Recall@k vs brute force, the
+Checks@k cap) are tested in test_metrics.py and the baselines on boxes in
+test_baselines.py; this file tests what the runner adds on top.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from fliptosee.config import DatasetConfig, TrainConfig, load_config, to_dict
+from fliptosee.data.table import SCHEMA, dumps_table, write_atomic
+from fliptosee.eval import metrics
+from fliptosee.eval.config import EvalConfig, MethodSpec, with_user_inputs
+from fliptosee.eval.runner import run, variants
+from fliptosee.eval.verify_cache import DECIMALS, ObjectVerifyCache, quantise_normal
+from fliptosee.geometry.rotations import angle_between, unit
+from fliptosee.sim.drops import Verification
+
+# Rounding each component to 1e-3 moves a unit normal by at most |(5e-4,)*3| = 8.7e-4 rad
+# before renormalisation (0.05 deg); renormalising only shrinks that.
+QUANT_RAD = np.sqrt(3) * 0.5 * 10.0 ** -DECIMALS
+# Hierarchical means of a few dozen bools: float round-off only.
+MEAN_ATOL = 1e-12
+
+
+# ---------------------------------------------------------------- verification cache
+def test_quantise_normal_is_close_and_canonical():
+    rng = np.random.default_rng(0)
+    for n in unit(rng.normal(size=(200, 3))):
+        key, q = quantise_normal(3.0 * n)              # length does not matter
+        assert angle_between(q, n) <= QUANT_RAD
+        # What is verified is a function of the key alone: a nearby proposal with the same key
+        # verifies bit for bit the same normal.
+        key2, q2 = quantise_normal(n + 1e-5)
+        if key2 == key:
+            np.testing.assert_array_equal(q2, q)
+        assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-12)
+    assert quantise_normal(np.array([-1e-9, 0.0, 1.0]))[0] == "0.000,0.000,1.000"  # no "-0.000"
+    # 1 deg apart is 17 lattice steps: distinct keys.
+    a, b = np.array([0.0, 0.0, 1.0]), np.array([np.sin(np.radians(1)), 0.0, np.cos(np.radians(1))])
+    assert quantise_normal(a)[0] != quantise_normal(b)[0]
+    with pytest.raises(ValueError, match="non-zero"):
+        quantise_normal(np.zeros(3))
+    with pytest.raises(ValueError, match="3-vector"):
+        quantise_normal(np.array([np.nan, 0.0, 1.0]))
+
+
+def _outcome(success: bool) -> Verification:
+    return Verification(success, True, np.array([0.0, 0.0, 1.0]), "ok" if success else "landed elsewhere")
+
+
+def test_verify_cache_hits_on_repeat_and_persists(tmp_path):
+    up, side = quantise_normal(np.array([0, 0, 1.0]))[0], quantise_normal(np.array([1.0, 0, 0]))[0]
+    c = ObjectVerifyCache(tmp_path, "digest0", "b7_0003")
+    assert c.get(0, up) is None
+    c.put(0, up, _outcome(True))
+    assert c.get(0, up).success is True
+    assert c.get(1, up) is None and c.get(0, side) is None   # placement and normal are both in the key
+    assert (c.hits, c.misses) == (1, 3)
+    assert not c.path.exists()
+    c.flush()
+    assert c.path.exists()
+    # A fresh instance (a rerun) reads it back; another writer's entries survive a flush.
+    other = ObjectVerifyCache(tmp_path, "digest0", "b7_0003")
+    again = ObjectVerifyCache(tmp_path, "digest0", "b7_0003")
+    assert other.get(0, up).success is True
+    other.put(0, side, _outcome(False))
+    again.put(1, up, _outcome(False))
+    other.flush()
+    again.flush()
+    final = ObjectVerifyCache(tmp_path, "digest0", "b7_0003")
+    assert final.get(0, up).success and not final.get(0, side).success and not final.get(1, up).success
+    # A different table digest is a different cache.
+    assert ObjectVerifyCache(tmp_path, "digest1", "b7_0003").get(0, up) is None
+    # No root: memory only.
+    mem = ObjectVerifyCache(None, "digest0", "b7_0003")
+    mem.put(0, up, _outcome(True))
+    mem.flush()
+    assert mem.path is None and mem.get(0, up).success
+
+
+# ---------------------------------------------------------------- config
+def test_eval_config_validates_and_expands_variants():
+    sets = [{"name": "id", "table": "data/tiny", "split": "test"}]
+    cfg = EvalConfig(sets=sets, methods=[{"name": "flip"}, {"name": "vmf", "checkpoints": ["a.pt", "b.pt"],
+                                                            "rankings": ["density", "joint"],
+                                                            "heads": ["candidate_aligned", "mode_supervised"]}])
+    # density once (it uses no head), joint once per head.
+    assert [v.id for v in variants(cfg)] == ["flip", "vmf", "vmf-joint-candidate_aligned",
+                                              "vmf-joint-mode_supervised"]
+    with pytest.raises(ValueError, match="unknown method 'foo'"):
+        EvalConfig(sets=sets, methods=[{"name": "foo"}])
+    with pytest.raises(ValueError, match="rankings"):
+        EvalConfig(sets=sets, methods=[{"name": "vmf", "checkpoints": ["a.pt"], "rankings": ["best"]}])
+    with pytest.raises(ValueError, match="one ranking"):
+        EvalConfig(sets=sets, methods=[{"name": "chsa", "rankings": ["joint"]}])
+    with pytest.raises(ValueError, match="ks"):
+        EvalConfig(sets=sets, methods=[{"name": "flip"}], ks=[3, 1])
+    with pytest.raises(ValueError, match="duplicate"):
+        EvalConfig(sets=sets, methods=[{"name": "flip"}, {"name": "flip"}])
+    with pytest.raises(ValueError, match="unknown field"):
+        EvalConfig(sets=[{"name": "id", "table": "t", "split": "s", "spilt": 1}], methods=[{"name": "flip"}])
+    with pytest.raises(ValueError, match="together"):
+        with_user_inputs(cfg, table="data/tiny")
+    user = with_user_inputs(cfg, checkpoints=("c.pt",), name="mine", table="data/tiny", split="ood")
+    assert user.methods[-1] == MethodSpec("mine", checkpoints=("c.pt",)) and user.sets[0].split == "ood"
+
+
+@pytest.mark.parametrize("name", ["tiny", "blocks", "ycb"])
+def test_shipped_eval_configs_load(name):
+    cfg = load_config(EvalConfig, f"configs/eval_{name}.yaml")
+    assert cfg.sets and {"chsa", "bbf", "rpf", "flip", "random"} <= {m.name for m in cfg.methods}
+
+
+def test_stopping_at_first_success_changes_no_metric():
+    """Success@k and Checks@k depend only on the first success; Recall@k not on physics."""
+    rng = np.random.default_rng(3)
+    full, lazy = [], []
+    for v in range(60):
+        K = int(rng.integers(0, 6))
+        success = rng.random(K) < 0.4
+        P, T = unit(rng.normal(size=(K, 3))).reshape(-1, 3), unit(rng.normal(size=(4, 3)))
+        cut = success.copy()
+        hits = np.flatnonzero(success)
+        if len(hits):
+            cut[hits[0] + 1:] = False
+        full.append(metrics.ViewRecord(v % 7, v % 3, success, P, T))
+        lazy.append(metrics.ViewRecord(v % 7, v % 3, cut, P, T))
+    a, b = metrics.evaluate_views(full), metrics.evaluate_views(lazy)
+    for name in ("success", "checks", "recall"):
+        np.testing.assert_allclose(a[name], b[name], atol=MEAN_ATOL)
+
+
+# ---------------------------------------------------------------- closed form: a 2 x 1 x 1 box
+@pytest.fixture(scope="module")
+def box_table(tmp_path_factory):
+    """A one-object table: the 2 x 1 x 1 polycube (4 cm voxels), whose 6 faces are its 6 modes.
+
+    Every face of a box is stable and the opposite face too, so flipping (+z) must succeed
+    from every placement; the 5 other faces are the targets of each placement.
+    """
+    root = tmp_path_factory.mktemp("box")
+    cfg = DatasetConfig(name="box", out_dir=str(root), id_counts={2: 1}, ood_counts={}, n_drops=1)
+    faces = [[0, 0, -1], [0, 0, 1], [0, -1, 0], [0, 1, 0], [-1, 0, 0], [1, 0, 0]]   # voxels along x
+    modes = [{"normal_O": n, "count": 1, "frequency": f, "robustness": 1.0, "analytic_face": i,
+              "support_area_fraction": None}
+             for i, (n, f) in enumerate(zip(faces, [0.2, 0.2, 0.2, 0.2, 0.1, 0.1]))]
+    obj = {"id": "box211", "kind": "polycube", "split": "test", "voxels": [[0, 0, 0], [1, 0, 0]], "mass": 0.128,
+           "drops": {"n": 6, "settled": 6, "mean_settle_time": 1.0}, "modes": modes, "analytic_faces": [],
+           "disagreements": {"modes_without_face": [], "faces_without_mode": []}}
+    header = {"schema": SCHEMA, "dataset": "box", "config_digest": cfg.digest(), "config": to_dict(cfg)}
+    write_atomic(root / "ground_truth.json", dumps_table(header, [obj]))
+    return root
+
+
+def test_box_flip_and_bbf_succeed_at_rank_one(box_table, tmp_path):
+    cfg = EvalConfig(name="box", sets=[{"name": "box", "table": str(box_table), "split": "test"}],
+                     methods=[{"name": "flip"}, {"name": "bbf"}], workers=1,
+                     cache_dir=str(tmp_path / "verify"), results_dir=str(tmp_path / "results"))
+    out = run(cfg, progress=False)
+    assert out["objects"] == 1 and out["views"] == 24          # 6 placements x 4 views
+    flip = json.loads((tmp_path / "results" / "box__flip.json").read_text())
+    np.testing.assert_allclose(flip["success"]["mean"], 1.0, atol=MEAN_ATOL)
+    np.testing.assert_allclose(flip["checks"]["mean"], 1.0, atol=MEAN_ATOL)
+    # +z matches exactly one of the 5 alternatives of every placement, whatever k.
+    np.testing.assert_allclose(flip["recall"]["mean"], 0.2, atol=MEAN_ATOL)
+    assert flip["per_checkpoint"][0]["verifications"] == 24
+    # +z is the same drop from all 4 views of a placement: 6 drops, the other 18 checks hit.
+    bbf = json.loads((tmp_path / "results" / "box__bbf.json").read_text())
+    # Every BBF face of a box view is a box face, every face is stable: rank 1 always succeeds.
+    assert bbf["success"]["mean"][0] == pytest.approx(1.0, abs=MEAN_ATOL)
+    assert bbf["checks"]["mean"][-1] == pytest.approx(1.0, abs=MEAN_ATOL)
+    # BBF's 5 proposals are the 5 non-support faces when the oriented box of the view is the box.
+    assert 0.2 <= bbf["recall"]["mean"][-1] <= 1.0
+    # A rerun is all cache hits, simulates nothing and writes the same numbers.
+    again = run(cfg, progress=False)
+    assert again["drops"] == 0 and again["hit_rate"] == 1.0
+    assert json.loads((tmp_path / "results" / "box__bbf.json").read_text()) == bbf
+
+
+# ---------------------------------------------------------------- end to end on the tiny table
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    root = tmp_path_factory.mktemp("prior")
+    cfg = load_config(TrainConfig, "configs/train_tiny.yaml",
+                      [f"out_dir={root}/runs", f"cache_dir={root}/cache", "max_epochs=1", "head_epochs=1"])
+    from fliptosee.models.train import run as train
+
+    return train(cfg, progress=False)
+
+
+def test_cli_evaluate_tiny_writes_results_tables_and_figure(checkpoint, tmp_path):
+    """The tiny config's methods plus the tiny checkpoint, on the first tiny OOD object (one set keeps
+    this test short; the box test above covers a config's own set list)."""
+    res = tmp_path / "results"
+    cmd = [sys.executable, "-m", "fliptosee.cli", "evaluate", "--config", "configs/eval_tiny.yaml",
+           "--checkpoint", str(checkpoint), "--name", "vmf", "--ranking", "density", "joint", "--quiet",
+           "--table", "data/tiny", "--split", "ood",
+           "--set", "max_objects=1", f"cache_dir={tmp_path / 'verify'}", f"results_dir={res}"]
+    out = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert "hit rate" in out.stdout
+    names = ("chsa", "bbf", "rpf", "flip", "random", "vmf", "vmf-joint-candidate_aligned")
+    docs = {(s, v): json.loads((res / f"{s}__{v}.json").read_text()) for s in ("ood",) for v in names}
+    for (s, v), d in docs.items():
+        assert d["n_objects"] == 1 and d["n_objects_in_split"] == 2
+        assert d["k"] == [1, 2, 3, 4, 5] and d["n_checkpoints"] == 1
+        S, C = np.array(d["success"]["mean"]), np.array(d["checks"]["mean"])
+        assert np.all(np.diff(S) >= -MEAN_ATOL) and np.all(C <= np.arange(1, 6) + MEAN_ATOL)
+        # Per view Checks@1 = 1 always, so its hierarchical mean is exactly 1.
+        assert C[0] == pytest.approx(1.0, abs=MEAN_ATOL)
+        flip = docs[(s, "flip")]
+        # One proposal: Success@k = Success@1 and Checks@k = S + k (1 - S) (linear, so it survives averaging).
+        s1 = flip["success"]["mean"][0]
+        np.testing.assert_allclose(flip["success"]["mean"], s1, atol=MEAN_ATOL)
+        np.testing.assert_allclose(flip["checks"]["mean"], s1 + np.arange(1, 6) * (1 - s1), atol=1e-9)
+    # The joint ranking reorders the same top-5 candidates: Recall@5 and Success@5 match density.
+    for s in ("ood",):
+        a, b = docs[(s, "vmf")], docs[(s, "vmf-joint-candidate_aligned")]
+        assert a["recall"]["mean"][-1] == pytest.approx(b["recall"]["mean"][-1], abs=MEAN_ATOL)
+        assert a["success"]["mean"][-1] == pytest.approx(b["success"]["mean"][-1], abs=MEAN_ATOL)
+    t1, t2 = (res / "table1.md").read_text(), (res / "table2.md").read_text()
+    assert "| CHSA |" in t1 and "(paper 93.25)" in t1 and "Subset runs" in t1
+    assert "(paper 95.28)" in t2 and "| vMF-MDN | joint |" in t2
+    assert (res / "curves_ood.png").stat().st_size > 10_000
+    assert (res / "tiny.md").is_file()
+    # Warm rerun on 2 spawned workers: no drops, and worker count changes nothing.
+    cfg = with_user_inputs(load_config(EvalConfig, "configs/eval_tiny.yaml",
+                                       ["max_objects=1", "workers=2", f"cache_dir={tmp_path / 'verify'}",
+                                        f"results_dir={tmp_path / 'again'}"]),
+                           checkpoints=(str(checkpoint),), name="vmf", rankings=("density", "joint"),
+                           table="data/tiny", split="ood")
+    again = run(cfg, progress=False)
+    assert again["drops"] == 0 and again["hit_rate"] == 1.0
+    for (s, v), d in docs.items():
+        assert json.loads((tmp_path / "again" / f"{s}__{v}.json").read_text()) == d
+
+
+def test_cli_evaluate_bad_inputs(tmp_path):
+    def evaluate(*extra):
+        return subprocess.run([sys.executable, "-m", "fliptosee.cli", "evaluate", *extra],
+                              check=False, capture_output=True, text=True, timeout=120)
+
+    bad = evaluate("--config", "configs/eval_tiny.yaml", "--checkpoint", str(tmp_path / "none.pt"))
+    assert bad.returncode == 2 and "checkpoint not found" in bad.stderr
+    bad = evaluate("--config", "configs/eval_tiny.yaml", "--table", str(tmp_path / "nope"), "--split", "test")
+    assert bad.returncode == 2 and "does not exist" in bad.stderr
+    bad = evaluate("--config", str(tmp_path / "missing.yaml"))
+    assert bad.returncode == 2 and "config file not found" in bad.stderr
