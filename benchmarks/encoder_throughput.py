@@ -103,7 +103,10 @@ def main() -> None:
     parser.add_argument("--latency-repeats", type=int, default=10, help="timed batch-1 calls per variant")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--lite", action="store_true", help="half-width encoder")
-    parser.add_argument("--compile", action="store_true", help="add a torch.compile variant")
+    parser.add_argument("--npoint", type=int, nargs=2, default=None, metavar=("SA1", "SA2"),
+                        help="FPS centres of the two sampled layers (default 512 128; training uses 256 64)")
+    parser.add_argument("--compile", action="store_true",
+                        help="add torch.compile variants (fp32, and bf16 + fused BN: the training set-up)")
     parser.add_argument("--no-reference", action="store_true", help="skip the (slow) reference")
     parser.add_argument("--no-reference-warmup", action="store_true",
                         help="skip the reference's untimed warm-up step (it is eager code; saves a slow step)")
@@ -113,6 +116,8 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     config = PointNet2Config.lite() if args.lite else PointNet2Config()
+    if args.npoint:
+        config = replace(config, npoint=tuple(args.npoint))
     g = torch.Generator().manual_seed(args.seed)
     points = torch.randn(args.batch, args.points, 3, generator=g)
     points = points - points.mean(1, keepdim=True)
@@ -141,6 +146,9 @@ def main() -> None:
     if args.compile:
         m = ours()
         variants.append(Variant("ours fp32 torch.compile, cached", m, cached=True, call=torch.compile(m)))
+        m = ours(fused_batchnorm=True)
+        variants.append(Variant("ours bf16 fused BN compile, cached", m, cached=True, bf16=True,
+                                call=torch.compile(m)))
 
     steps = {}
     for v in list(variants):
@@ -155,7 +163,7 @@ def main() -> None:
             variants.remove(v)
             continue
         if v.call is not v.model:
-            compile_note = f"torch.compile: first training call (compilation) {time.perf_counter() - t0:.1f} s"
+            compile_note += f"{v.name}: first training call (compilation) {time.perf_counter() - t0:.1f} s; "
 
     t_start = time.perf_counter()
     for r in range(args.repeats):
@@ -179,7 +187,8 @@ def main() -> None:
             if v.name in infers:
                 v.infer_times.append(timed(infers[v.name]))
 
-    print(f"PointNet++ SSG encoder ({'lite' if args.lite else 'full'} width, h = {config.feature_dim}), "
+    print(f"PointNet++ SSG encoder ({'lite' if args.lite else 'full'} width, h = {config.feature_dim}, "
+          f"npoint {config.npoint}), "
           f"batch {args.batch} x {args.points} points, torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads, CPU capability {torch.backends.cpu.get_cpu_capability()}")
     print(f"medians of {args.repeats} training steps and {args.latency_repeats} batch-1 calls "

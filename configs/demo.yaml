@@ -1,11 +1,13 @@
 # fliptosee demo --config configs/demo.yaml: the README's main job (same as the built-in defaults).
-# The L tetromino block on its most probable face, two exploratory regrasps, CHSA proposals
-# until the learned prior's weights are committed (then: method: vmf).
+# The L tetromino block on its most probable face, two exploratory regrasps, proposals from the
+# learned vMF prior (weights: null = the committed fliptosee/weights/vmf_blocks.pt; or a model.pt
+# from `fliptosee train`).  `--method chsa` runs the geometric baseline through the same system.
 regrasps: 2
-method: chsa
+method: vmf
+weights: null
 k: 5
-html: demo.html
-out_dir: demo_out
+html: runs/demo/demo.html
+out_dir: runs/demo
 seed: 0
 station:
   object: l_block

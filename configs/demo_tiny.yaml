@@ -1,4 +1,6 @@
-# Smoke scenario for tests: the 3-voxel L, one regrasp, no Meshcat.
+# Smoke scenario for tests: the 3-voxel L, one regrasp, no Meshcat.  It stays on the CHSA
+# baseline so the smoke tests need no checkpoint; tests/test_demo.py runs it with
+# `method=vmf weights=<a checkpoint trained in the test>` as well.
 regrasps: 1
 method: chsa
 k: 5

@@ -13,7 +13,7 @@ def _dataset(args: argparse.Namespace) -> int:
         from fliptosee.data.generate import generate
 
         config = load_config(DatasetConfig, args.config, args.set)
-        print(generate(config, progress=not args.quiet))
+        print(generate(config, progress=not args.quiet, executor=args.executor, address=args.address))
     else:
         from fliptosee.data.summary import summary
 
@@ -25,7 +25,10 @@ def _train(args: argparse.Namespace) -> int:
     from fliptosee.config import TrainConfig, load_config
     from fliptosee.models.train import run
 
-    print(run(load_config(TrainConfig, args.config, args.set), progress=not args.quiet))
+    import shlex
+
+    command = shlex.join(["fliptosee", "train", "--config", args.config, *(["--set", *args.set] if args.set else [])])
+    print(run(load_config(TrainConfig, args.config, args.set), progress=not args.quiet, command=command))
     return 0
 
 
@@ -76,7 +79,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     config = with_user_inputs(load_config(EvalConfig, args.config, args.set), tuple(args.checkpoint), args.name,
                               tuple(args.ranking), tuple(args.robustness), args.table, args.split, args.mesh_dir)
-    out = run(config, progress=not args.quiet)
+    out = run(config, progress=not args.quiet, executor=args.executor, address=args.address)
     print(f"{out['objects']} objects, {out['views']} views, {out['drops']} drops simulated, "
           f"verification cache hit rate {out['hit_rate']:.1%}, {out['seconds']:.1f} s")
     for path in out["reports"]:
@@ -91,7 +94,8 @@ def _demo(args: argparse.Namespace) -> int:
 
     overrides = list(args.set)
     for key, value in (("station.object", args.object), ("regrasps", args.regrasps), ("html", args.html),
-                       ("method", args.method), ("out_dir", args.out_dir), ("seed", args.seed)):
+                       ("method", args.method), ("weights", args.weights), ("out_dir", args.out_dir),
+                       ("seed", args.seed)):
         if value is not None:
             overrides.append(f"{key}={value}")
     if args.meshcat:
@@ -105,6 +109,14 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _executor_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--executor", choices=["local", "ray"], default="local",
+                        help="run the objects in a local process pool (default) or as Ray tasks (pip install .[ray])")
+    parser.add_argument("--address", default=None,
+                        help="with --executor ray: join this cluster (auto: the one `ray start` made); "
+                             "default: a local Ray instance with num_cpus=workers")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="fliptosee", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -116,6 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     gen.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                      help="config overrides, e.g. --set workers=1 physics.time_step=0.005")
     gen.add_argument("--quiet", action="store_true", help="no progress bar")
+    _executor_args(gen)
     summ = ds_sub.add_parser("summary", help="print statistics of committed tables")
     summ.add_argument("data", nargs="*", default=["data/blocks", "data/ycb"],
                       help="dataset directories (default: data/blocks data/ycb)")
@@ -151,16 +164,22 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument("--split", default=None, help="... on this split (with --table)")
     ev.add_argument("--mesh-dir", default=None, help="mesh folder (<id>/textured.obj) of a YCB-style table")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
+    _executor_args(ev)
     ev.set_defaults(func=_evaluate)
 
     dm = sub.add_parser("demo", help="UR10e + RG6 exploratory regrasps in simulation; Meshcat replay + cloud PNGs")
-    dm.add_argument("--config", default=None, help="configs/demo*.yaml (default: built-in L block, 2 regrasps)")
+    dm.add_argument("--config", default=None,
+                    help="configs/demo*.yaml (default: built-in L block, 2 regrasps, vmf prior)")
     dm.add_argument("--object", default=None, help="l_block (default), l_small, or a YCB id (needs FLIPTOSEE_YCB_DIR)")
     dm.add_argument("--regrasps", type=int, default=None, help="exploratory regrasps (default 2)")
-    dm.add_argument("--html", default=None, metavar="OUT.html", help="static Meshcat replay (default demo.html)")
+    dm.add_argument("--html", default=None, metavar="OUT.html",
+                    help="static Meshcat replay (default runs/demo/demo.html; --set html=null: no Meshcat)")
     dm.add_argument("--method", default=None, choices=["vmf", "chsa", "bbf", "rpf", "flip", "random"],
-                    help="proposal method (default chsa; vmf needs fliptosee/weights/vmf_blocks.pt)")
-    dm.add_argument("--out-dir", default=None, help="where the per-step cloud PNGs go (default demo_out)")
+                    help="proposal method (default vmf, the learned prior; chsa, bbf, rpf, flip, random: "
+                         "geometric baselines, no weights needed)")
+    dm.add_argument("--weights", default=None, metavar="MODEL.pt",
+                    help="checkpoint for --method vmf (default: the committed fliptosee/weights/vmf_blocks.pt)")
+    dm.add_argument("--out-dir", default=None, help="where the per-step cloud PNGs go (default runs/demo)")
     dm.add_argument("--seed", type=int, default=None, help="the run's seed (default 0)")
     dm.add_argument("--meshcat", action="store_true", help="serve Meshcat live on localhost; wait for Ctrl-C")
     dm.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides, e.g. planner.ik_starts=4")

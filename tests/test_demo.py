@@ -19,6 +19,30 @@ REPO = Path(__file__).resolve().parents[1]
 TINY = REPO / "configs" / "demo_tiny.yaml"
 
 
+@pytest.fixture
+def vmf_checkpoint(tiny_checkpoint) -> Path:
+    return tiny_checkpoint
+
+
+def test_default_demo_is_the_learned_prior_and_demo_yaml_matches_it():
+    assert DemoConfig().method == "vmf" and DemoConfig().weights is None
+    assert load_config(DemoConfig, REPO / "configs" / "demo.yaml") == DemoConfig()
+    # Default outputs land in the git-ignored runs/ folder.
+    assert Path(DemoConfig().out_dir).parts[0] == "runs" and Path(DemoConfig().html).parts[0] == "runs"
+    with pytest.raises(ValueError, match="DemoConfig.method"):
+        DemoConfig(method="gmm")
+
+
+def test_tiny_demo_runs_on_a_vmf_checkpoint_through_the_station_port(tmp_path, vmf_checkpoint):
+    config = load_config(DemoConfig, TINY, [f"out_dir={tmp_path}", "method=vmf", f"weights={vmf_checkpoint}"])
+    result = run(config, progress=False)
+    first, step = result.steps
+    # A one-epoch prior proposes whatever it proposes; what matters is that the loop ran on it.
+    assert step.proposals and {p.method for p in step.proposals} == {"vmf"}
+    assert all(np.linalg.norm(p.normal_C) == pytest.approx(1.0, abs=1e-5) for p in step.proposals)
+    assert step.executed and step.coverage >= first.coverage
+
+
 def test_one_regrasp_on_a_small_block_reveals_new_surface(tmp_path):
     config = load_config(DemoConfig, TINY, [f"out_dir={tmp_path}"])
     result = run(config, progress=False)
@@ -45,6 +69,10 @@ def test_cli_demo_runs_and_rejects_a_bad_object(tmp_path):
     bad = subprocess.run(cmd + ["--object", "no_such_thing"], capture_output=True, text=True, cwd=REPO, timeout=300, check=False)
     assert bad.returncode == 2
     assert "unknown object 'no_such_thing'" in bad.stderr
+    missing = subprocess.run(cmd + ["--method", "vmf", "--weights", str(tmp_path / "nope.pt")], capture_output=True,
+                             text=True, cwd=REPO, timeout=300, check=False)
+    assert missing.returncode == 2
+    assert "method vmf: weights not found" in missing.stderr and "--method chsa" in missing.stderr
 
 
 def _chromium() -> str | None:

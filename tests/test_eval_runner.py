@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from fliptosee.config import DatasetConfig, TrainConfig, load_config, to_dict
+from fliptosee.config import DatasetConfig, load_config, to_dict
 from fliptosee.data.table import SCHEMA, dumps_table, write_atomic
 from fliptosee.eval import metrics
 from fliptosee.eval.config import EvalConfig, MethodSpec, with_user_inputs
@@ -186,14 +186,9 @@ def test_box_flip_and_bbf_succeed_at_rank_one(box_table, tmp_path):
 
 
 # ---------------------------------------------------------------- end to end on the tiny table
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    root = tmp_path_factory.mktemp("prior")
-    cfg = load_config(TrainConfig, "configs/train_tiny.yaml",
-                      [f"out_dir={root}/runs", f"cache_dir={root}/cache", "max_epochs=1", "head_epochs=1"])
-    from fliptosee.models.train import run as train
-
-    return train(cfg, progress=False)
+@pytest.fixture
+def checkpoint(tiny_checkpoint):
+    return tiny_checkpoint
 
 
 def test_cli_evaluate_tiny_writes_results_tables_and_figure(checkpoint, tmp_path):

@@ -9,17 +9,12 @@ import sys
 import numpy as np
 import pytest
 
-from fliptosee.config import TrainConfig, load_config
-from fliptosee.models.train import run
 from fliptosee.prior import MIN_POINTS, PlacementPrior, prepare_cloud
 
 
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    root = tmp_path_factory.mktemp("prior")
-    cfg = load_config(TrainConfig, "configs/train_tiny.yaml",
-                      [f"out_dir={root}/runs", f"cache_dir={root}/cache", "max_epochs=1", "head_epochs=1"])
-    return run(cfg, progress=False)
+@pytest.fixture
+def checkpoint(tiny_checkpoint):
+    return tiny_checkpoint
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,8 @@
-"""PlacementPriorSystem under FixValue/Eval; the Rodrigues alignment that turns a normal into a placement."""
+"""PlacementPriorSystem under FixValue/Eval and wired into the station; the Rodrigues alignment
+that turns a normal into a placement."""
 
 import itertools
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -63,8 +65,71 @@ def test_unknown_method_and_missing_weights_are_clear_errors():
     with pytest.raises(FileNotFoundError):
         make_proposer("vmf", weights="/nonexistent/model.pt")
     if not DEFAULT_WEIGHTS.is_file():
-        with pytest.raises(FileNotFoundError, match="no committed weights"):
+        with pytest.raises(FileNotFoundError, match="committed learned prior not found"):
             make_proposer("vmf")
+
+
+def test_voxel_option_downsamples_the_input_as_the_capture_does():
+    from fliptosee.robot.perception import voxel_down
+
+    cloud = _box_cloud(n=4000)
+    system = PlacementPriorSystem("chsa", k=5, voxel=0.01)
+    context = system.CreateDefaultContext()
+    pc = PointCloud(len(cloud))
+    pc.mutable_xyzs()[:] = cloud.T
+    system.get_input_port(0).FixValue(context, pc)
+    expected = voxel_down(pc.xyzs().T, 0.01)    # from the float32 cloud, as Explorer.capture
+    np.testing.assert_array_equal(system.points(context), expected)
+    got = system.get_output_port(0).Eval(context)
+    direct = make_proposer("chsa", k=5)(expected)
+    np.testing.assert_array_equal([p.normal_C for p in got], [p.normal_C for p in direct])
+
+
+def test_regrasp_loop_takes_its_proposals_from_the_station_port(monkeypatch):
+    """segmenter -> placement_prior in the diagram; Explorer ranks what the port gives, in the capture's context."""
+    from pydrake.systems.analysis import Simulator
+
+    from fliptosee.robot import regrasp
+    from fliptosee.robot.config import PlannerConfig, StationConfig
+    from fliptosee.robot.regrasp import MERGE_VOXEL, Explorer, StepReport
+    from fliptosee.robot.station import make_station
+
+    diagram = make_station(StationConfig(object="l_small"), prior=PlacementPriorSystem("chsa", k=5, voxel=MERGE_VOXEL))
+    wires = {(dst.get_name(), dst.get_input_port(int(i)).get_name()): (src.get_name(), src.get_output_port(int(o)).get_name())
+             for (dst, i), (src, o) in diagram.connection_map().items()}
+    assert wires[("placement_prior", "point_cloud")] == ("segmenter", "object_cloud")
+    simulator = Simulator(diagram)   # t = 0: the object rests 1 mm above the table, in view
+    explorer = Explorer(diagram, simulator, PlannerConfig(), np.random.default_rng(0))
+    explorer.observe(StepReport(0), np.eye(4))
+    port = diagram.GetOutputPort("proposals").Eval(explorer.context)
+    # The captured cloud is world-aligned (+z up), as the prior expects; calling CHSA on it directly
+    # gives exactly the port's value (bitwise: same points, same deterministic method).
+    direct = make_proposer("chsa", k=5)(explorer.latest_W)
+    assert len(direct) >= 2 and all(p.method == "chsa" for p in port)
+    np.testing.assert_array_equal([p.normal_C for p in port], [p.normal_C for p in direct])
+    assert [p.score for p in port] == [p.score for p in direct]
+    assert [p.normal_C.tolist() for p in explorer.proposals] == [p.normal_C.tolist() for p in port]
+
+    # One step with no grasps: every proposal is reported (nothing is executed), in the port's order.
+    monkeypatch.setattr(regrasp, "make_planner", lambda *a, **k: (SimpleNamespace(grasps=[]), None))
+    report = explorer.step(1)
+    assert report.executed == "no feasible proposal"
+    np.testing.assert_array_equal([p.normal_C for p in report.proposals], [p.normal_C for p in port])
+    assert {p.status for p in report.proposals} <= {"infeasible: no antipodal grasp", "visited"}
+    assert {p.method for p in report.proposals} == {"chsa"}
+
+
+def test_explorer_refuses_a_station_without_a_prior():
+    from pydrake.systems.analysis import Simulator
+
+    from fliptosee.robot.config import PlannerConfig, StationConfig
+    from fliptosee.robot.regrasp import Explorer
+    from fliptosee.robot.station import make_station
+
+    for prior in (None, PlacementPriorSystem("chsa", voxel=0.01)):
+        diagram = make_station(StationConfig(object="l_small"), prior=prior)
+        with pytest.raises(ValueError, match="placement_prior|placement prior"):
+            Explorer(diagram, Simulator(diagram), PlannerConfig(), np.random.default_rng(0))
 
 
 @pytest.mark.parametrize("n", [[1.0, 0.0, 0.0], [0.0, 0.6, 0.8], [0.0, 0.0, 1.0],   # +z: antiparallel to g

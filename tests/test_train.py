@@ -23,6 +23,7 @@ def test_cli_train_writes_a_complete_checkpoint(tmp_path):
     card = json.loads((tmp_path / "runs/tiny_vmf/model.json").read_text())
     assert card["table_digest"] == ck["table_digest"] and card["seed"] == 0
     assert 0 <= card["val"]["prior"]["success1"] <= 1 and "robustness_candidate_aligned" in card["val"]
+    assert card["command"].startswith("fliptosee train --config configs/train_tiny.yaml --set out_dir=")
     for name in ("log.csv", "curve.png", "best.pt", "last.pt"):
         assert (tmp_path / "runs/tiny_vmf" / name).is_file()
 

@@ -1,18 +1,21 @@
 """``fliptosee dataset generate``: sharded, resumable ground-truth generation.
 
-The work unit is one object.  Each finished object is written atomically to
+The work unit is one object, run by :func:`fliptosee.executors.map_unordered`
+(a local process pool, or Ray tasks with ``executor="ray"``).  Each finished
+object is written atomically, by this process as its result arrives, to
 ``<out_dir>/shards/<id>.json`` together with the config digest; a rerun skips
-finished shards, so a killed run loses at most the objects in flight.  When
+finished shards, so a killed run loses at most the objects in flight, and a
+failed object loses only itself.  Workers write nothing, so Ray workers on other
+machines need no shared file system (YCB meshes excepted).  When
 every shard is present they are merged, in a fixed order, into
 ``ground_truth.json``, which is byte-identical for the same config.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import json
-import multiprocessing as mp
 import zlib
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +23,7 @@ from tqdm import tqdm
 
 from fliptosee.config import DatasetConfig, to_dict
 from fliptosee.data.table import SCHEMA, TABLE_NAME, TIMINGS_NAME, build_object, dumps_table, write_atomic
+from fliptosee.executors import map_unordered
 from fliptosee.geometry.objects import RigidObject
 from fliptosee.geometry.polycubes import split_counts, unique_polycubes
 from fliptosee.geometry.stable_faces import support_area
@@ -75,14 +79,13 @@ def _read_shard(config: DatasetConfig, object_id: str) -> dict | None:
 
 
 def _run_unit(config: DatasetConfig, spec: dict) -> str:
-    """Worker: ground truth of one object, written as its shard."""
+    """Worker: ground truth of one object, as the text of its shard."""
     from fliptosee.sim.ground_truth import object_ground_truth  # pydrake only in workers
 
     obj = build_object(spec, to_dict(config), config.ycb_dir)
     record, wall = object_ground_truth(obj, config, object_seed(config, spec["id"]))
     shard = {"config_digest": config.digest(), "wall_time_s": wall, "record": {**spec, **record}}
-    write_atomic(_shard_path(config, spec["id"]), json.dumps(shard, sort_keys=True))
-    return spec["id"]
+    return json.dumps(shard, sort_keys=True)
 
 
 def ycb_filter(record: dict, config: DatasetConfig, obj: RigidObject) -> dict:
@@ -103,22 +106,21 @@ def ycb_filter(record: dict, config: DatasetConfig, obj: RigidObject) -> dict:
             "support_area_fraction": [round(a, 6) for a in areas]}
 
 
-def generate(config: DatasetConfig, progress: bool = True) -> Path:
-    """Generate (or finish) the table for ``config``; returns the path of ``ground_truth.json``."""
+def generate(config: DatasetConfig, progress: bool = True, executor: str = "local",
+             address: str | None = None) -> Path:
+    """Generate (or finish) the table for ``config``; returns the path of ``ground_truth.json``.
+
+    ``executor`` and ``address`` pick where the objects run (see
+    :func:`~fliptosee.executors.map_unordered`); the table does not depend on them.
+    """
     specs = object_specs(config)
     todo = [s for s in specs if _read_shard(config, s["id"]) is None]
     if todo:
         bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc=f"ground truth {config.name}",
                    unit="obj", disable=not progress)
-        if config.workers == 1:
-            for spec in todo:
-                _run_unit(config, spec)
-                bar.update()
-        else:
-            with cf.ProcessPoolExecutor(config.workers, mp_context=mp.get_context("spawn")) as pool:
-                for future in cf.as_completed([pool.submit(_run_unit, config, s) for s in todo]):
-                    future.result()
-                    bar.update()
+        for spec, shard in map_unordered(partial(_run_unit, config), todo, config.workers, executor, address):
+            write_atomic(_shard_path(config, spec["id"]), shard)
+            bar.update()
         bar.close()
     return merge(config, specs)
 

@@ -146,7 +146,7 @@ class EvalConfig:
         threads: torch threads per worker.
         cache_dir: verification cache root (outside git); "" disables it.
         results_dir: where ``<set>__<variant>.json``, the tables and the figures go.
-        max_objects: evaluate only the first n objects of each set (0: all), for smoke runs.
+        max_objects: evaluate n objects of each set, evenly spaced in table order (0: all).
         n_points: points per rendered view (the eval dataset's clouds; learned
             methods resample to their own ``n_points``).
         seed: seeds the eval views (as ``PlacementDataset`` in eval mode) and the random methods.

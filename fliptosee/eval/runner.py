@@ -20,18 +20,20 @@ For each set (a split of a ground-truth table) and each object in it, one task:
 4. Keep ``ViewRecord``\\ s; after all objects, :func:`evaluate_views` per (set,
    variant, checkpoint) and mean +- std over checkpoints.
 
-Objects run in a spawned process pool (``workers``); results do not depend on
-worker count or order.  Outputs (all written atomically): ``<results_dir>/
+Objects run through :func:`fliptosee.executors.map_unordered`: a spawned process
+pool (``workers``) or Ray tasks (``executor="ray"``); results do not depend on the
+executor, worker count or order.  A failed object does not stop the others; its
+error is raised after them, and since every finished object's verifications are
+in the cache (``cache_dir``), a rerun simulates little more than the failed
+objects' drops.  Outputs (all written atomically): ``<results_dir>/
 <set>__<variant>.json`` per (set, variant), then the tables and figures of
 :mod:`fliptosee.eval.report` over every result file in ``results_dir``.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import dataclasses
 import json
-import multiprocessing as mp
 import time
 import zlib
 from dataclasses import dataclass
@@ -45,6 +47,7 @@ from fliptosee.data.table import GroundTruthTable, write_atomic
 from fliptosee.eval.config import EvalConfig, MethodSpec
 from fliptosee.eval.metrics import ViewRecord, evaluate_views
 from fliptosee.eval.verify_cache import ObjectVerifyCache, quantise_normal
+from fliptosee.executors import map_unordered
 
 RESULT_SCHEMA = "fliptosee.eval_result/1"
 
@@ -116,10 +119,16 @@ def check_inputs(config: EvalConfig) -> dict[str, GroundTruthTable]:
 
 def select_objects(config: EvalConfig, table: GroundTruthTable, split: str) -> list[int]:
     """Indices into ``table.objects`` evaluated for a split: kept, with >= 1 alternative mode,
-    in table order, the first ``max_objects`` of them (all when 0)."""
+    in table order; with ``max_objects`` n > 0, n of them evenly spaced over that order (the
+    first, the last and every (len / n)-th between), so a subset spans every voxel count."""
     out = [k for k, o in enumerate(table.objects)
            if o.split == split and o.kept and len(o.raw["modes"]) >= 2]
-    return out[: config.max_objects] if config.max_objects else out
+    if not config.max_objects or config.max_objects >= len(out):
+        return out
+    if config.max_objects == 1:
+        return out[:1]
+    picks = np.linspace(0, len(out) - 1, config.max_objects).round().astype(int)
+    return [out[i] for i in picks]
 
 
 # ---------------------------------------------------------------- worker
@@ -244,6 +253,10 @@ def evaluate_object(set_index: int, object_index: int) -> dict:
             "seconds": time.perf_counter() - t0}
 
 
+def _evaluate_task(task: tuple[int, int]) -> dict:
+    return evaluate_object(*task)
+
+
 # ---------------------------------------------------------------- main
 def _summarise(config: EvalConfig, set_index: int, variant: Variant, objects: list[dict],
                eps_rad: float, n_total: int, table: GroundTruthTable) -> dict:
@@ -284,8 +297,11 @@ def result_path(results_dir: str | Path, set_name: str, variant_id: str) -> Path
     return Path(results_dir) / f"{set_name}__{variant_id}.json"
 
 
-def run(config: EvalConfig, progress: bool = True) -> dict:
+def run(config: EvalConfig, progress: bool = True, executor: str = "local", address: str | None = None) -> dict:
     """Evaluate every set x method of ``config``; write results, tables and figures.
+
+    ``executor`` and ``address`` pick where the objects run (see
+    :func:`~fliptosee.executors.map_unordered`); the results do not depend on them.
 
     Returns:
         {"results": [json paths], "reports": [md/png paths], "objects": n evaluated,
@@ -306,29 +322,21 @@ def run(config: EvalConfig, progress: bool = True) -> dict:
         tasks.extend((si, k) for k in chosen)
     bar = tqdm(total=len(tasks), desc=f"evaluate {config.name}", unit="obj", disable=not progress)
     done: list[dict] = []
-    if config.workers == 1:
+    inline = executor == "local" and config.workers == 1
+    if inline:
         import torch
 
         threads = torch.get_num_threads()
-        try:
-            _init_worker(config)
-            for si, k in tasks:
-                done.append(evaluate_object(si, k))
-                bar.update()
-        finally:
+    try:
+        for _, result in map_unordered(_evaluate_task, tasks, config.workers, executor, address,
+                                       initializer=_init_worker, initargs=(config,),
+                                       cpus_per_unit=config.threads):
+            done.append(result)
+            bar.update()
+    finally:
+        if inline:  # _init_worker ran in this process
             torch.set_num_threads(threads)
             _STATE.clear()
-    else:
-        with cf.ProcessPoolExecutor(config.workers, mp_context=mp.get_context("spawn"),
-                                    initializer=_init_worker, initargs=(config,)) as pool:
-            futures = [pool.submit(evaluate_object, si, k) for si, k in tasks]
-            try:
-                for f in cf.as_completed(futures):
-                    done.append(f.result())
-                    bar.update()
-            except BaseException:  # a failed object (or Ctrl-C): do not wait for the rest
-                pool.shutdown(wait=False, cancel_futures=True)
-                raise
     bar.close()
     done.sort(key=lambda o: (o["set"], o["object_index"]))
 

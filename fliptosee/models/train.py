@@ -19,6 +19,7 @@ table digest.  ``log.csv`` and ``curve.png`` record the run.
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
 import time
@@ -102,16 +103,34 @@ def _pick_views(views_of: list[np.ndarray], rng: np.random.Generator) -> np.ndar
 
 @torch.no_grad()
 def cache_indices(net: nn.Module, points: np.ndarray, chunk: int = 256, progress: bool = False,
-                  desc: str = "indices") -> tuple[np.ndarray, ...]:
-    """FPS / ball-query indices of every cloud (S, N, 3), as int16 arrays (c1, n1, c2, n2)."""
+                  desc: str = "indices", root: str | Path | None = None) -> tuple[np.ndarray, ...]:
+    """FPS / ball-query indices of every cloud (S, N, 3), as int16 arrays (c1, n1, c2, n2).
+
+    With ``root``, they are kept in ``root/indices-<hash>.npz``, keyed by the clouds' bytes
+    and the encoder's sampling settings, so runs on the same cache compute them once.
+    """
     if points.shape[1] > np.iinfo(np.int16).max:
         raise ValueError(f"clouds of {points.shape[1]} points do not fit int16 indices")
+    path = None
+    if root is not None:
+        c = net.encoder.config
+        key = hashlib.sha256(points.tobytes() + repr((c.npoint, c.radius, c.nsample)).encode()).hexdigest()[:16]
+        path = Path(root) / f"indices-{key}.npz"
+        if path.is_file():
+            with np.load(path) as f:
+                return tuple(f[name] for name in ("c1", "n1", "c2", "n2"))
     parts: list[list[np.ndarray]] = [[], [], [], []]
     for i in tqdm(range(0, len(points), chunk), desc=desc, unit="chunk", disable=not progress):
         idx1, idx2 = net.indices(torch.from_numpy(points[i:i + chunk]))
         for part, t in zip(parts, (*idx1, *idx2)):
             part.append(t.to(torch.int16).numpy())
-    return tuple(np.concatenate(p) for p in parts)
+    out = tuple(np.concatenate(p) for p in parts)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.stem}.tmp.npz")
+        np.savez(tmp, **dict(zip(("c1", "n1", "c2", "n2"), out)))
+        tmp.replace(path)
+    return out
 
 
 def take_indices(cached: tuple[np.ndarray, ...], rows: np.ndarray) -> tuple[SAIndices, SAIndices]:
@@ -225,9 +244,9 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
                                                     ck["log"])
     n_entries = len(train.targets_C)
     views_of = _views_per_entry(train)
-    train_idx = cache_indices(net, train.points_C, progress=progress, desc="train indices")
+    train_idx = cache_indices(net, train.points_C, progress=progress, desc="train indices", root=cfg.cache_dir)
     vrows = val_rows(cfg, val)
-    val_idx = cache_indices(net, val.points_C[vrows], progress=progress, desc="val indices")
+    val_idx = cache_indices(net, val.points_C[vrows], progress=progress, desc="val indices", root=cfg.cache_dir)
     encoder = torch.compile(net.encoder) if cfg.compile else net.encoder   # shares parameters
     t0 = time.perf_counter()
     elapsed0 = rows[-1]["time_s"] if rows else 0.0
@@ -296,12 +315,17 @@ class Features:
 
 @torch.no_grad()
 def prior_features(net: PlacementPriorNet, cache: ViewCache, k: int, batch_size: int = 128,
-                   progress: bool = False, desc: str = "features") -> Features:
-    """Features of every cached cloud, float32 and un-augmented, as at inference."""
+                   progress: bool = False, desc: str = "features", root: str | Path | None = None) -> Features:
+    """Features of every cached cloud, float32 and un-augmented, as at inference.
+
+    Args:
+        root: where :func:`cache_indices` keeps the clouds' indices (computed if absent).
+    """
     net.eval()
+    indices = cache_indices(net, cache.points_C, root=root)
     hs, cands, frames = [], [], []
     for idx in tqdm(list(_batches(len(cache), batch_size, None)), desc=desc, unit="batch", disable=not progress):
-        out = net(torch.from_numpy(cache.points_C[idx]))
+        out = net(torch.from_numpy(cache.points_C[idx]), take_indices(indices, idx))
         hs.append(out["h"])
         cands.append(net.propose(out, k=k)["normals"])
         frames.append(out["R_CK"])
@@ -369,21 +393,29 @@ def train_robustness_head(cfg: TrainConfig, net: PlacementPriorNet, train: ViewC
 
 
 def model_card(checkpoint: dict) -> dict:
-    """The JSON model card of a final checkpoint: data version, config, seed, metrics, command."""
+    """The JSON model card of a final checkpoint: data version, config, seed, metrics, command.
+
+    ``command`` is the command line that trained it (``run(command=...)``); without one, a
+    command that sets every config value explicitly.
+    """
     cfg = checkpoint["train_config"]
-    overrides = " ".join(f"{k}={json.dumps(v)}" for k, v in sorted(cfg.items()))
+    overrides = " ".join(f"{k}={json.dumps(v, separators=(',', ':'))}" for k, v in sorted(cfg.items()))
     return {
         "method": checkpoint["model_args"]["method"],
         "data": cfg["data"], "table_digest": checkpoint["table_digest"], "seed": cfg["seed"],
         "val": {"prior": checkpoint["val"],
                 **{f"robustness_{k}": v["val"] for k, v in checkpoint["robustness_heads"].items()}},
         "train_config": cfg, "model_args": checkpoint["model_args"],
-        "command": f"fliptosee train --config <any> --set {overrides}",
+        "command": checkpoint.get("command") or f"fliptosee train --config configs/train_tiny.yaml --set {overrides}",
     }
 
 
-def run(cfg: TrainConfig, progress: bool = True) -> Path:
-    """Train everything ``cfg`` asks for; returns the path of the final checkpoint (``model.pt``)."""
+def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> Path:
+    """Train everything ``cfg`` asks for; returns the path of the final checkpoint (``model.pt``).
+
+    Args:
+        command: the command line that asked for it, recorded in the model card.
+    """
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     table = GroundTruthTable.load(cfg.data)
@@ -399,10 +431,11 @@ def run(cfg: TrainConfig, progress: bool = True) -> Path:
     # The card's val metrics: float32 (as at inference) on every val cloud.
     val = {**evaluate(net, caches["val"], math.radians(cfg.eps_deg)), "epoch": ck["best"]["epoch"]}
     final = {"model_args": ck["model_args"], "train_config": ck["train_config"], "state_dict": ck["state_dict"],
-             "table_digest": table.header["config_digest"], "val": val, "robustness_heads": {}}
+             "table_digest": table.header["config_digest"], "val": val, "robustness_heads": {},
+             "command": command}
     if cfg.method not in REGRESSORS:
-        features = tuple(prior_features(net, caches[split], cfg.top_k, progress=progress, desc=f"{split} features")
-                         for split in ("train", "val"))
+        features = tuple(prior_features(net, caches[split], cfg.top_k, progress=progress, desc=f"{split} features",
+                                        root=cfg.cache_dir) for split in ("train", "val"))
         for kind in ROBUSTNESS_TARGETS:
             head, metrics = train_robustness_head(cfg, net, caches["train"], caches["val"], kind, features,
                                                   progress)

@@ -164,13 +164,16 @@ class DemoConfig:
 
     Attributes:
         regrasps: exploratory regrasps to attempt.
-        method: proposal method: ``vmf`` (the committed learned prior) or a geometric
+        method: proposal method: ``vmf`` (the learned prior; the default) or a geometric
             baseline (``chsa``, ``bbf``, ``rpf``, ``flip``, ``random``).
-        weights: checkpoint for ``vmf`` (default: the committed ``fliptosee/weights/vmf_blocks.pt``).
+        weights: ``model.pt`` checkpoint for ``vmf``; None: the committed
+            ``fliptosee/weights/vmf_blocks.pt`` (a missing file is a FileNotFoundError when
+            the demo starts).  Ignored by the geometric methods.
         k: proposals per step.  ranking: ``density|robustness|joint`` (``vmf`` only).
         max_tries: proposals executed per step at most when execution fails.
         html: static Meshcat replay written here (None: no Meshcat at all).
-        out_dir: PNGs of the cumulative cloud per step go here.
+        out_dir: PNGs of the cumulative cloud per step go here.  Both default under
+            ``runs/demo/`` (git-ignored), relative to the working directory.
         meshcat: serve Meshcat live on localhost and wait for Ctrl-C at the end.
         settle_time: simulated seconds to let the object settle after release.
         registration: ``estimate`` (free-space-consistency search + ICP around the planned
@@ -180,13 +183,13 @@ class DemoConfig:
     """
 
     regrasps: int = 2
-    method: str = "chsa"
+    method: str = "vmf"
     weights: str | None = None
     k: int = 5
     ranking: str = "joint"
     max_tries: int = 3
-    html: str | None = "demo.html"
-    out_dir: str = "demo_out"
+    html: str | None = "runs/demo/demo.html"
+    out_dir: str = "runs/demo"
     meshcat: bool = False
     settle_time: float = 1.5
     registration: str = "estimate"
@@ -205,3 +208,5 @@ class DemoConfig:
         known = ("vmf", "chsa", "bbf", "rpf", "flip", "random")
         if self.method not in known:
             raise ValueError(f"DemoConfig.method must be one of {'|'.join(known)}, got {self.method!r}")
+        if self.weights is not None and (not isinstance(self.weights, str) or not self.weights):
+            raise ValueError(f"DemoConfig.weights must be a checkpoint path or null, got {self.weights!r}")

@@ -2,13 +2,16 @@
 
     from fliptosee.robot.config import DemoConfig
     from fliptosee.robot.demo import run
-    result = run(DemoConfig())          # L block, 2 regrasps, CHSA, demo.html + demo_out/*.png
+    result = run(DemoConfig())          # L block, 2 regrasps, the learned vMF prior,
+                                        # runs/demo/demo.html + runs/demo/step*_cloud.png
 
-``run`` builds the station, lets the object settle, takes the first view (step 0),
-then performs ``regrasps`` exploration steps (:class:`fliptosee.robot.regrasp.Explorer`),
-writes one PNG of the cumulative cloud per step, the static Meshcat replay, and
-returns the step reports.  A step with no feasible or no successful proposal is
-reported and the run goes on.
+``run`` builds the station with the proposal method as its ``placement_prior`` system
+(:class:`fliptosee.robot.prior_system.PlacementPriorSystem` on the segmented cloud), lets
+the object settle, takes the first view (step 0), then performs ``regrasps`` exploration
+steps (:class:`fliptosee.robot.regrasp.Explorer`, which reads the system's ``proposals``
+port after each capture), writes one PNG of the cumulative cloud per step and the
+static Meshcat replay, and returns the step reports.  A step with no feasible or no
+successful proposal is reported and the run goes on.
 """
 
 from __future__ import annotations
@@ -43,23 +46,25 @@ def run(config: DemoConfig, progress: bool = True) -> DemoResult:
     from pydrake.systems.analysis import Simulator
 
     from fliptosee.robot import meshcat as mc
-    from fliptosee.robot.prior_system import make_proposer
-    from fliptosee.robot.regrasp import Explorer, StepReport
+    from fliptosee.robot.prior_system import PlacementPriorSystem
+    from fliptosee.robot.regrasp import MERGE_VOXEL, Explorer, StepReport
     from fliptosee.robot.station import make_station
 
     t_start = time.perf_counter()
     say = print if progress else (lambda *a, **k: None)
-    proposer = make_proposer(config.method, config.k, config.ranking, config.weights, config.seed)
+    # First, so a missing checkpoint fails before the station is built.
+    prior = PlacementPriorSystem(config.method, config.k, config.ranking, config.weights, config.seed,
+                                 voxel=MERGE_VOXEL)
     meshcat = mc.make_meshcat() if (config.html or config.meshcat) else None
     if meshcat is not None and config.meshcat:
         say(f"meshcat: {meshcat.web_url()}")
-    diagram = make_station(config.station, meshcat)
+    diagram = make_station(config.station, meshcat, prior)
     simulator = Simulator(diagram)
     if meshcat is not None:
         mc.start_recording(diagram)
     simulator.AdvanceTo(0.5)   # let the object settle on its start face
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, 1]))
-    explorer = Explorer(diagram, simulator, proposer, config.planner, rng, config.settle_time, config.max_tries,
+    explorer = Explorer(diagram, simulator, config.planner, rng, config.settle_time, config.max_tries,
                         config.registration == "simulator")
 
     result = DemoResult()

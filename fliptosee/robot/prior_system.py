@@ -1,8 +1,10 @@
 """``PlacementPriorSystem``: ranked support-normal proposals from a point cloud, as a LeafSystem.
 
 Input port ``point_cloud``: a pydrake ``PointCloud`` of the object (any world-aligned
-frame with +z against gravity; the station's is W).  Output port ``proposals``: an
-``AbstractValue`` holding a ``list[RankedNormal]``, best first.
+frame with +z against gravity; the station's is W, fed by its segmenter).  Output port
+``proposals``: an ``AbstractValue`` holding a ``list[RankedNormal]``, best first.  With
+``voxel`` set, the cloud is first voxel-downsampled exactly as the regrasp loop's capture
+(:func:`fliptosee.robot.perception.voxel_down`, float64), so the prior sees the same points.
 
 The method is chosen by name: ``vmf`` loads the learned prior
 (:class:`fliptosee.prior.PlacementPrior`, committed weights by default; torch is
@@ -51,15 +53,27 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
                   seed: int = 0) -> Proposer:
     """A function points_C (N, 3) -> ranked proposals, for ``method``.
 
+    A geometric method draws the n-th call's rng from ``SeedSequence([seed, n])``.
+
     Raises:
-        ValueError: unknown method.  FileNotFoundError: ``vmf`` without weights.
+        ValueError: unknown method.  FileNotFoundError: ``vmf`` whose weights file is missing
+            (``weights=None`` means the committed ``fliptosee/weights/vmf_blocks.pt``).
     """
     from fliptosee.baselines.geometric import GEOMETRIC_METHODS
 
     if method == "vmf":
-        from fliptosee.prior import PlacementPrior
+        from pathlib import Path
 
-        prior = PlacementPrior.load(weights)
+        from fliptosee.prior import DEFAULT_WEIGHTS, PlacementPrior
+
+        path = DEFAULT_WEIGHTS if weights is None else Path(weights)
+        if not path.is_file():
+            which = "the committed learned prior" if weights is None else "weights"
+            raise FileNotFoundError(
+                f"method vmf: {which} not found at {path}; pass a checkpoint (`weights: runs/<x>/model.pt` "
+                f"in the config, or `fliptosee demo --weights MODEL.pt`; train one with `fliptosee train "
+                f"--config configs/train_vmf.yaml`) or use a geometric method (`--method chsa`)")
+        prior = PlacementPrior.load(path)
         use_ranking = ranking if prior.robustness is not None else "density"
 
         def propose_vmf(points_C: np.ndarray) -> list[RankedNormal]:
@@ -85,18 +99,35 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
 class PlacementPriorSystem(LeafSystem):
     """Point cloud in, ranked proposals out (see the module docstring).
 
-    A cloud with fewer than 32 finite points gives an empty list rather than an error,
-    so a failed capture never stops a simulation.
+    A cloud with fewer than 32 finite points (after downsampling) gives an empty list
+    rather than an error, so a failed capture never stops a simulation.
+
+    Args:
+        method, k, ranking, weights, seed: as :func:`make_proposer`.
+        voxel: voxel-grid edge (m) to downsample the input with first; None: use it as is.
+
+    Drake caches the output, so the proposer runs once per new input (per capture in
+    the regrasp loop); a geometric method's rng advances with each such run.
     """
 
     def __init__(self, method: str = "chsa", k: int = 5, ranking: str = "joint", weights: str | None = None,
-                 seed: int = 0):
+                 seed: int = 0, voxel: float | None = None):
         super().__init__()
+        self.method, self.voxel = method, voxel
         self._propose = make_proposer(method, k, ranking, weights, seed)
         self._cloud = self.DeclareAbstractInputPort("point_cloud", AbstractValue.Make(PointCloud(0)))
         self.DeclareAbstractOutputPort("proposals", lambda: AbstractValue.Make([]), self._calc)
 
-    def _calc(self, context, output) -> None:
+    def points(self, context) -> np.ndarray:
+        """(N, 3) the points the proposer sees: finite input points, downsampled if ``voxel``."""
         xyz = self._cloud.Eval(context).xyzs().T
         xyz = xyz[np.all(np.isfinite(xyz), axis=1)]
+        if self.voxel is not None and len(xyz):
+            from fliptosee.robot.perception import voxel_down
+
+            xyz = voxel_down(xyz, self.voxel)
+        return xyz
+
+    def _calc(self, context, output) -> None:
+        xyz = self.points(context)
         output.set_value([] if len(xyz) < MIN_CLOUD_POINTS else self._propose(xyz))

@@ -3,8 +3,11 @@
 One step (:func:`exploration_step`):
   1. the cumulative cloud (map frame M, fixed to the object) is brought into W with
      the current registration ``X_MW``;
-  2. the proposer ranks support normals on the *latest* view (the prior is trained on
-     single views); proposals already visited (within 10 deg in M) are dropped;
+  2. the station's ``placement_prior`` system ranks support normals on the *latest* view
+     (the prior is trained on single views): its ``proposals`` port is evaluated in the
+     diagram context right after each capture, on the segmented cloud in W (+z against
+     gravity), voxel-downsampled exactly as the capture; proposals already visited
+     (within 10 deg in M) are dropped;
   3. antipodal grasps on the cumulative cloud; each proposal is checked by the
      :class:`RegraspPlanner`, whose placement samples are ranked by the visibility
      objective (:class:`VisibilityObjective`);
@@ -111,6 +114,7 @@ class ProposalReport:
     score: float
     status: str          # "feasible", "infeasible: <reason>", "visited", "not checked"
     visibility: float = 0.0
+    method: str = ""     # who proposed it (RankedNormal.method)
 
 
 @dataclass
@@ -137,12 +141,22 @@ class StepReport:
 class Explorer:
     """State of an exploration run over a station simulator (see the module docstring)."""
 
-    def __init__(self, diagram, simulator, proposer, planner_config, rng: np.random.Generator,
+    def __init__(self, diagram, simulator, planner_config, rng: np.random.Generator,
                  settle_time: float = 1.5, max_tries: int = 3, use_simulator_pose: bool = False):
+        """``diagram``: a station built with a prior whose ``voxel`` is :data:`MERGE_VOXEL`
+        (``make_station(config, meshcat, PlacementPriorSystem(..., voxel=MERGE_VOXEL))``), so
+        the prior sees exactly the cloud :meth:`capture` returns."""
+        if not diagram.HasOutputPort("proposals"):
+            raise ValueError("Explorer needs a station with a placement prior: "
+                             "make_station(config, meshcat, prior=PlacementPriorSystem(..., voxel=MERGE_VOXEL))")
+        voxel = diagram.GetSubsystemByName("placement_prior").voxel
+        if voxel != MERGE_VOXEL:
+            raise ValueError(f"the station's placement_prior downsamples with voxel={voxel!r}; the regrasp "
+                             f"loop captures at MERGE_VOXEL={MERGE_VOXEL}, so the prior would see another cloud")
         self.diagram, self.simulator = diagram, simulator
         self.parts = StationParts.of(diagram)
         self.context = simulator.get_mutable_context()
-        self.proposer, self.config, self.rng = proposer, planner_config, rng
+        self.config, self.rng = planner_config, rng
         self.settle_time, self.max_tries = settle_time, max_tries
         self.use_simulator_pose = use_simulator_pose
         camera = diagram.station_config.camera
@@ -156,14 +170,19 @@ class Explorer:
         self.views: list[DepthView] = []
         self.visited_M: list[np.ndarray] = []
         self.latest_W = np.zeros((0, 3))
+        self.proposals: list = []       # the prior's ranked proposals on latest_W
         self.coverage_now = 0.0
 
     # ---------------------------------------------------------------- perception
     def capture(self) -> tuple[np.ndarray, np.ndarray]:
-        """(object cloud in W (N, 3), depth image (H, W))."""
+        """(object cloud in W (N, 3), voxel-downsampled at MERGE_VOXEL; depth image (H, W))."""
         cloud = self.diagram.GetOutputPort("object_cloud").Eval(self.context).xyzs().T
         depth = np.array(self.diagram.GetOutputPort("depth_image").Eval(self.context).data)[:, :, 0]
         return voxel_down(cloud, MERGE_VOXEL), depth
+
+    def propose(self) -> list:
+        """The ``proposals`` port in the current context: the prior on the cloud :meth:`capture` returns."""
+        return list(self.diagram.GetOutputPort("proposals").Eval(self.context))
 
     def observe(self, report: StepReport, X_MW_guess: np.ndarray) -> None:
         """Capture, register (ICP from the guess; the first view defines M), merge, evaluate."""
@@ -194,6 +213,7 @@ class Explorer:
             report.registration_error_mm = float(1e3 * np.mean(np.linalg.norm(transform(E, cloud_W) - cloud_W, axis=1)))
         self.X_MW = X_MW
         self.latest_W = cloud_W
+        self.proposals = self.propose()   # same context as the capture: the prior sees latest_W
         self.cloud_M = voxel_down(np.concatenate([self.cloud_M, transform(X_MW, cloud_W)]), MERGE_VOXEL)
         self.views.append(DepthView(depth, X_MW @ self.X_WK, self.fov_y))
         self.visited_M.append(X_MW[:3, :3] @ GRAVITY_W)
@@ -213,7 +233,7 @@ class Explorer:
         report.coverage, report.n_points = self.coverage_now, len(self.cloud_M)   # until a new view
         cloud_W = transform(np.linalg.inv(self.X_MW), self.cloud_M)
         views_W = self.views_W()
-        proposals = self.proposer(self.latest_W)
+        proposals = self.proposals
         t0 = time.perf_counter()
         planner, visibility = make_planner(cloud_W, views_W, self.X_WK[:3, 3], self.config, self.rng,
                                            self.parts.arm_q(self.context))
@@ -222,14 +242,14 @@ class Explorer:
         for p in proposals:
             n_M = self.X_MW[:3, :3] @ np.asarray(p.normal_C)
             if any(angle_between(n_M, v) <= EPS_RAD for v in self.visited_M):
-                report.proposals.append(ProposalReport(p.normal_C, p.score, "visited"))
+                report.proposals.append(ProposalReport(p.normal_C, p.score, "visited", method=p.method))
                 verdicts.append(None)
                 continue
             f = planner.check(p, visibility) if grasps else Feasibility(p, False, "no antipodal grasp")
             verdicts.append(f)
             report.proposals.append(ProposalReport(
                 p.normal_C, p.score, "feasible" if f.feasible else f"infeasible: {f.reason}",
-                f.plan.visibility if f.feasible else 0.0))
+                f.plan.visibility if f.feasible else 0.0, p.method))
         report.plan_seconds = time.perf_counter() - t0
         order = sorted((i for i, f in enumerate(verdicts) if f is not None and f.feasible),
                        key=lambda i: -verdicts[i].plan.visibility)

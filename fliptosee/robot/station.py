@@ -18,7 +18,10 @@ Control: the arm and the left finger carry SAP's implicit PD controllers; the ri
 finger follows by the URDF's mimic (a coupler constraint).  Gravity is disabled on
 the arm and gripper (ideal gravity compensation), not on the object.
 Perception: RgbdSensor -> DepthImageToPointCloud (world frame) -> crop box above the
-table (``ObjectCloudSegmenter``), exported as ``object_cloud``.
+table (``ObjectCloudSegmenter``), exported as ``object_cloud``.  With a ``prior``
+(:class:`fliptosee.robot.prior_system.PlacementPriorSystem`), the segmenter also feeds
+the ``placement_prior`` system, whose ranked proposals are exported as ``proposals``.
+W is world-aligned with +z against gravity: the frame the prior expects.
 """
 
 from __future__ import annotations
@@ -324,12 +327,19 @@ def add_robot(plant, parser: Parser) -> tuple[object, object]:
     return arm, gripper
 
 
-def make_station(config: StationConfig, meshcat=None) -> Diagram:
+def make_station(config: StationConfig, meshcat=None, prior: LeafSystem | None = None) -> Diagram:
     """Build the station diagram (see the module docstring); the object starts at rest.
 
+    Args:
+        config: the station.  meshcat: visualise in this Meshcat (None: headless).
+        prior: a system with a ``point_cloud`` input and a ``proposals`` output (a
+            :class:`~fliptosee.robot.prior_system.PlacementPriorSystem`), added as
+            ``placement_prior`` on the segmented ``object_cloud``; None: no prior.
+
     Exported output ports: ``object_cloud`` (PointCloud in W), ``color_image``,
-    ``depth_image``, ``plant_state``.  The diagram also carries ``station_object``
-    (the :class:`RigidObject`) for :class:`StationParts`.
+    ``depth_image``, ``plant_state``, and with a prior ``proposals`` (``list[RankedNormal]``,
+    best first).  The diagram also carries ``station_object`` (the :class:`RigidObject`)
+    for :class:`StationParts`.
     """
     obj = make_object(config)
     builder = DiagramBuilder()
@@ -417,6 +427,9 @@ def make_station(config: StationConfig, meshcat=None) -> Diagram:
     builder.Connect(pose.get_output_port(), to_cloud.camera_pose_input_port())
     segmenter = builder.AddNamedSystem("segmenter", ObjectCloudSegmenter(config.crop_min_W, config.crop_max_W))
     builder.Connect(to_cloud.point_cloud_output_port(), segmenter.get_input_port())
+    if prior is not None:
+        builder.AddNamedSystem("placement_prior", prior)
+        builder.Connect(segmenter.get_output_port(), prior.GetInputPort("point_cloud"))
 
     if meshcat is not None:
         from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
@@ -426,6 +439,8 @@ def make_station(config: StationConfig, meshcat=None) -> Diagram:
         MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params).set_name("meshcat_visualizer")
 
     builder.ExportOutput(segmenter.get_output_port(), "object_cloud")
+    if prior is not None:
+        builder.ExportOutput(prior.GetOutputPort("proposals"), "proposals")
     builder.ExportOutput(sensor.color_image_output_port(), "color_image")
     builder.ExportOutput(sensor.depth_image_32F_output_port(), "depth_image")
     builder.ExportOutput(plant.get_state_output_port(), "plant_state")

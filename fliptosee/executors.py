@@ -1,0 +1,170 @@
+"""Where the work units of a stage run: a local process pool (default) or Ray tasks.
+
+Both stages that fan out (``dataset generate``: one unit per object; ``evaluate``:
+one unit per (set, object)) call :func:`map_unordered` and get ``(item, result)``
+pairs in completion order.  Results never depend on the executor, the worker
+count or the order: each unit is seeded from its own id.
+
+Failure semantics are the same for both executors.  A unit that raises (or whose
+worker process dies) does not stop the others: every other unit still runs and
+is yielded, and the first error is raised after the last one.  A caller that
+writes each result as it arrives therefore loses only the failed units, and a
+rerun fills the gaps.  Ray also retries a unit whose worker died (``max_retries``,
+Ray's default 3) before giving up on it; a local pool whose worker dies is broken
+and fails its remaining units, as :mod:`concurrent.futures` does.  Ctrl-C (or
+closing the generator) cancels what has not finished.
+
+Ray is optional (``pip install .[ray]``) and imported only by the Ray executor.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import math
+import multiprocessing as mp
+import os
+import uuid
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
+
+EXECUTORS = ("local", "ray")
+
+
+def map_unordered(fn: Callable[[Any], Any], items: Iterable[Any], workers: int, executor: str = "local",
+                  address: str | None = None, initializer: Callable[..., None] | None = None,
+                  initargs: tuple = (), cpus_per_unit: float = 1.0) -> Iterator[tuple[Any, Any]]:
+    """Run ``fn(item)`` for every item; yield ``(item, result)`` as units complete.
+
+    Args:
+        fn: a picklable module-level function (or ``functools.partial`` of one) of one item.
+        items: the work units (picklable).
+        workers: units at a time.  Local: pool processes (1 runs inline, in this process).
+            Ray: the local instance this call starts gets ``workers * cpus_per_unit`` CPUs;
+            ignored on a cluster (``address``) or an instance the caller started.
+        executor: ``"local"`` (spawned process pool) or ``"ray"`` (one Ray task per item).
+        address: Ray only: the cluster to join, as for ``ray.init`` (``"auto"``: the cluster
+            this machine is a node of).  None starts a local instance.  When Ray is already
+            initialised (``ray.init`` by the caller) that instance is used and left running.
+        initializer, initargs: called once in each worker process before its first unit.
+        cpus_per_unit: Ray only: CPUs reserved per task (e.g. torch threads per unit).
+    Raises:
+        ValueError: an unknown executor, or ``address`` with the local executor.
+        ImportError: Ray requested but not installed (names ``pip install .[ray]``).
+        Exception: the first unit's error, after every other unit has finished.
+    """
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+    if address is not None and executor != "ray":
+        raise ValueError(f"address={address!r} needs executor='ray'")
+    items = list(items)
+    if executor == "ray":
+        yield from _map_ray(fn, items, workers, address, initializer, initargs, cpus_per_unit)
+    elif workers == 1:
+        if initializer is not None:
+            initializer(*initargs)
+        yield from _drain((item, _Result.of(fn, item)) for item in items)
+    else:
+        yield from _map_pool(fn, items, workers, initializer, initargs)
+
+
+class _Result:
+    """A unit's value or its exception."""
+
+    def __init__(self, value: Any = None, error: BaseException | None = None):
+        self.value, self.error = value, error
+
+    @classmethod
+    def of(cls, fn: Callable, item: Any) -> "_Result":
+        try:
+            return cls(fn(item))
+        except Exception as exc:
+            return cls(error=exc)
+
+
+def _drain(results: Iterator[tuple[Any, _Result]]) -> Iterator[tuple[Any, Any]]:
+    """Yield the successes; raise the first error once every unit has finished."""
+    first = None
+    for item, r in results:
+        if r.error is None:
+            yield item, r.value
+        elif first is None:
+            first = r.error
+    if first is not None:
+        raise first
+
+
+def _map_pool(fn, items, workers, initializer, initargs):
+    pool = cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
+                                  initializer=initializer, initargs=initargs)
+    futures = {pool.submit(fn, item): item for item in items}
+
+    def completed():
+        for f in cf.as_completed(futures):
+            exc = f.exception()
+            yield futures[f], _Result(None if exc else f.result(), exc)
+
+    try:
+        yield from _drain(completed())
+    finally:  # normal end, error, Ctrl-C or an abandoned generator: do not wait for the rest
+        pool.shutdown(wait=False, cancel_futures=True)
+
+
+# ---------------------------------------------------------------- Ray
+_INITIALISED: set[str] = set()   # per Ray worker process: the map calls whose initializer has run
+
+
+def _ray_unit(setup: tuple, item: Any) -> Any:
+    """Body of a Ray task: the driver's working directory, the map call's initializer once
+    per worker process, then ``fn(item)``.
+
+    A worker of a ``ray start`` node starts where ``ray start`` ran; moving to the driver's
+    directory (when this node has it: the same checkout path everywhere) makes relative
+    paths in configs mean what they mean to the local pool, whose processes inherit it.
+    """
+    fn, key, cwd, initializer, initargs = setup
+    if os.getcwd() != cwd and os.path.isdir(cwd):
+        os.chdir(cwd)
+    if initializer is not None and key not in _INITIALISED:
+        initializer(*initargs)
+        _INITIALISED.add(key)
+    return fn(item)
+
+
+def _import_ray():
+    try:
+        import ray
+    except ImportError as exc:
+        raise ImportError("executor 'ray' needs Ray: pip install '.[ray]'") from exc
+    return ray
+
+
+def _map_ray(fn, items, workers, address, initializer, initargs, cpus_per_unit):
+    ray = _import_ray()
+    owned = not ray.is_initialized()
+    if owned:
+        if address is None:
+            ray.init(num_cpus=math.ceil(workers * cpus_per_unit), include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
+    try:
+        task = ray.remote(num_cpus=cpus_per_unit)(_ray_unit)
+        setup = ray.put((fn, uuid.uuid4().hex, os.getcwd(), initializer, initargs))  # once, not per task
+        pending = {task.remote(setup, item): item for item in items}
+
+        def completed():
+            while pending:
+                [ref], _ = ray.wait(list(pending), num_returns=1)
+                item = pending.pop(ref)
+                try:
+                    yield item, _Result(ray.get(ref))
+                except Exception as exc:  # the unit's error, or its worker died past the retries
+                    yield item, _Result(error=exc)
+
+        try:
+            yield from _drain(completed())
+        finally:
+            for ref in pending:  # left only after Ctrl-C or an abandoned generator
+                ray.cancel(ref, force=True)
+    finally:
+        if owned:
+            ray.shutdown()

@@ -1,0 +1,142 @@
+"""The executors: failure semantics of map_unordered, and dataset generation on local Ray —
+byte-identical to the local executor, and complete and identical after a worker is killed
+and the run repeated.  The Ray tests skip when Ray is not installed (pip install .[ray])."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from fliptosee.config import DatasetConfig, load_config
+from fliptosee.data import generate as generate_module
+from fliptosee.data.generate import generate
+from fliptosee.data.table import TABLE_NAME
+from fliptosee.executors import map_unordered
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY_YAML = ROOT / "configs" / "tiny.yaml"
+# The local executor's tiny table: test_generate.py regenerates it byte for byte with the pool.
+COMMITTED = ROOT / "data" / "tiny" / TABLE_NAME
+VICTIM = "b8_0001"  # the object whose worker is killed
+
+
+def _half(x: int) -> float:
+    if x == 3:
+        raise ValueError("unit 3 fails")
+    return x / 2
+
+
+def mini(out_dir: Path) -> DatasetConfig:
+    """Three small objects with a handful of drops (as in test_generate.py): seconds."""
+    return DatasetConfig(name="mini", out_dir=str(out_dir), id_counts={5: 2}, ood_counts={6: 1},
+                         split_fractions=(0.5, 0.5, 0.0), n_drops=6, tilts_deg=(5.0,), n_tilt_dirs=1,
+                         workers=2)
+
+
+# ---------------------------------------------------------------- no Ray needed
+def test_local_inline_runs_every_unit_then_raises_the_first_error():
+    seen = []
+    with pytest.raises(ValueError, match="unit 3 fails"):
+        for item, result in map_unordered(_half, range(6), workers=1):
+            seen.append((item, result))
+    assert seen == [(0, 0.0), (1, 0.5), (2, 1.0), (4, 2.0), (5, 2.5)]  # the units after 3 still ran
+
+
+def test_local_pool_runs_every_unit_then_raises_the_first_error():
+    seen = {}
+    with pytest.raises(ValueError, match="unit 3 fails"):
+        for item, result in map_unordered(_half, range(6), workers=2):
+            seen[item] = result
+    assert seen == {0: 0.0, 1: 0.5, 2: 1.0, 4: 2.0, 5: 2.5}
+
+
+def test_bad_arguments_and_missing_ray(monkeypatch):
+    with pytest.raises(ValueError, match="executor must be one of"):
+        list(map_unordered(_half, [1], workers=1, executor="dask"))
+    with pytest.raises(ValueError, match="needs executor='ray'"):
+        list(map_unordered(_half, [1], workers=1, address="auto"))
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
+    with pytest.raises(ImportError, match=r"pip install '\.\[ray\]'"):
+        list(map_unordered(_half, [1], workers=1, executor="ray"))
+
+
+# ---------------------------------------------------------------- local Ray
+@pytest.fixture(scope="module")
+def ray_local():
+    """One local Ray instance (2 CPUs) for the module; map_unordered uses it rather than its own."""
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+def test_ray_map_runs_every_unit_then_raises_the_first_error(ray_local):
+    def half(x):  # a closure, which Ray ships by value (workers cannot import this test module)
+        if x == 3:
+            raise ValueError("unit 3 fails")
+        return x / 2
+
+    seen = {}
+    with pytest.raises(ValueError, match="unit 3 fails"):  # Ray's RayTaskError is also a ValueError
+        for item, result in map_unordered(half, range(6), workers=2, executor="ray"):
+            seen[item] = result
+    assert seen == {0: 0.0, 1: 0.5, 2: 1.0, 4: 2.0, 5: 2.5}
+
+
+@pytest.mark.skipif(not COMMITTED.is_file(), reason=f"{COMMITTED} not present")
+def test_tiny_on_ray_is_byte_identical_to_local(ray_local, tmp_path):
+    config = replace(load_config(DatasetConfig, TINY_YAML), out_dir=str(tmp_path / "tiny"))
+    path = generate(config, progress=False, executor="ray")
+    assert path.read_bytes() == COMMITTED.read_bytes()
+
+
+def test_ray_retries_a_killed_worker(ray_local, tmp_path, monkeypatch):
+    """A worker that dies once is retried by Ray: the run completes, identical to local."""
+    marker = tmp_path / "killed_once"
+
+    def run_unit_or_die_once(config, spec):  # a closure: Ray ships it by value
+        import os
+        from fliptosee.data import generate as g  # the real one (workers do not see the patch)
+
+        if spec["id"] == "b5_0001" and not marker.exists():
+            marker.touch()
+            os._exit(1)  # the worker process dies mid-run, as when a node is lost
+        return g._run_unit(config, spec)
+
+    local = generate(replace(mini(tmp_path / "local"), workers=1), progress=False)
+    monkeypatch.setattr(generate_module, "_run_unit", run_unit_or_die_once)
+    on_ray = generate(mini(tmp_path / "ray"), progress=False, executor="ray")
+    assert marker.exists()
+    assert on_ray.read_bytes() == local.read_bytes()
+
+
+@pytest.mark.skipif(not COMMITTED.is_file(), reason=f"{COMMITTED} not present")
+def test_killed_worker_loses_only_its_object_and_a_rerun_fills_the_gap(ray_local, tmp_path, monkeypatch):
+    """Kill the worker of one object on every try (past Ray's retries): the run fails having
+    written every other shard; the rerun computes only that object and gives the local table."""
+    ray = ray_local
+
+    def run_unit_or_die(config, spec):
+        import os
+        from fliptosee.data import generate as g
+
+        if spec["id"] == VICTIM:
+            os._exit(1)
+        return g._run_unit(config, spec)
+
+    config = replace(load_config(DatasetConfig, TINY_YAML), out_dir=str(tmp_path / "tiny"))
+    shards = Path(config.out_dir) / "shards"
+    with monkeypatch.context() as m:
+        m.setattr(generate_module, "_run_unit", run_unit_or_die)
+        with pytest.raises(ray.exceptions.WorkerCrashedError):
+            generate(config, progress=False, executor="ray")
+    assert not (Path(config.out_dir) / TABLE_NAME).exists()
+    written = {p.stem: p.stat().st_mtime_ns for p in shards.glob("*.json")}
+    assert len(written) == 11 and VICTIM not in written  # every other object survived
+
+    path = generate(config, progress=False, executor="ray")
+    assert path.read_bytes() == COMMITTED.read_bytes()
+    assert {p.stem: p.stat().st_mtime_ns for p in shards.glob("*.json") if p.stem != VICTIM} == written
