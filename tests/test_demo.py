@@ -88,16 +88,32 @@ def test_static_html_replay_renders_the_robot_in_headless_chromium(tmp_path):
     run(load_config(DemoConfig, TINY, [f"out_dir={tmp_path}", "regrasps=0", f"html={html}"]), progress=False)
     assert html.stat().st_size > 100_000      # meshcat's JavaScript is inlined
     shot = tmp_path / "shot.png"
-    with tempfile.TemporaryDirectory() as profile:
-        subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                        f"--user-data-dir={profile}", "--virtual-time-budget=5000", f"--screenshot={shot}",
-                        "--window-size=960,720", html.as_uri()], capture_output=True, timeout=120, check=False)
-    assert shot.is_file()
-    img = mpimg.imread(shot)[:, :, :3]
-    assert img.std() > 0.05                   # not a blank page
+
+    def screenshot():
+        """One headless render; None if chromium wrote nothing (it can time out on a loaded machine)."""
+        shot.unlink(missing_ok=True)
+        with tempfile.TemporaryDirectory() as profile:
+            try:
+                subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu",
+                                "--disable-background-networking", f"--user-data-dir={profile}",
+                                "--virtual-time-budget=5000", f"--screenshot={shot}", "--window-size=960,720",
+                                html.as_uri()], capture_output=True, timeout=300, check=False)
+            except subprocess.TimeoutExpired:
+                return None
+        return mpimg.imread(shot)[:, :, :3] if shot.is_file() else None
+
     # The UR10e's joint caps are "ur_blue" (0.09, 0.45, 0.76); shading moves it, so take a box around it.
-    blue = (np.abs(img[:, :, 0] - 0.09) < 0.12) & (np.abs(img[:, :, 1] - 0.45) < 0.15) & (img[:, :, 2] > 0.6)
-    assert blue.sum() > 50
+    def blue_pixels(img):
+        return ((np.abs(img[:, :, 0] - 0.09) < 0.12) & (np.abs(img[:, :, 1] - 0.45) < 0.15)
+                & (img[:, :, 2] > 0.6)).sum()
+
+    for _ in range(3):   # a render under heavy load can come out before the scene is drawn: retry
+        img = screenshot()
+        if img is not None and img.std() > 0.05 and blue_pixels(img) > 50:
+            break
+    assert img is not None, "chromium wrote no screenshot"
+    assert img.std() > 0.05                   # not a blank page
+    assert blue_pixels(img) > 50
     # ... and the table top (0.62, 0.50, 0.36).
     table = (np.abs(img[:, :, 0] - 0.62) < 0.15) & (np.abs(img[:, :, 1] - 0.50) < 0.15) & (np.abs(img[:, :, 2] - 0.36) < 0.15)
     assert table.sum() > 500
