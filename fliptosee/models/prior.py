@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass, field
 from torch import Tensor, nn
 
 from fliptosee.models.candidates import top_k_candidates
-from fliptosee.models.canonical import canonical_yaw, to_C, to_K
+from fliptosee.models.canonical import encode_in_K, to_C, to_K
 from fliptosee.models.mdn import GmmMdnHead, VmfMdnHead
 from fliptosee.models.pointnet2 import PointNet2Config, PointNet2Encoder, SAIndices
 from fliptosee.models.robustness import RANKINGS, RobustnessHead, rank
@@ -95,8 +95,7 @@ class PlacementPriorNet(nn.Module):
             h: (B, D), R_CK: (B, 3, 3) and the head's parameters, in K: log_weights (B, M),
             means (B, M, 3), and kappa (B, M) (vmf) or sigma (B, M, 3) (gmm).
         """
-        R_CK = canonical_yaw(points)
-        return self.decode(self.encoder(to_K(points, R_CK), indices), R_CK)
+        return self.decode(*encode_in_K(self.encoder, points, indices))
 
     def decode(self, h: Tensor, R_CK: Tensor) -> dict[str, Tensor]:
         """The outputs of :meth:`forward` from the feature h (B, D) of ``points_K``."""

@@ -8,7 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from fliptosee.models.baselines import LatentSetGenerator, MlpRegressor
-from fliptosee.models.canonical import canonical_yaw, to_C, to_K
+from fliptosee.models.canonical import encode_in_K, to_C
 from fliptosee.models.pointnet2 import PointNet2Config, PointNet2Encoder, SAIndices
 
 REGRESSORS = ("mlp", "lsg")
@@ -35,8 +35,7 @@ class RegressionNet(nn.Module):
         return self.encoder.indices(points)
 
     def forward(self, points: Tensor, indices: Sequence[SAIndices] | None = None) -> dict[str, Tensor]:
-        R_CK = canonical_yaw(points)
-        return self.decode(self.encoder(to_K(points, R_CK), indices), R_CK)
+        return self.decode(*encode_in_K(self.encoder, points, indices))
 
     def decode(self, h: Tensor, R_CK: Tensor) -> dict[str, Tensor]:
         """The outputs of :meth:`forward` from the feature h (B, D) of ``points_K``: hypotheses in C."""

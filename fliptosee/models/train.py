@@ -34,7 +34,7 @@ from tqdm import tqdm
 from fliptosee.config import TrainConfig, to_dict
 from fliptosee.data.cache import ViewCache, build_view_cache
 from fliptosee.data.table import GroundTruthTable
-from fliptosee.models.canonical import canonical_yaw, to_K
+from fliptosee.models.canonical import encode_in_K, to_K
 from fliptosee.models.pointnet2 import PointNet2Config, SAIndices
 from fliptosee.models.prior import PlacementPriorNet, PriorConfig
 from fliptosee.models.regression import REGRESSORS, RegressionNet
@@ -144,10 +144,7 @@ def forward(net: nn.Module, encoder, points: Tensor, indices, bf16: bool) -> dic
 
     Autocast covers the encoder only: the heads and losses run in float32.
     """
-    R_CK = canonical_yaw(points)
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-        h = encoder(to_K(points, R_CK), indices)
-    return net.decode(h.float(), R_CK)
+    return net.decode(*encode_in_K(encoder, points, indices, bf16))
 
 
 @torch.no_grad()
@@ -429,7 +426,8 @@ def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> 
     ck = load_checkpoint(run_dir / "best.pt")
     net.load_state_dict(ck["state_dict"])
     # The card's val metrics: float32 (as at inference) on every val cloud.
-    val = {**evaluate(net, caches["val"], math.radians(cfg.eps_deg)), "epoch": ck["best"]["epoch"]}
+    val_idx = cache_indices(net, caches["val"].points_C, root=cfg.cache_dir)   # reused by prior_features
+    val = {**evaluate(net, caches["val"], math.radians(cfg.eps_deg), indices=val_idx), "epoch": ck["best"]["epoch"]}
     final = {"model_args": ck["model_args"], "train_config": ck["train_config"], "state_dict": ck["state_dict"],
              "table_digest": table.header["config_digest"], "val": val, "robustness_heads": {},
              "command": command}
