@@ -59,7 +59,8 @@ class Variant:
     infer_times: list = field(default_factory=list)
 
     def __post_init__(self):
-        self.call = self.call or self.model
+        if self.call is None:        # not `or`: a compiled module has no truth value
+            self.call = self.model
 
     def forward(self, points: torch.Tensor, indices) -> torch.Tensor:
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
