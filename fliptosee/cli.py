@@ -32,6 +32,15 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _publish(args: argparse.Namespace) -> int:
+    from fliptosee.prior import WEIGHTS_DIR, publish
+
+    out = publish(args.checkpoint, args.name, args.weights_dir or WEIGHTS_DIR)
+    print(out)
+    print(out.with_suffix(".json"))
+    return 0
+
+
 def read_cloud(path: str):
     """(N, 3) points from PLY, PCD or XYZ (open3d) or NPY."""
     import numpy as np
@@ -139,6 +148,12 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides")
     tr.add_argument("--quiet", action="store_true", help="no progress bars")
     tr.set_defaults(func=_train)
+
+    pu = sub.add_parser("publish", help="copy a trained model.pt into the package weights with its model card")
+    pu.add_argument("checkpoint", help="runs/<run>/model.pt (the final checkpoint of `fliptosee train`)")
+    pu.add_argument("--name", default=None, help="weights name (default: <method>_<data folder>, e.g. mlp_blocks)")
+    pu.add_argument("--weights-dir", default=None, help="target folder (default: fliptosee/weights)")
+    pu.set_defaults(func=_publish)
 
     pr = sub.add_parser("predict", help="ranked support normals for a point cloud (+z against gravity)")
     pr.add_argument("cloud", help="PLY, PCD, XYZ or NPY file of one object resting on a table")

@@ -248,6 +248,8 @@ class TrainConfig:
         early_stop_patience: epochs without val improvement before stopping.
         max_epochs: hard cap.  time_budget_min: wall-clock cap (0: none).
         jitter_sigma: Gaussian point jitter (cloud units).
+        robustness_heads: train both robustness heads after the prior (false: prior only,
+            as the prior ablations do; such a checkpoint ranks by density alone).
         head_epochs, head_lr, head_patience: robustness-head training (prior frozen).
         eps_deg: tolerance of the val Success@1 proxy and candidate-aligned targets.
         val_clouds: validate each epoch on this many val clouds (a fixed seeded subset; 0: all).
@@ -279,6 +281,7 @@ class TrainConfig:
     max_epochs: int = 2000
     time_budget_min: float = 0.0
     jitter_sigma: float = 0.01
+    robustness_heads: bool = True
     head_epochs: int = 200
     head_lr: float = 2e-4
     head_patience: int = 50

@@ -14,6 +14,7 @@ frame: rotate the object so that n points along gravity [0, 0, -1].
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,9 +24,10 @@ import torch
 
 from fliptosee.models.regression import RegressionNet
 from fliptosee.models.robustness import RANKINGS, RobustnessHead
-from fliptosee.models.train import build_net, load_checkpoint
+from fliptosee.models.train import build_net, load_checkpoint, model_card, save_checkpoint
 
-DEFAULT_WEIGHTS = Path(__file__).parent / "weights" / "vmf_blocks.pt"
+WEIGHTS_DIR = Path(__file__).parent / "weights"
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "vmf_blocks.pt"
 MIN_POINTS = 32
 
 
@@ -146,3 +148,23 @@ class PlacementPrior:
         with torch.no_grad():
             out = self.net(torch.from_numpy(prepare_cloud(points_C, self.n_points, seed))[None])
         return {k: v[0].numpy() for k, v in self.net.mixture_C(out).items()}
+
+
+def publish(checkpoint: str | Path, name: str | None = None, weights_dir: str | Path = WEIGHTS_DIR) -> Path:
+    """Copy a final checkpoint (``runs/<run>/model.pt``) into the package weights with its model card.
+
+    Writes ``<weights_dir>/<name>.pt`` and ``<name>.json`` atomically; ``name`` defaults to
+    ``<method>_<data folder>`` (``vmf_blocks``).  Only a final checkpoint (one with
+    validation metrics, as ``fliptosee train`` writes it at the end) can be published.
+    """
+    ck = load_checkpoint(checkpoint)
+    if "val" not in ck or "robustness_heads" not in ck:
+        raise ValueError(f"{checkpoint} is not a final checkpoint (model.pt of a finished `fliptosee train`)")
+    name = name or f"{ck['model_args']['method']}_{Path(ck['train_config']['data']).name}"
+    out = Path(weights_dir) / f"{name}.pt"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(out, ck)
+    tmp = out.with_name(f".{name}.json.tmp")
+    tmp.write_text(json.dumps(model_card(ck), indent=1, sort_keys=True) + "\n")
+    tmp.replace(out.with_suffix(".json"))
+    return out

@@ -1,9 +1,7 @@
 """End-to-end smoke runs of the regrasp demo, its CLI, and the static Meshcat replay in Chromium."""
 
-import shutil
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +12,7 @@ pytest.importorskip("pydrake")
 from fliptosee.config import load_config
 from fliptosee.robot.config import DemoConfig
 from fliptosee.robot.demo import run
+from fliptosee.robot.meshcat import chromium, screenshot_html
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = REPO / "configs" / "demo_tiny.yaml"
@@ -75,32 +74,18 @@ def test_cli_demo_runs_and_rejects_a_bad_object(tmp_path):
     assert "method vmf: weights not found" in missing.stderr and "--method chsa" in missing.stderr
 
 
-def _chromium() -> str | None:
-    return shutil.which("chromium") or shutil.which("chromium-browser")
-
-
-@pytest.mark.skipif(_chromium() is None, reason="chromium is not installed (setup.sh installs Debian's "
-                                                "'chromium' when run as root)")
+@pytest.mark.skipif(chromium() is None, reason="chromium is not installed (setup.sh installs Debian's "
+                                               "'chromium' when run as root)")
 def test_static_html_replay_renders_the_robot_in_headless_chromium(tmp_path):
     import matplotlib.image as mpimg
 
     html = tmp_path / "replay.html"
     run(load_config(DemoConfig, TINY, [f"out_dir={tmp_path}", "regrasps=0", f"html={html}"]), progress=False)
     assert html.stat().st_size > 100_000      # meshcat's JavaScript is inlined
-    shot = tmp_path / "shot.png"
 
     def screenshot():
-        """One headless render; None if chromium wrote nothing (it can time out on a loaded machine)."""
-        shot.unlink(missing_ok=True)
-        with tempfile.TemporaryDirectory() as profile:
-            try:
-                subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu",
-                                "--disable-background-networking", f"--user-data-dir={profile}",
-                                "--virtual-time-budget=5000", f"--screenshot={shot}", "--window-size=960,720",
-                                html.as_uri()], capture_output=True, timeout=300, check=False)
-            except subprocess.TimeoutExpired:
-                return None
-        return mpimg.imread(shot)[:, :, :3] if shot.is_file() else None
+        shot = screenshot_html(html, tmp_path / "shot.png")
+        return None if shot is None else mpimg.imread(shot)[:, :, :3]
 
     # The UR10e's joint caps are "ur_blue" (0.09, 0.45, 0.76); shading moves it, so take a box around it.
     def blue_pixels(img):

@@ -224,7 +224,7 @@ def test_cli_evaluate_tiny_writes_results_tables_and_figure(checkpoint, tmp_path
     t1, t2 = (res / "table1.md").read_text(), (res / "table2.md").read_text()
     assert "| CHSA |" in t1 and "(paper 93.25)" in t1 and "Subset runs" in t1
     assert "(paper 95.28)" in t2 and "| vMF-MDN | joint |" in t2
-    assert (res / "curves_ood.png").stat().st_size > 10_000
+    assert (res / "curves_ood.png").stat().st_size > 10_000 and (res / "table2.png").stat().st_size > 10_000
     assert (res / "tiny.md").is_file()
     # Warm rerun on 2 spawned workers: no drops, and worker count changes nothing.
     cfg = with_user_inputs(load_config(EvalConfig, "configs/eval_tiny.yaml",

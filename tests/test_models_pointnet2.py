@@ -122,6 +122,20 @@ def test_encoder_matches_reference_eval_mode():
     torch.testing.assert_close(h, h_ref, rtol=1e-5, atol=1e-5)
 
 
+def test_inference_folds_batchnorm_without_changing_the_result():
+    # Eval mode without autograd folds each BatchNorm into its Linear; with autograd the
+    # layers run as trained.  Same function: float64 agrees to rounding.
+    enc = PointNet2Encoder(PointNet2Config.lite()).double()
+    randomise_batchnorm(enc, 1)
+    enc.eval()
+    points = cloud(2, 1024, 1, torch.float64)
+    with torch.no_grad():
+        folded = enc(points)
+    unfolded = enc(points)
+    assert unfolded.requires_grad and not folded.requires_grad
+    torch.testing.assert_close(folded, unfolded.detach(), rtol=1e-12, atol=1e-12)
+
+
 def test_encoder_matches_reference_train_mode_float64():
     """Train mode (batch statistics) and gradients agree to float64 rounding."""
     torch.manual_seed(0)

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from fliptosee.models.pointnet2 import gather
-from fliptosee.models.sampling import (ball_query, ball_query_naive, farthest_point_sample,
+from fliptosee.models.sampling import (_fps_batched, ball_query, ball_query_naive, farthest_point_sample,
                                        farthest_point_sample_naive, square_distance)
 
 
@@ -21,6 +21,16 @@ def cloud(B: int, N: int, seed: int, dtype=torch.float32) -> torch.Tensor:
 def test_fps_matches_naive_on_random_clouds(seed):
     points = cloud(2, 48, seed)
     assert torch.equal(farthest_point_sample(points, 16), farthest_point_sample_naive(points, 16))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_fps_cpu_path_equals_the_batched_torch_path(dtype):
+    # The per-cloud numpy loop (CPU) and the batched torch loop (other devices) pick the same
+    # indices, ties included: a grid has many equal distances.
+    grid = torch.stack(torch.meshgrid(*[torch.linspace(-1, 1, 6, dtype=dtype)] * 3, indexing="ij"), -1)
+    for points in (cloud(4, 512, 7, dtype), grid.reshape(1, -1, 3)):
+        start = torch.arange(len(points)) * 3
+        assert torch.equal(farthest_point_sample(points, 128, start), _fps_batched(points, 128, start))
 
 
 def test_fps_start_and_properties():

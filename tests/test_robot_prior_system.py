@@ -53,10 +53,16 @@ def test_system_gives_no_proposals_for_a_tiny_cloud():
     assert _eval(PlacementPriorSystem("chsa"), _box_cloud(n=10)) == []
 
 
-def test_random_method_is_seeded():
-    a = make_proposer("random", k=3, seed=7)(_box_cloud())
+def test_random_method_is_a_function_of_seed_and_cloud():
+    propose = make_proposer("random", k=3, seed=7)
+    a, again = propose(_box_cloud()), propose(_box_cloud())          # no hidden call counter
     b = make_proposer("random", k=3, seed=7)(_box_cloud())
-    np.testing.assert_array_equal([p.normal_C for p in a], [p.normal_C for p in b])
+    other_seed = make_proposer("random", k=3, seed=8)(_box_cloud())
+    other_cloud = propose(_box_cloud(seed=1))
+    normals = [np.array([p.normal_C for p in x]) for x in (a, again, b, other_seed, other_cloud)]
+    np.testing.assert_array_equal(normals[0], normals[1])
+    np.testing.assert_array_equal(normals[0], normals[2])
+    assert not np.allclose(normals[0], normals[3]) and not np.allclose(normals[0], normals[4])
 
 
 def test_unknown_method_and_missing_weights_are_clear_errors():

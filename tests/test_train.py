@@ -49,3 +49,37 @@ def test_bad_train_config_names_the_field():
         TrainConfig(n_points=256)
     with pytest.raises(FileNotFoundError, match="checkpoint not found"):
         load_checkpoint("nope.pt")
+
+
+def test_cli_publish_copies_weights_and_card(tiny_checkpoint, tmp_path):
+    import pytest
+
+    from fliptosee.prior import PlacementPrior, publish
+
+    out = subprocess.run([sys.executable, "-m", "fliptosee.cli", "publish", str(tiny_checkpoint),
+                          "--weights-dir", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    pt, card = tmp_path / "vmf_tiny.pt", tmp_path / "vmf_tiny.json"   # <method>_<data folder>
+    assert out.stdout.split() == [str(pt), str(card)]
+    assert json.loads(card.read_text()) == json.loads((tiny_checkpoint.parent / "model.json").read_text())
+    assert PlacementPrior.load(pt).robustness == "candidate_aligned"
+    with pytest.raises(ValueError, match="not a final checkpoint"):
+        publish(tiny_checkpoint.parent / "last.pt", "x", tmp_path)
+
+
+def test_prior_only_run_has_no_heads_and_ranks_by_density(tmp_path):
+    import numpy as np
+    import pytest
+
+    from fliptosee.prior import PlacementPrior
+
+    cfg = load_config(TrainConfig, "configs/train_tiny.yaml",
+                      [f"out_dir={tmp_path}/runs", f"cache_dir={tmp_path}/cache", "max_epochs=1",
+                       "robustness_heads=false"])
+    ck = load_checkpoint(run(cfg, progress=False))
+    assert ck["robustness_heads"] == {}
+    prior = PlacementPrior.load(tmp_path / "runs/tiny_vmf/model.pt")
+    cloud = np.random.default_rng(0).normal(size=(300, 3)) * [0.1, 0.05, 0.03]
+    assert len(prior.propose(cloud, k=3, ranking="density")) == 3
+    with pytest.raises(ValueError, match="robustness"):
+        prior.propose(cloud, ranking="joint")

@@ -14,19 +14,17 @@ def plot_prediction(points_C: np.ndarray, proposals: list, mixture: dict | None,
         points_C: (N, 3) normalised cloud.  proposals: ranked :class:`fliptosee.prior.Proposal`.
         mixture: ``PlacementPrior.mixture`` output (vMF: log_weights, means, kappa) or None.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib import colormaps
+    from matplotlib.figure import Figure   # no pyplot: never touches the caller's backend
 
     from fliptosee.geometry.rotations import fibonacci_sphere
 
-    fig = plt.figure(figsize=(10, 4.8))
+    fig = Figure(figsize=(10, 4.8))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     ax.scatter(*points_C.T, s=2, c=points_C[:, 2], cmap="viridis")
     for rank, p in enumerate(proposals):
         n = p.normal_C
-        ax.quiver(0, 0, 0, *(1.4 * n), color=plt.cm.autumn(rank / max(len(proposals), 1)), linewidth=2)
+        ax.quiver(0, 0, 0, *(1.4 * n), color=colormaps["autumn"](rank / max(len(proposals), 1)), linewidth=2)
         ax.text(*(1.55 * n), f"{rank + 1}", fontsize=9)
     ax.set_title("cloud (C) and ranked support normals")
     for lim in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
@@ -53,5 +51,4 @@ def plot_prediction(points_C: np.ndarray, proposals: list, mixture: dict | None,
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

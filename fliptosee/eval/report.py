@@ -7,6 +7,7 @@
   mode-supervised / candidate-aligned head for GMM-MDN and vMF-MDN: Success@1
   on ID, OOD and YCB.  The density ranking uses no robustness head, so its row
   is one number shown under both supervisions.
+- ``table2.png``: Table II as bars.
 - ``curves_<set>.png``: Success@k and Recall@k against k for every Table I row
   (``curves_ycb.png`` is the paper's figure).
 - ``<run name>.md``: every variant of the run's sets, all k.
@@ -180,17 +181,16 @@ def plot_curves(results: dict, set_name: str, path: str | Path) -> Path | None:
     rows = [v for v in _table_one_rows(results) if (set_name, v) in results]
     if not rows:
         return None
-    import matplotlib
+    from matplotlib import colormaps
+    from matplotlib.figure import Figure   # no pyplot: never touches the caller's backend
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), sharex=True)
+    fig = Figure(figsize=(10, 4.2))
+    axes = fig.subplots(1, 2, sharex=True)
     for i, v in enumerate(rows):
         d = results[(set_name, v)]
         k = np.array(d["k"])
         style = {"linestyle": "--" if v in FLOOR_ROWS else "-", "marker": "o", "markersize": 3,
-                 "color": plt.cm.tab10(i % 10), "label": _label(results, v), "capsize": 2}
+                 "color": colormaps["tab10"](i % 10), "label": _label(results, v), "capsize": 2}
         for ax, name in zip(axes, ("success", "recall")):
             ax.errorbar(k, 100 * np.array(d[name]["mean"]), yerr=100 * np.array(d[name]["std"]), **style)
     for ax, name in zip(axes, ("Success@k (%)", "Recall@k (%)")):
@@ -203,18 +203,53 @@ def plot_curves(results: dict, set_name: str, path: str | Path) -> Path | None:
         f" (subset: {d['n_objects']}/{d['n_objects_in_split']} objects)"
     fig.suptitle(f"{set_name}: {d['table']} split {d['split']}{subset}")
     axes[1].legend(fontsize=7, loc="best")
+    return _save_figure(fig, path)
+
+
+def plot_table_two(results: dict, path: str | Path) -> Path | None:
+    """Table II as bars: Success@1 per ranking x supervision, GMM-MDN and vMF-MDN, one panel per set."""
+    sets = [s for s in ("id", "ood", "ycb") if any((s, m) in results for m in ("gmm", "vmf"))]
+    if not sets:
+        return None
+    from matplotlib import colormaps
+    from matplotlib.figure import Figure
+
+    bars = [("density", None)] + [(r, h) for r in ("robustness", "joint") for h in ("mode_supervised",
+                                                                                   "candidate_aligned")]
+    fig = Figure(figsize=(4.2 * len(sets), 3.8))
+    axes = fig.subplots(1, len(sets), sharey=True, squeeze=False)
+    width = 0.8 / len(bars)
+    for ax, s in zip(axes[0], sets):
+        for j, (ranking, head) in enumerate(bars):
+            values = []
+            for method in ("gmm", "vmf"):
+                m = metric(results.get((s, method if head is None else f"{method}-{ranking}-{head}")),
+                           "success@1")
+                values.append((np.nan, 0.0) if m is None else m)
+            mean, std = np.array(values).T
+            label = ranking if head is None else f"{ranking}, {head.replace('_', '-')}"
+            ax.bar(np.arange(2) + (j - (len(bars) - 1) / 2) * width, mean, width, yerr=std, capsize=2,
+                   color=colormaps["tab10"](j), label=label)
+        ax.set_xticks(range(2), [LABELS["gmm"], LABELS["vmf"]])
+        ax.set_title(s.upper())
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][0].set_ylabel("Success@1 (%)")
+    axes[0][-1].legend(fontsize=7, loc="lower right")
+    return _save_figure(fig, path)
+
+
+def _save_figure(fig, path: str | Path) -> Path:
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp.png")
     fig.savefig(tmp, dpi=110)
-    plt.close(fig)
     tmp.replace(path)
     return path
 
 
 def write_reports(results_dir: str | Path, run_name: str, set_names) -> list[Path]:
-    """Write table1.md, table2.md, ``<run_name>.md`` and ``curves_<set>.png``; return their paths."""
+    """Write table1.md, table2.md, ``<run_name>.md``, ``curves_<set>.png`` and table2.png; return their paths."""
     results_dir = Path(results_dir)
     results = load_results(results_dir)
     out = []
@@ -222,8 +257,6 @@ def write_reports(results_dir: str | Path, run_name: str, set_names) -> list[Pat
                        (f"{run_name}.md", f"# Evaluation `{run_name}`\n\n" + summary_table(results, set_names))):
         write_atomic(results_dir / name, text)
         out.append(results_dir / name)
-    for s in set_names:
-        p = plot_curves(results, s, results_dir / f"curves_{s}.png")
-        if p is not None:
-            out.append(p)
-    return out
+    figures = [plot_curves(results, s, results_dir / f"curves_{s}.png") for s in set_names]
+    figures.append(plot_table_two(results, results_dir / "table2.png"))
+    return out + [p for p in figures if p is not None]

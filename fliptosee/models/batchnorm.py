@@ -93,6 +93,12 @@ class BatchNormReLU(nn.BatchNorm1d):
         super().__init__(num_features, eps=eps, momentum=momentum, affine=True, track_running_stats=True)
         self.fused = fused
 
+    def fold(self, weight: Tensor, bias: Tensor) -> tuple[Tensor, Tensor]:
+        """The preceding Linear (``weight`` (C, C_in), ``bias`` (C,)) with this layer's eval-mode
+        affine folded in: ``relu(fold) == forward(linear)`` in eval mode, up to rounding."""
+        scale = self.weight * torch.rsqrt(self.running_var + self.eps)
+        return weight * scale[:, None], (bias - self.running_mean) * scale + self.bias
+
     def forward(self, x: Tensor) -> Tensor:
         """(..., C) -> (..., C)."""
         rows = x.reshape(-1, x.shape[-1])

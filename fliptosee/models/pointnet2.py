@@ -28,6 +28,8 @@ What is different from the classic implementation
 - FPS and ball-query indices are computed under ``no_grad`` by
   :meth:`PointNet2Encoder.indices` and may be passed in precomputed, so a
   caller can cache them per rendered view.
+- In inference (eval mode, no autograd) each BatchNorm is folded into the Linear
+  before it (:meth:`BatchNormReLU.fold`), and the ReLUs run in place.
 - When a layer has input features (SA2), its first Linear is applied per point
   before grouping:  W [p_j - c; f_j] + b = (W_p p_j + W_f f_j + b) - W_p c.  That is
   N rows instead of S*K (512 vs 8192 in SA2); only rounding differs.
@@ -152,8 +154,22 @@ class SetAbstraction(nn.Module):
             neighbours = ball_query(xyz, gather(xyz, centres), self.radius, self.nsample)
         return SAIndices(centres, neighbours)
 
+    def _folded(self) -> bool:
+        """Inference (eval mode, no autograd): every BatchNorm is folded into its Linear."""
+        return not self.training and not torch.is_grad_enabled()
+
+    def _affine(self, i: int) -> tuple[Tensor, Tensor]:
+        """Weight and bias of layer ``i``; in inference with its BatchNorm folded in."""
+        linear = self.linears[i]
+        return self.norms[i].fold(linear.weight, linear.bias) if self._folded() else (linear.weight, linear.bias)
+
     def _mlp(self, x: Tensor) -> Tensor:
         """Layers 1.. of the shared MLP on the first layer's pre-activation (..., C1)."""
+        if self._folded():
+            x = x.relu_()
+            for i in range(1, len(self.linears)):
+                x = F.linear(x, *self._affine(i)).relu_()
+            return x
         x = self.norms[0](x)
         for linear, norm in zip(self.linears[1:], self.norms[1:]):
             x = norm(linear(x))
@@ -169,24 +185,27 @@ class SetAbstraction(nn.Module):
             sampled layer: (new_xyz (B, S, 3), new_features (B, S, C_out)).
             group-all layer: (B, C_out).
         """
+        weight, bias = self._affine(0)
         if self.npoint is None:
             x = xyz if features is None else torch.cat([xyz, features], dim=-1)   # (B, N, 3 + C)
-            return self._mlp(self.linears[0](x)).max(dim=1).values
+            return self._pool(self._mlp(F.linear(x, weight, bias)), dim=1)
         if idx is None:
             idx = self.indices(xyz)
         new_xyz = gather(xyz, idx.centres)                                       # (B, S, 3)
-        first = self.linears[0]
         if features is None:
             offsets = gather(xyz, idx.neighbours) - new_xyz.unsqueeze(2)         # (B, S, K, 3)
-            x = first(offsets)
+            x = F.linear(offsets, weight, bias)
         else:
             # First layer per point, before grouping (see the module docstring).
-            W_p, W_f = first.weight[:, :3], first.weight[:, 3:]
-            per_point = F.linear(xyz, W_p) + F.linear(features, W_f, first.bias)  # (B, N, C1)
+            W_p, W_f = weight[:, :3], weight[:, 3:]
+            per_point = F.linear(xyz, W_p) + F.linear(features, W_f, bias)       # (B, N, C1)
             x = gather(per_point, idx.neighbours) - F.linear(new_xyz, W_p).unsqueeze(2)
-        # max, not amax: its backward is a scatter of one index (2.5x faster than amax's
-        # tie-splitting backward), and the weight gradients are the same either way.
-        return new_xyz, self._mlp(x).max(dim=2).values                           # max over K
+        return new_xyz, self._pool(self._mlp(x), dim=2)                          # max over K
+
+    def _pool(self, x: Tensor, dim: int) -> Tensor:
+        # In training, max rather than amax: its backward is a scatter of one index (2.5x
+        # faster than amax's tie-splitting backward), and the weight gradients are the same.
+        return x.amax(dim=dim) if self._folded() else x.max(dim=dim).values
 
 
 class PointNet2Encoder(nn.Module):

@@ -15,7 +15,7 @@ Conventions (those of the PointNet++ CUDA kernels of Qi et al.):
   the centres come from FPS on the same cloud) is filled with index 0, as the
   zero-initialised CUDA output is.
 
-Distances.  FPS uses ``((p - q)**2).sum(-1)``; ball query uses the expanded form
+Distances.  FPS uses ``(dx**2 + dy**2) + dz**2``; ball query uses the expanded form
 ``|c|^2 + |p|^2 - 2 c.p`` (:func:`square_distance`), which is one matmul instead of
 a (B, S, N, 3) temporary.  The naive twins use the same formulas, so the twins
 agree exactly rather than up to rounding at the ball boundary.
@@ -23,6 +23,7 @@ agree exactly rather than up to rounding at the ball boundary.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -43,7 +44,12 @@ def square_distance(a: Tensor, b: Tensor) -> Tensor:
 
 @torch.no_grad()
 def farthest_point_sample(points: Tensor, n: int, start: Tensor | int | None = None) -> Tensor:
-    """Farthest point sampling, vectorised over the batch.
+    """Farthest point sampling.
+
+    On the CPU each cloud runs as a numpy loop over its coordinate columns (about 5 us
+    per step, 9x the vectorised torch loop at batch 1, whose cost is per-op dispatch);
+    elsewhere the loop is vectorised over the batch in torch.  Both compute
+    ``(dx**2 + dy**2) + dz**2`` in the input dtype, so they pick the same indices.
 
     Args:
         points: (B, N, 3).  n: number of samples, 1 <= n <= N.
@@ -54,18 +60,42 @@ def farthest_point_sample(points: Tensor, n: int, start: Tensor | int | None = N
     B, N, _ = points.shape
     if not 1 <= n <= N:
         raise ValueError(f"n must be in [1, N={N}], got {n}")
+    first = torch.zeros(B, dtype=torch.long) + torch.as_tensor(0 if start is None else start, dtype=torch.long)
+    if points.device.type == "cpu" and points.dtype in (torch.float32, torch.float64):
+        pts = points.detach().numpy()
+        return torch.from_numpy(np.stack([_fps_one(pts[b], n, int(first[b])) for b in range(B)]))
+    return _fps_batched(points, n, first.to(points.device))
+
+
+def _fps_batched(points: Tensor, n: int, first: Tensor) -> Tensor:
+    """FPS vectorised over the batch in torch (any device); the non-CPU path."""
+    B, N, _ = points.shape
     idx = torch.empty(B, n, dtype=torch.long, device=points.device)
-    last = torch.zeros(B, dtype=torch.long, device=points.device)
-    if start is not None:
-        last = last + torch.as_tensor(start, dtype=torch.long, device=points.device)
+    last = first
     nearest = torch.full((B, N), float("inf"), dtype=points.dtype, device=points.device)
     batch = torch.arange(B, device=points.device)
     for i in range(n):
         idx[:, i] = last
-        p_last = points[batch, last]                                     # (B, 3)
-        d = ((points - p_last[:, None, :]) ** 2).sum(-1)                  # (B, N)
+        d = points - points[batch, last][:, None, :]                      # (B, N, 3)
+        d = (d[..., 0] ** 2 + d[..., 1] ** 2) + d[..., 2] ** 2            # (B, N)
         torch.minimum(nearest, d, out=nearest)
         last = nearest.argmax(dim=1)                                      # first max on ties
+    return idx
+
+
+def _fps_one(points: np.ndarray, n: int, start: int) -> np.ndarray:
+    """FPS of one (N, 3) cloud; the CPU path of :func:`farthest_point_sample`."""
+    x, y, z = (np.ascontiguousarray(points[:, k]) for k in range(3))
+    idx = np.empty(n, np.int64)
+    nearest = np.full(len(points), np.inf, points.dtype)
+    last = start
+    for i in range(n):
+        idx[i] = last
+        d = (x - x[last]) ** 2
+        d += (y - y[last]) ** 2
+        d += (z - z[last]) ** 2
+        np.minimum(nearest, d, out=nearest)
+        last = int(nearest.argmax())                                      # first max on ties
     return idx
 
 
@@ -104,7 +134,8 @@ def farthest_point_sample_naive(points: Tensor, n: int, start: Tensor | int | No
             out[b, i] = last
             best, best_j = -1.0, 0
             for j in range(N):
-                d = float(((points[b, j] - points[b, last]) ** 2).sum())
+                diff = points[b, j] - points[b, last]
+                d = float((diff[0] ** 2 + diff[1] ** 2) + diff[2] ** 2)
                 nearest[j] = min(nearest[j], d)
                 if nearest[j] > best:                                     # strict: first max wins
                     best, best_j = nearest[j], j

@@ -189,7 +189,8 @@ def _set_rng_state(state: dict, np_rng: np.random.Generator, gen: torch.Generato
     torch.set_rng_state(state["torch_global"])
 
 
-def _save(path: Path, payload: dict) -> None:
+def save_checkpoint(path: Path, payload: dict) -> None:
+    """torch.save through a temporary file, so a killed run never leaves a half-written checkpoint."""
     tmp = path.with_name(f".{path.name}.tmp")
     torch.save(payload, tmp)
     tmp.replace(path)
@@ -204,13 +205,11 @@ def load_checkpoint(path: str | Path) -> dict:
 
 
 def _plot_curve(rows: list[dict], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure   # no pyplot: never touches the caller's backend
 
     ep = [r["epoch"] for r in rows]
-    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+    fig = Figure(figsize=(9, 3.2))
+    ax = fig.subplots(1, 2)
     ax[0].plot(ep, [r["train_loss"] for r in rows], label="train")
     ax[0].plot(ep, [r["val_loss"] for r in rows], label="val")
     ax[0].set_xlabel("epoch"), ax[0].set_ylabel("loss"), ax[0].legend()
@@ -218,7 +217,6 @@ def _plot_curve(rows: list[dict], path: Path) -> None:
     ax[1].set_xlabel("epoch"), ax[1].set_ylabel("val Success@1 proxy (%)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCache, run_dir: Path,
@@ -282,9 +280,9 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
         payload = {"model_args": model_args(cfg), "train_config": to_dict(cfg), "state_dict": net.state_dict(),
                    "optimizer": opt.state_dict(), "plateau": plateau.state_dict(), "rng": _rng_state(np_rng, gen),
                    "epoch": epoch, "step": step, "best": best, "since_best": since_best, "log": rows}
-        _save(last, payload)
+        save_checkpoint(last, payload)
         if improved:
-            _save(run_dir / "best.pt", payload)
+            save_checkpoint(run_dir / "best.pt", payload)
         bar.set_postfix(loss=f"{rows[-1]['train_loss']:.3f}", val=f"{metrics['loss']:.3f}",
                         s1=f"{metrics['success1']:.3f}")
         if since_best >= cfg.early_stop_patience or (cfg.time_budget_min and elapsed > 60 * cfg.time_budget_min):
@@ -431,13 +429,13 @@ def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> 
     final = {"model_args": ck["model_args"], "train_config": ck["train_config"], "state_dict": ck["state_dict"],
              "table_digest": table.header["config_digest"], "val": val, "robustness_heads": {},
              "command": command}
-    if cfg.method not in REGRESSORS:
+    if cfg.method not in REGRESSORS and cfg.robustness_heads:
         features = tuple(prior_features(net, caches[split], cfg.top_k, progress=progress, desc=f"{split} features",
                                         root=cfg.cache_dir) for split in ("train", "val"))
         for kind in ROBUSTNESS_TARGETS:
             head, metrics = train_robustness_head(cfg, net, caches["train"], caches["val"], kind, features,
                                                   progress)
             final["robustness_heads"][kind] = {"state_dict": head.state_dict(), "val": metrics}
-    _save(run_dir / "model.pt", final)
+    save_checkpoint(run_dir / "model.pt", final)
     (run_dir / "model.json").write_text(json.dumps(model_card(final), indent=1, sort_keys=True) + "\n")
     return run_dir / "model.pt"

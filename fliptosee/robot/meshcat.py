@@ -9,6 +9,9 @@ JavaScript; no network is needed to open it).
 
 from __future__ import annotations
 
+import shutil
+import subprocess
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -51,17 +54,43 @@ def save_html(meshcat, path: str | Path) -> Path:
     return path
 
 
+def chromium() -> str | None:
+    """The headless Chromium binary (Debian ``chromium``), or None."""
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def screenshot_html(html: str | Path, png: str | Path, size: tuple[int, int] = (960, 720),
+                    timeout: float = 300.0) -> Path | None:
+    """Render a saved replay in headless Chromium after 5 s of virtual time; the PNG, or None.
+
+    None when Chromium is missing, times out or writes nothing (it can, on a loaded
+    machine); the caller decides whether that is an error.
+    """
+    exe = chromium()
+    png = Path(png)
+    png.unlink(missing_ok=True)
+    if exe is None:
+        return None
+    with tempfile.TemporaryDirectory() as profile:
+        try:
+            subprocess.run([exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                            f"--user-data-dir={profile}", "--virtual-time-budget=5000", f"--screenshot={png}",
+                            f"--window-size={size[0]},{size[1]}", Path(html).resolve().as_uri()],
+                           capture_output=True, timeout=timeout, check=False)
+        except subprocess.TimeoutExpired:
+            return None
+    return png if png.is_file() else None
+
+
 def save_cloud_png(cloud: np.ndarray, path: str | Path, title: str, coverage: float | None = None) -> Path:
     """Three orthographic views of a cloud (N, 3) in the map frame, each coloured by the hidden axis."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure   # no pyplot: never touches the caller's backend
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     c = cloud - cloud.mean(axis=0)
-    fig, axes = plt.subplots(1, 3, figsize=(10, 3.6))
+    fig = Figure(figsize=(10, 3.6))
+    axes = fig.subplots(1, 3)
     for ax, (i, j, label) in zip(axes, ((0, 1, "top (x, y)"), (0, 2, "front (x, z)"), (1, 2, "side (y, z)"))):
         ax.scatter(c[:, i] * 100, c[:, j] * 100, s=1.5, c=c[:, 3 - i - j], cmap="viridis")
         ax.set_aspect("equal")
@@ -71,5 +100,4 @@ def save_cloud_png(cloud: np.ndarray, path: str | Path, title: str, coverage: fl
     fig.suptitle(f"{title}: {len(cloud)} points{suffix}", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

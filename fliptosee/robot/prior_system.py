@@ -15,6 +15,7 @@ imported only then), any other name is a geometric baseline from
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -53,7 +54,8 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
                   seed: int = 0) -> Proposer:
     """A function points_C (N, 3) -> ranked proposals, for ``method``.
 
-    A geometric method draws the n-th call's rng from ``SeedSequence([seed, n])``.
+    A geometric method draws its rng from ``seed`` and the cloud's bytes, so a proposal is a
+    function of its input alone (no state outside the Context of a system that wraps it).
 
     Raises:
         ValueError: unknown method.  FileNotFoundError: ``vmf`` whose weights file is missing
@@ -85,11 +87,10 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
     if method not in GEOMETRIC_METHODS:
         raise ValueError(f"unknown proposal method {method!r}: use vmf or one of {sorted(GEOMETRIC_METHODS)}")
     fn = GEOMETRIC_METHODS[method]
-    calls = [0]
 
     def propose_geometric(points_C: np.ndarray) -> list[RankedNormal]:
-        rng = np.random.default_rng(np.random.SeedSequence([seed, calls[0]]))
-        calls[0] += 1
+        points_C = np.ascontiguousarray(points_C, dtype=float)
+        rng = np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(points_C.tobytes())]))
         normals, scores = fn(points_C, k, rng)
         return [RankedNormal(np.asarray(n, float), float(s), r, method) for r, (n, s) in enumerate(zip(normals, scores))]
 
@@ -107,7 +108,7 @@ class PlacementPriorSystem(LeafSystem):
         voxel: voxel-grid edge (m) to downsample the input with first; None: use it as is.
 
     Drake caches the output, so the proposer runs once per new input (per capture in
-    the regrasp loop); a geometric method's rng advances with each such run.
+    the regrasp loop); the output depends on the input cloud and ``seed`` only.
     """
 
     def __init__(self, method: str = "chsa", k: int = 5, ranking: str = "joint", weights: str | None = None,
