@@ -9,10 +9,8 @@ methods:
   - {name: chsa}
   - {name: bbf}
   - {name: rpf}
-  # MLP and LSG rows: no committed weights yet (BUILD-NOTES, known gaps); after
-  # `fliptosee train --config configs/train_{mlp,lsg}.yaml`, add
-  # - {name: mlp, label: MLP, checkpoints: [runs/blocks_mlp/model.pt]}
-  # - {name: lsg, label: LSG, checkpoints: [runs/blocks_lsg/model.pt]}
+  - {name: mlp, label: MLP, checkpoints: [fliptosee/weights/mlp_blocks.pt]}
+  - {name: lsg, label: LSG, checkpoints: [fliptosee/weights/lsg_blocks.pt]}
   - {name: gmm, label: GMM-MDN, checkpoints: [fliptosee/weights/gmm_blocks.pt],
      rankings: [density, robustness, joint], heads: [mode_supervised, candidate_aligned]}
   - {name: vmf, label: vMF-MDN, checkpoints: [fliptosee/weights/vmf_blocks.pt],
