@@ -14,7 +14,6 @@ frame: rotate the object so that n points along gravity [0, 0, -1].
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +23,7 @@ import torch
 
 from fliptosee.models.regression import RegressionNet
 from fliptosee.models.robustness import RANKINGS, RobustnessHead
-from fliptosee.models.train import build_net, load_checkpoint, model_card, save_checkpoint
+from fliptosee.models.train import build_net, load_checkpoint, save_checkpoint, write_model_card
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "vmf_blocks.pt"
@@ -164,7 +163,5 @@ def publish(checkpoint: str | Path, name: str | None = None, weights_dir: str | 
     out = Path(weights_dir) / f"{name}.pt"
     out.parent.mkdir(parents=True, exist_ok=True)
     save_checkpoint(out, ck)
-    tmp = out.with_name(f".{name}.json.tmp")
-    tmp.write_text(json.dumps(model_card(ck), indent=1, sort_keys=True) + "\n")
-    tmp.replace(out.with_suffix(".json"))
+    write_model_card(out.with_suffix(".json"), ck)
     return out

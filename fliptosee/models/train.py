@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from fliptosee.config import TrainConfig, to_dict
 from fliptosee.data.cache import ViewCache, build_view_cache
-from fliptosee.data.table import GroundTruthTable
+from fliptosee.data.table import GroundTruthTable, write_atomic
 from fliptosee.models.canonical import encode_in_K, to_K
 from fliptosee.models.pointnet2 import PointNet2Config, SAIndices
 from fliptosee.models.prior import PlacementPriorNet, PriorConfig
@@ -405,6 +405,11 @@ def model_card(checkpoint: dict) -> dict:
     }
 
 
+def write_model_card(path: Path, checkpoint: dict) -> None:
+    """Write :func:`model_card` of a final checkpoint as JSON, atomically."""
+    write_atomic(path, json.dumps(model_card(checkpoint), indent=1, sort_keys=True) + "\n")
+
+
 def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> Path:
     """Train everything ``cfg`` asks for; returns the path of the final checkpoint (``model.pt``).
 
@@ -437,5 +442,5 @@ def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> 
                                                   progress)
             final["robustness_heads"][kind] = {"state_dict": head.state_dict(), "val": metrics}
     save_checkpoint(run_dir / "model.pt", final)
-    (run_dir / "model.json").write_text(json.dumps(model_card(final), indent=1, sort_keys=True) + "\n")
+    write_model_card(run_dir / "model.json", final)
     return run_dir / "model.pt"
