@@ -245,6 +245,10 @@ class TrainConfig:
         train_views: cached views per training placement (of the 32-camera lattice).
         batch_size, lr, weight_decay: Adam settings.  warmup_steps: linear lr warm-up.
         plateau_patience: epochs without val improvement before the lr halves.
+        cosine_from_epoch: from this epoch on, the lr follows a cosine from its value then
+            to 0 at ``max_epochs``, per step, in place of the plateau rule (-1: never, the
+            paper's schedule).  Resuming a finished constant-lr run with a larger
+            ``max_epochs`` and this set to its epoch count continues it exactly.
         early_stop_patience: epochs without val improvement before stopping.
         max_epochs: hard cap.  time_budget_min: wall-clock cap (0: none).
         jitter_sigma: Gaussian point jitter (cloud units).
@@ -277,6 +281,7 @@ class TrainConfig:
     weight_decay: float = 0.0
     warmup_steps: int = 0
     plateau_patience: int = 50
+    cosine_from_epoch: int = -1
     early_stop_patience: int = 150
     max_epochs: int = 2000
     time_budget_min: float = 0.0
@@ -304,6 +309,9 @@ class TrainConfig:
                              f"each, with npoint <= n_points ({self.n_points})")
         if self.train_views > 32:
             raise ValueError(f"TrainConfig.train_views must be <= 32 (the camera lattice), got {self.train_views}")
+        if not -1 <= self.cosine_from_epoch < self.max_epochs:
+            raise ValueError(f"TrainConfig.cosine_from_epoch must be -1 (off) or in [0, max_epochs = "
+                             f"{self.max_epochs}), got {self.cosine_from_epoch}")
         if self.val_clouds < 0:
             raise ValueError(f"TrainConfig.val_clouds must be >= 0, got {self.val_clouds}")
         if self.time_budget_min < 0 or self.warmup_steps < 0 or self.weight_decay < 0 or self.jitter_sigma < 0:

@@ -83,3 +83,27 @@ def test_prior_only_run_has_no_heads_and_ranks_by_density(tmp_path):
     assert len(prior.propose(cloud, k=3, ranking="density")) == 3
     with pytest.raises(ValueError, match="robustness"):
         prior.propose(cloud, ranking="joint")
+
+
+def test_cosine_decay_resumes_a_constant_lr_run_exactly(tmp_path):
+    """A constant-lr run resumed with ``cosine_from_epoch`` = its length trains what one run would."""
+    import math
+
+    import torch
+
+    base = ["configs/train_tiny.yaml"]
+    over = [f"cache_dir={tmp_path}/cache", "robustness_heads=false", "warmup_steps=0", "lr=1e-3"]
+    one = load_config(TrainConfig, *base, over + [f"out_dir={tmp_path}/one", "max_epochs=3", "cosine_from_epoch=1"])
+    run(one, progress=False)
+    legs = over + [f"out_dir={tmp_path}/legs"]
+    run(load_config(TrainConfig, *base, legs + ["max_epochs=1"]), progress=False)
+    run(load_config(TrainConfig, *base, legs + ["max_epochs=3", "cosine_from_epoch=1"]), progress=False)
+    a, b = (load_checkpoint(tmp_path / d / "tiny_vmf/last.pt") for d in ("one", "legs"))
+    assert [r["lr"] for r in a["log"]] == [r["lr"] for r in b["log"]]
+    for k, v in a["state_dict"].items():
+        torch.testing.assert_close(v, b["state_dict"][k], rtol=1e-5, atol=1e-6)
+    # Epoch 0 at the constant lr; the last step of epoch 2 sits just before the cosine's end.
+    steps = a["log"][2]["step"] - a["log"][0]["step"]   # steps in the two decay epochs
+    assert a["log"][0]["lr"] == 1e-3 and a["decay_lr"] == 1e-3
+    assert math.isclose(a["log"][2]["lr"], 1e-3 * 0.5 * (1 + math.cos(math.pi * (steps - 1) / steps)))
+    assert math.isclose(a["log"][1]["lr"], 1e-3 * 0.5 * (1 + math.cos(math.pi * (steps / 2 - 1) / steps)))

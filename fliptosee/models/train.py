@@ -4,8 +4,8 @@
    then the FPS / ball-query indices of every cached cloud, once.  Both depend on
    distances only, so they stay valid under the yaw augmentation; the jitter is
    applied after them (it perturbs the points, not the neighbourhoods).
-2. Prior: Adam + linear warm-up + ReduceLROnPlateau (x0.5 on val loss) + early
-   stopping; one epoch = one random cached view of every training placement,
+2. Prior: Adam + linear warm-up + ReduceLROnPlateau (x0.5 on val loss), optionally
+   a cosine decay to 0 over the last epochs (``cosine_from_epoch``), + early stopping; one epoch = one random cached view of every training placement,
    yawed about gravity and jittered, with targets yawed identically.  The encoder
    may run compiled and under bf16 autocast; heads and losses stay float32.
 3. Robustness heads (vMF and GMM priors only), the prior frozen: its float32
@@ -228,6 +228,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
     np_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1]))
     gen = torch.Generator().manual_seed(cfg.seed)
     start_epoch, step, best, since_best, rows = 0, 0, {"loss": math.inf, "success1": 0.0, "epoch": -1}, 0, []
+    decay_lr = None   # the lr the cosine starts from (set when it starts)
     last = run_dir / "last.pt"
     if last.is_file():
         ck = load_checkpoint(last)
@@ -237,7 +238,9 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
         _set_rng_state(ck["rng"], np_rng, gen)
         start_epoch, step, best, since_best, rows = (ck["epoch"] + 1, ck["step"], ck["best"], ck["since_best"],
                                                     ck["log"])
+        decay_lr = ck.get("decay_lr")
     n_entries = len(train.targets_C)
+    steps_per_epoch = sum(1 for i in range(0, n_entries, cfg.batch_size) if n_entries - i >= 2)
     views_of = _views_per_entry(train)
     train_idx = cache_indices(net, train.points_C, progress=progress, desc="train indices", root=cfg.cache_dir)
     vrows = val_rows(cfg, val)
@@ -250,16 +253,23 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
         net.train()
         pick = _pick_views(views_of, np_rng)
         total, count = 0.0, 0
-        for idx in _batches(n_entries, cfg.batch_size, np_rng):
-            if len(idx) < 2:
-                continue  # BatchNorm needs two samples
+        cosine = 0 <= cfg.cosine_from_epoch <= epoch
+        if cosine and decay_lr is None:   # the plateau rule's lr, or the peak if still warming up
+            decay_lr = opt.param_groups[0]["lr"] if step >= cfg.warmup_steps else cfg.lr
+        for i, idx in enumerate(b for b in _batches(n_entries, cfg.batch_size, np_rng) if len(b) >= 2):
+            # (a batch of one is skipped: BatchNorm needs two samples)
+            if cfg.warmup_steps and step < cfg.warmup_steps:
+                for g in opt.param_groups:
+                    g["lr"] = cfg.lr * (step + 1) / cfg.warmup_steps
+            elif cosine:
+                done = ((epoch - cfg.cosine_from_epoch) * steps_per_epoch + i) / (
+                    (cfg.max_epochs - cfg.cosine_from_epoch) * steps_per_epoch)
+                for g in opt.param_groups:
+                    g["lr"] = decay_lr * 0.5 * (1 + math.cos(math.pi * done))
             s = pick[idx]
             points, targets = yaw_batch(torch.from_numpy(train.points_C[s]), torch.from_numpy(train.targets_C[idx]),
                                         gen, cfg.jitter_sigma)
             mask = torch.from_numpy(train.target_mask[idx])
-            if cfg.warmup_steps and step < cfg.warmup_steps:
-                for g in opt.param_groups:
-                    g["lr"] = cfg.lr * (step + 1) / cfg.warmup_steps
             out = forward(net, encoder, points, take_indices(train_idx, s), cfg.bf16)
             loss = net.nll(out, targets, mask)
             opt.zero_grad(set_to_none=True)
@@ -268,7 +278,8 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
             step += 1
             total, count = total + loss.item() * len(idx), count + len(idx)
         metrics = evaluate(net, val, eps, vrows, val_idx, cfg.bf16)
-        plateau.step(metrics["loss"])
+        if not cosine:
+            plateau.step(metrics["loss"])
         elapsed = elapsed0 + time.perf_counter() - t0
         rows.append({"epoch": epoch, "step": step, "lr": opt.param_groups[0]["lr"], "train_loss": total / max(count, 1),
                      "val_loss": metrics["loss"], "val_success1": metrics["success1"], "time_s": round(elapsed, 1)})
@@ -279,7 +290,8 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
             since_best += 1
         payload = {"model_args": model_args(cfg), "train_config": to_dict(cfg), "state_dict": net.state_dict(),
                    "optimizer": opt.state_dict(), "plateau": plateau.state_dict(), "rng": _rng_state(np_rng, gen),
-                   "epoch": epoch, "step": step, "best": best, "since_best": since_best, "log": rows}
+                   "epoch": epoch, "step": step, "best": best, "since_best": since_best, "log": rows,
+                   "decay_lr": decay_lr}
         save_checkpoint(last, payload)
         if improved:
             save_checkpoint(run_dir / "best.pt", payload)
