@@ -5,7 +5,8 @@
 Reports the median (and 90th percentile) wall time of one ``propose(cloud, k=5,
 ranking="joint")`` call, end to end (clean + resample + normalise, canonical yaw,
 FPS / ball query, encoder, mixture head, top-k, robustness head, rerank), and the
-median of each stage on its own.  Goal (issue 4): <= 10 ms on this CPU.
+median of each stage on its own, with the encoder in float32 and under bf16 autocast
+(``PlacementPrior.load(bf16=True)``, as trained).  Goal (issue 4): <= 10 ms on this CPU.
 """
 
 from __future__ import annotations
@@ -53,18 +54,25 @@ def main() -> None:
         with torch.no_grad():
             idx = net.indices(points_K)
             h = net.encoder(points_K, idx)
-        stages = {
-            "prepare_cloud": lambda: prepare_cloud(cloud, prior.n_points),
-            "FPS + ball query": lambda: net.indices(points_K),
-            "encoder (given indices)": lambda: net.encoder(points_K, idx),
-            "heads + top-k + rerank": lambda: net.propose(net.decode(h, R_CK), k=5, ranking="joint"),
-        }
-        end_to_end = timed(lambda: prior.propose(cloud, k=5, ranking="joint"), args.repeats)
-        print(f"\n{threads} thread(s): propose end to end  median {statistics.median(end_to_end):6.2f}  "
-              f"p90 {np.percentile(end_to_end, 90):6.2f}")
-        with torch.no_grad():
-            for name, fn in stages.items():
-                print(f"  {name:<26} {statistics.median(timed(fn, args.repeats)):6.2f}")
+        for bf16 in (False, True):
+            prior.bf16 = bf16
+
+            def encoder():
+                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                    net.encoder(points_K, idx)
+
+            stages = {
+                "prepare_cloud": lambda: prepare_cloud(cloud, prior.n_points),
+                "FPS + ball query": lambda: net.indices(points_K),
+                "encoder (given indices)": encoder,
+                "heads + top-k + rerank": lambda: net.propose(net.decode(h, R_CK), k=5, ranking="joint"),
+            }
+            end_to_end = timed(lambda: prior.propose(cloud, k=5, ranking="joint"), args.repeats)
+            print(f"\n{threads} thread(s), encoder {'bf16' if bf16 else 'float32'}: propose end to end  "
+                  f"median {statistics.median(end_to_end):6.2f}  p90 {np.percentile(end_to_end, 90):6.2f}")
+            with torch.no_grad():
+                for name, fn in stages.items():
+                    print(f"  {name:<26} {statistics.median(timed(fn, args.repeats)):6.2f}")
 
 
 if __name__ == "__main__":

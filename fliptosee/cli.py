@@ -63,7 +63,7 @@ def _predict(args: argparse.Namespace) -> int:
 
     from fliptosee.prior import PlacementPrior, prepare_cloud
 
-    prior = PlacementPrior.load(args.weights)
+    prior = PlacementPrior.load(args.weights, bf16=args.bf16)
     points = read_cloud(args.cloud)
     proposals = prior.propose(points, k=args.k, ranking=args.ranking)
     if args.json:
@@ -160,6 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     pr.add_argument("--k", type=int, default=5)
     pr.add_argument("--ranking", choices=["density", "robustness", "joint"], default="joint")
     pr.add_argument("--weights", default=None, help="checkpoint (default: the committed vMF prior)")
+    pr.add_argument("--bf16", action="store_true",
+                    help="encoder under bfloat16 autocast, as trained (faster on CPUs with AMX/AVX512-BF16)")
     pr.add_argument("--json", action="store_true", help="print JSON")
     pr.add_argument("--plot", default=None, metavar="OUT.png", help="draw the cloud, proposals and density")
     pr.set_defaults(func=_predict)

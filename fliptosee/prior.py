@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from fliptosee.models.canonical import encode_in_K
 from fliptosee.models.regression import RegressionNet
 from fliptosee.models.robustness import RANKINGS, RobustnessHead
 from fliptosee.models.train import build_net, load_checkpoint, save_checkpoint, write_model_card
@@ -85,19 +86,24 @@ def prepare_cloud(points: np.ndarray, n_points: int, seed: int = 0) -> np.ndarra
 class PlacementPrior:
     """A trained network (vMF/GMM prior with an optional robustness head, or a regressor)."""
 
-    def __init__(self, net: torch.nn.Module, checkpoint: dict, robustness: str | None):
+    def __init__(self, net: torch.nn.Module, checkpoint: dict, robustness: str | None, bf16: bool = False):
         self.net = net.eval()
         self.checkpoint = checkpoint
         self.robustness = robustness
+        self.bf16 = bf16
         self.n_points = int(checkpoint["train_config"]["n_points"])
 
     @classmethod
-    def load(cls, path: str | Path | None = None, robustness: str | None = "candidate_aligned") -> "PlacementPrior":
+    def load(cls, path: str | Path | None = None, robustness: str | None = "candidate_aligned",
+             bf16: bool = False) -> "PlacementPrior":
         """Load a checkpoint (``model.pt`` of ``fliptosee train``); no path: the committed weights.
 
         Args:
             robustness: which robustness head to rank with (``candidate_aligned``,
                 ``mode_supervised``) or None for density only.
+            bf16: run the encoder under bfloat16 autocast, as it was trained (heads stay
+                float32).  ~1.7x faster on CPUs with AMX / AVX512-BF16, slower on others;
+                proposals move by a fraction of a degree (see BUILD-NOTES).
         """
         if path is None and not DEFAULT_WEIGHTS.is_file():
             raise FileNotFoundError(f"no committed weights at {DEFAULT_WEIGHTS} yet; train one with "
@@ -115,7 +121,10 @@ class PlacementPrior:
             head = RobustnessHead(net.config.encoder.feature_dim, net.config.robustness_hidden)
             head.load_state_dict(heads[robustness]["state_dict"])
             net.robustness = head.eval()
-        return cls(net, ck, robustness)
+        return cls(net, ck, robustness, bf16)
+
+    def _forward(self, batch: torch.Tensor) -> dict[str, torch.Tensor]:
+        return self.net.decode(*encode_in_K(self.net.encoder, batch, None, self.bf16))
 
     @torch.no_grad()
     def propose_batch(self, clouds: Sequence[np.ndarray], k: int = 5, ranking: str = "joint",
@@ -129,7 +138,7 @@ class PlacementPrior:
         if not 1 <= k <= 20:
             raise ValueError(f"k must be in [1, 20], got {k}")
         batch = torch.from_numpy(np.stack([prepare_cloud(c, self.n_points, seed) for c in clouds]))
-        out = self.net(batch)
+        out = self._forward(batch)
         p = self.net.propose(out, k=k, ranking=ranking)
         q = p["log_q"].exp() if "log_q" in p else None
         return [[Proposal(p["normals"][b, j].numpy().astype(float), float(p["density"][b, j]),
@@ -145,7 +154,7 @@ class PlacementPrior:
         if isinstance(self.net, RegressionNet):
             return None
         with torch.no_grad():
-            out = self.net(torch.from_numpy(prepare_cloud(points_C, self.n_points, seed))[None])
+            out = self._forward(torch.from_numpy(prepare_cloud(points_C, self.n_points, seed))[None])
         return {k: v[0].numpy() for k, v in self.net.mixture_C(out).items()}
 
 

@@ -90,6 +90,12 @@ def test_cli_predict_json_and_plot(checkpoint, cloud, tmp_path):
     props = json.loads(out.stdout)["proposals"]
     assert len(props) == 3 and set(props[0]) == {"normal", "density", "robustness", "score"}
     assert png.stat().st_size > 10_000
+    fast = subprocess.run([sys.executable, "-m", "fliptosee.cli", "predict", str(path), "--weights", str(checkpoint),
+                           "--json", "--k", "3", "--bf16"], capture_output=True, text=True, timeout=120)
+    assert fast.returncode == 0, fast.stderr
+    fast = json.loads(fast.stdout)["proposals"]
+    assert len(fast) == 3   # the same normals, up to bf16 rounding (and rank swaps of close scores)
+    assert all(max(np.dot(p["normal"], q["normal"]) for p in props) > np.cos(np.radians(2.0)) for q in fast)
     bad = subprocess.run([sys.executable, "-m", "fliptosee.cli", "predict", str(tmp_path / "none.ply"),
                           "--weights", str(checkpoint)], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "not found" in bad.stderr
@@ -111,3 +117,22 @@ def test_yaw_equivariance(checkpoint, cloud, phi):
     for pa, pb in zip(a, b):
         assert np.arccos(np.clip(np.dot(R @ pa.normal_C, pb.normal_C), -1, 1)) < 1e-3
         assert pb.score == pytest.approx(pa.score, abs=1e-4)
+
+
+def test_bf16_encoder_moves_proposals_by_a_fraction_of_a_degree():
+    """bf16 autocast on the encoder (as trained) proposes the same normals as float32.
+
+    Committed weights, example cloud: measured 0.05 deg worst, score change 0.04; the
+    tolerance (0.5 deg, 0.15 in score) leaves room for other weights and CPUs.
+    """
+    from fliptosee.cli import read_cloud
+    from fliptosee.examples import EXAMPLE_CLOUD
+
+    cloud = read_cloud(EXAMPLE_CLOUD)
+    f32 = PlacementPrior.load().propose(cloud, ranking="joint")
+    bf16 = PlacementPrior.load(bf16=True).propose(cloud, ranking="joint")
+    a, b = np.array([p.normal_C for p in f32]), np.array([p.normal_C for p in bf16])
+    match = (a @ b.T).argmax(1)                       # ranks may swap where scores are close
+    assert sorted(match) == list(range(len(a)))
+    assert np.degrees(np.arccos(np.clip((a * b[match]).sum(1), -1, 1))).max() < 0.5
+    np.testing.assert_allclose([p.score for p in f32], [bf16[j].score for j in match], atol=0.15)
