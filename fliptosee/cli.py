@@ -65,15 +65,17 @@ def _predict(args: argparse.Namespace) -> int:
 
     prior = PlacementPrior.load(args.weights, bf16=args.bf16)
     points = read_cloud(args.cloud)
-    proposals = prior.propose(points, k=args.k, ranking=args.ranking)
+    proposals = prior.propose(points, k=args.k, ranking=args.ranking, hull=args.hull)
     if args.json:
         print(json.dumps({"proposals": [p.to_dict() for p in proposals]}))
     else:
-        print(f"{'rank':>4} {'normal (x, y, z)':>28} {'density':>9} {'robust':>7} {'score':>9}")
+        print(f"{'rank':>4} {'normal (x, y, z)':>28} {'density':>9} {'robust':>7} {'score':>9}"
+              + (f" {'hull':>6}" if args.hull else ""))
         for r, p in enumerate(proposals, 1):
             q = "-" if p.robustness is None else f"{p.robustness:.3f}"
             n = ", ".join(f"{x:+.3f}" for x in p.normal_C)
-            print(f"{r:>4} {n:>28} {p.density:>9.3f} {q:>7} {p.score:>9.3f}")
+            print(f"{r:>4} {n:>28} {p.density:>9.3f} {q:>7} {p.score:>9.3f}"
+                  + (f" {p.hull:>6.3f}" if args.hull else ""))
     if args.plot:
         from fliptosee.eval.plots import plot_prediction
 
@@ -87,7 +89,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     from fliptosee.eval.runner import run
 
     config = with_user_inputs(load_config(EvalConfig, args.config, args.set), tuple(args.checkpoint), args.name,
-                              tuple(args.ranking), tuple(args.robustness), args.table, args.split, args.mesh_dir)
+                              tuple(args.ranking), tuple(args.robustness), args.table, args.split, args.mesh_dir,
+                              args.hull)
     out = run(config, progress=not args.quiet, executor=args.executor, address=args.address)
     print(f"{out['objects']} objects, {out['views']} views, {out['drops']} drops simulated, "
           f"verification cache hit rate {out['hit_rate']:.1%}, {out['seconds']:.1f} s")
@@ -162,6 +165,8 @@ def main(argv: list[str] | None = None) -> int:
     pr.add_argument("--weights", default=None, help="checkpoint (default: the committed vMF prior)")
     pr.add_argument("--bf16", action="store_true",
                     help="encoder under bfloat16 autocast, as trained (faster on CPUs with AMX/AVX512-BF16)")
+    pr.add_argument("--hull", action="store_true",
+                    help="rerank by the observed hull check too (an extension of the paper; see README)")
     pr.add_argument("--json", action="store_true", help="print JSON")
     pr.add_argument("--plot", default=None, metavar="OUT.png", help="draw the cloud, proposals and density")
     pr.set_defaults(func=_predict)
@@ -177,6 +182,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="rankings of --checkpoint (default: density)")
     ev.add_argument("--robustness", nargs="*", default=["candidate_aligned"],
                     choices=["candidate_aligned", "mode_supervised"], help="robustness heads of --checkpoint")
+    ev.add_argument("--hull", action="store_true",
+                    help="also evaluate --checkpoint reranked by the observed hull check (as <name>_hull)")
     ev.add_argument("--table", default=None, help="evaluate this ground-truth table directory instead ...")
     ev.add_argument("--split", default=None, help="... on this split (with --table)")
     ev.add_argument("--mesh-dir", default=None, help="mesh folder (<id>/textured.obj) of a YCB-style table")

@@ -29,6 +29,8 @@ from fliptosee.models.train import build_net, load_checkpoint, save_checkpoint, 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "vmf_blocks.pt"
 MIN_POINTS = 32
+HULL_TOL_RAD = float(np.deg2rad(10.0))   # the evaluation tolerance eps
+HULL_FLOOR = 1e-3   # hull check: score += log(p_hull + HULL_FLOOR); a normal with no stable face drops ~7 nats
 
 
 @dataclass(frozen=True)
@@ -39,18 +41,48 @@ class Proposal:
         normal_C: (3,) unit normal in the input frame.
         density: the mixture's density score of the component (log pi + log C3 + kappa for vMF).
         robustness: q in [0, 1] from the robustness head, or None without one.
-        score: the ranking score (density, log q or their sum).
+        score: the ranking score (density, log q or their sum; plus log(hull + HULL_FLOOR)
+            with the hull check).
+        hull: with the hull check, the observed hull's landing probability for this normal.
     """
 
     normal_C: np.ndarray
     density: float
     robustness: float | None
     score: float
+    hull: float | None = None
 
     def to_dict(self) -> dict:
-        return {"normal": [round(float(x), 6) for x in self.normal_C], "density": round(self.density, 6),
-                "robustness": None if self.robustness is None else round(self.robustness, 6),
-                "score": round(self.score, 6)}
+        d = {"normal": [round(float(x), 6) for x in self.normal_C], "density": round(self.density, 6),
+             "robustness": None if self.robustness is None else round(self.robustness, 6),
+             "score": round(self.score, 6)}
+        if self.hull is not None:
+            d["hull"] = round(self.hull, 6)
+        return d
+
+
+def hull_probability(cloud: np.ndarray, normals_C: np.ndarray, tol_rad: float = HULL_TOL_RAD) -> np.ndarray:
+    """The observed hull check: how likely each normal is a stable landing face of the visible hull.
+
+    The visible points' convex hull stands in for the object and their centroid for its
+    centre of mass (as CHSA does); a normal scores the quasi-static landing probability of
+    the stable hull faces within ``tol_rad`` of it, leaving out the face the object rests
+    on now (near gravity).  A degenerate (flat) cloud scores 0 everywhere.
+
+    Args:
+        cloud: (N, 3) points in C, e.g. :func:`prepare_cloud`'s.  normals_C: (K, 3) unit.
+    Returns:
+        (K,) probabilities in [0, 1].
+    """
+    from fliptosee.geometry.stable_faces import landing_probability, stable_faces
+
+    cloud = np.asarray(cloud, dtype=float)
+    try:
+        with np.errstate(invalid="ignore", divide="ignore"):   # trimesh on near-flat hulls
+            faces = stable_faces(cloud - cloud.mean(axis=0), margin=1e-3, coplanar_tol_deg=1.0)
+    except ValueError:   # no 3-D hull
+        return np.zeros(len(normals_C))
+    return landing_probability(faces, normals_C, tol_rad, exclude_O=np.array([0.0, 0.0, -1.0]))
 
 
 def prepare_cloud(points: np.ndarray, n_points: int, seed: int = 0) -> np.ndarray:
@@ -128,8 +160,15 @@ class PlacementPrior:
 
     @torch.no_grad()
     def propose_batch(self, clouds: Sequence[np.ndarray], k: int = 5, ranking: str = "joint",
-                      seed: int = 0) -> list[list[Proposal]]:
-        """Ranked proposals for each of several clouds (each (N_i, 3), any N_i)."""
+                      seed: int = 0, hull: bool = False) -> list[list[Proposal]]:
+        """Ranked proposals for each of several clouds (each (N_i, 3), any N_i).
+
+        Args:
+            hull: rerank the k candidates by score + log(p + HULL_FLOOR), where p is
+                :func:`hull_probability` on the cloud: the prior says which faces exist,
+                the visible hull which of them it can rest on (an extension of the paper;
+                see BUILD-NOTES).
+        """
         if ranking not in RANKINGS:
             raise ValueError(f"ranking must be one of {RANKINGS}, got {ranking!r}")
         if ranking != "density" and self.robustness is None:
@@ -139,15 +178,24 @@ class PlacementPrior:
             raise ValueError(f"k must be in [1, 20], got {k}")
         batch = torch.from_numpy(np.stack([prepare_cloud(c, self.n_points, seed) for c in clouds]))
         out = self._forward(batch)
-        p = self.net.propose(out, k=k, ranking=ranking)
-        q = p["log_q"].exp() if "log_q" in p else None
-        return [[Proposal(p["normals"][b, j].numpy().astype(float), float(p["density"][b, j]),
-                          None if q is None else float(q[b, j]), float(p["scores"][b, j]))
-                 for j in range(p["normals"].shape[1])] for b in range(len(batch))]
+        p = {name: v.numpy() for name, v in self.net.propose(out, k=k, ranking=ranking).items()}
+        q = np.exp(p["log_q"]) if "log_q" in p else None
+        result = []
+        for b in range(len(batch)):
+            normals, scores = p["normals"][b].astype(float), p["scores"][b].astype(float)
+            p_hull = hull_probability(batch[b].numpy(), normals) if hull else None
+            if hull:
+                scores = scores + np.log(p_hull + HULL_FLOOR)
+            order = np.argsort(-scores, kind="stable")
+            result.append([Proposal(normals[j], float(p["density"][b, j]), None if q is None else float(q[b, j]),
+                                    float(scores[j]), None if p_hull is None else float(p_hull[j]))
+                           for j in order])
+        return result
 
-    def propose(self, points_C: np.ndarray, k: int = 5, ranking: str = "joint", seed: int = 0) -> list[Proposal]:
-        """Ranked proposals for one cloud (N, 3) with +z against gravity."""
-        return self.propose_batch([points_C], k, ranking, seed)[0]
+    def propose(self, points_C: np.ndarray, k: int = 5, ranking: str = "joint", seed: int = 0,
+                hull: bool = False) -> list[Proposal]:
+        """Ranked proposals for one cloud (N, 3) with +z against gravity (``hull``: see :meth:`propose_batch`)."""
+        return self.propose_batch([points_C], k, ranking, seed, hull)[0]
 
     def mixture(self, points_C: np.ndarray, seed: int = 0) -> dict[str, np.ndarray] | None:
         """The mixture parameters for one cloud (None for regressors), e.g. for plotting."""

@@ -196,13 +196,14 @@ def test_cli_evaluate_tiny_writes_results_tables_and_figure(checkpoint, tmp_path
     this test short; the box test above covers a config's own set list)."""
     res = tmp_path / "results"
     cmd = [sys.executable, "-m", "fliptosee.cli", "evaluate", "--config", "configs/eval_tiny.yaml",
-           "--checkpoint", str(checkpoint), "--name", "vmf", "--ranking", "density", "joint", "--quiet",
+           "--checkpoint", str(checkpoint), "--name", "vmf", "--ranking", "density", "joint", "--hull", "--quiet",
            "--table", "data/tiny", "--split", "ood",
            "--set", "max_objects=1", f"cache_dir={tmp_path / 'verify'}", f"results_dir={res}"]
     out = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     assert "hit rate" in out.stdout
-    names = ("chsa", "bbf", "rpf", "flip", "random", "vmf", "vmf-joint-candidate_aligned")
+    names = ("chsa", "bbf", "rpf", "flip", "random", "vmf", "vmf-joint-candidate_aligned", "vmf_hull",
+             "vmf_hull-joint-candidate_aligned")
     docs = {(s, v): json.loads((res / f"{s}__{v}.json").read_text()) for s in ("ood",) for v in names}
     for (s, v), d in docs.items():
         assert d["n_objects"] == 1 and d["n_objects_in_split"] == 2
@@ -216,13 +217,17 @@ def test_cli_evaluate_tiny_writes_results_tables_and_figure(checkpoint, tmp_path
         s1 = flip["success"]["mean"][0]
         np.testing.assert_allclose(flip["success"]["mean"], s1, atol=MEAN_ATOL)
         np.testing.assert_allclose(flip["checks"]["mean"], s1 + np.arange(1, 6) * (1 - s1), atol=1e-9)
-    # The joint ranking reorders the same top-5 candidates: Recall@5 and Success@5 match density.
+    # The joint ranking and the hull check reorder the same top-5 candidates: Recall@5 and
+    # Success@5 match density.
     for s in ("ood",):
-        a, b = docs[(s, "vmf")], docs[(s, "vmf-joint-candidate_aligned")]
-        assert a["recall"]["mean"][-1] == pytest.approx(b["recall"]["mean"][-1], abs=MEAN_ATOL)
-        assert a["success"]["mean"][-1] == pytest.approx(b["success"]["mean"][-1], abs=MEAN_ATOL)
+        a = docs[(s, "vmf")]
+        for v in ("vmf-joint-candidate_aligned", "vmf_hull", "vmf_hull-joint-candidate_aligned"):
+            b = docs[(s, v)]
+            assert a["recall"]["mean"][-1] == pytest.approx(b["recall"]["mean"][-1], abs=MEAN_ATOL)
+            assert a["success"]["mean"][-1] == pytest.approx(b["success"]["mean"][-1], abs=MEAN_ATOL)
+        assert docs[(s, "vmf_hull")]["hull"] and not a["hull"]
     t1, t2 = (res / "table1.md").read_text(), (res / "table2.md").read_text()
-    assert "| CHSA |" in t1 and "(paper 93.25)" in t1 and "Subset runs" in t1
+    assert "| CHSA |" in t1 and "(paper 93.25)" in t1 and "Subset runs" in t1 and "| FlipToSee + hull check" in t1
     assert "(paper 95.28)" in t2 and "| vMF-MDN | joint |" in t2
     assert (res / "curves_ood.png").stat().st_size > 10_000 and (res / "table2.png").stat().st_size > 10_000
     assert (res / "tiny.md").is_file()
@@ -231,7 +236,7 @@ def test_cli_evaluate_tiny_writes_results_tables_and_figure(checkpoint, tmp_path
                                        ["max_objects=1", "workers=2", f"cache_dir={tmp_path / 'verify'}",
                                         f"results_dir={tmp_path / 'again'}"]),
                            checkpoints=(str(checkpoint),), name="vmf", rankings=("density", "joint"),
-                           table="data/tiny", split="ood")
+                           table="data/tiny", split="ood", hull=True)
     again = run(cfg, progress=False)
     assert again["drops"] == 0 and again["hit_rate"] == 1.0
     for (s, v), d in docs.items():

@@ -136,3 +136,40 @@ def test_bf16_encoder_moves_proposals_by_a_fraction_of_a_degree():
     assert sorted(match) == list(range(len(a)))
     assert np.degrees(np.arccos(np.clip((a * b[match]).sum(1), -1, 1))).max() < 0.5
     np.testing.assert_allclose([p.score for p in f32], [bf16[j].score for j in match], atol=0.15)
+
+
+def test_hull_check_reranks_the_same_candidates(checkpoint, cloud):
+    """hull=True keeps the k candidates and adds log(p_hull + HULL_FLOOR) to each score."""
+    from fliptosee.prior import HULL_FLOOR, hull_probability
+
+    prior = PlacementPrior.load(checkpoint)
+    plain = prior.propose(cloud, k=5, ranking="joint")
+    hull = prior.propose(cloud, k=5, ranking="joint", hull=True)
+    by_normal = {tuple(np.round(p.normal_C, 6)): p for p in plain}
+    assert set(by_normal) == {tuple(np.round(p.normal_C, 6)) for p in hull}
+    scores = [p.score for p in hull]
+    assert scores == sorted(scores, reverse=True)
+    p_hull = hull_probability(prepare_cloud(cloud, prior.n_points), np.array([p.normal_C for p in hull]))
+    for p, ph in zip(hull, p_hull):
+        assert p.hull == pytest.approx(ph, abs=1e-12) and 0 <= ph <= 1
+        assert p.score == pytest.approx(by_normal[tuple(np.round(p.normal_C, 6))].score + np.log(ph + HULL_FLOOR),
+                                        abs=1e-9)
+    assert "hull" in hull[0].to_dict() and "hull" not in plain[0].to_dict()
+
+
+def test_hull_probability_of_a_box_view():
+    """A 2 x 1 x 1 box resting on a long face (its 8 corners, centroid = COM): each other face
+    scores its closed-form landing probability, the support face (-z) none; a flat cloud 0."""
+    import itertools
+
+    from fliptosee.prior import hull_probability
+
+    corners = np.array(list(itertools.product((-1.0, 1.0), (-0.5, 0.5), (-0.5, 0.5))))
+    solid = lambda a, b, d: 4.0 * np.arcsin(a * b / np.sqrt((a * a + d * d) * (b * b + d * d)))
+    p_end, p_long = solid(0.5, 0.5, 1.0) / (4 * np.pi), solid(1.0, 0.5, 0.5) / (4 * np.pi)
+    axes = np.array([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
+    np.testing.assert_allclose(hull_probability(corners + [3.0, 1.0, 0.5], axes),   # any offset
+                               [p_end, p_end, p_long, p_long, p_long, 0.0], atol=1e-9)
+    flat = corners.copy()
+    flat[:, 2] = 0.0
+    assert hull_probability(flat, axes).tolist() == [0.0] * 6

@@ -70,6 +70,8 @@ def test_unknown_method_and_missing_weights_are_clear_errors():
         make_proposer("nope")
     with pytest.raises(FileNotFoundError):
         make_proposer("vmf", weights="/nonexistent/model.pt")
+    with pytest.raises(ValueError, match="geometric"):
+        make_proposer("chsa", hull=True)
     if not DEFAULT_WEIGHTS.is_file():
         with pytest.raises(FileNotFoundError, match="committed learned prior not found"):
             make_proposer("vmf")
@@ -159,3 +161,19 @@ def test_placement_motion_puts_the_proposed_face_down_at_the_sampled_spot():
     moved = cloud @ X[:3, :3].T + X[:3, 3]
     assert moved[:, 2].min() == pytest.approx(0.01)
     np.testing.assert_allclose(moved.mean(axis=0)[:2], [0.6, 0.1], atol=1e-12)
+
+
+def test_vmf_system_with_hull_check_matches_the_prior(tiny_checkpoint):
+    """The system's hull option is PlacementPrior.propose(hull=True), point for point."""
+    from fliptosee.prior import PlacementPrior
+
+    cloud = _box_cloud()
+    system = PlacementPriorSystem("vmf", k=5, weights=str(tiny_checkpoint), hull=True)
+    context = system.CreateDefaultContext()
+    pc = PointCloud(len(cloud))
+    pc.mutable_xyzs()[:] = cloud.T
+    system.get_input_port(0).FixValue(context, pc)
+    got = system.get_output_port(0).Eval(context)
+    want = PlacementPrior.load(tiny_checkpoint).propose(system.points(context), k=5, ranking="joint", hull=True)
+    np.testing.assert_array_equal([p.normal_C for p in got], [p.normal_C for p in want])
+    assert [p.score for p in got] == [p.score for p in want]

@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from fliptosee.geometry.polycubes import polycube_object
 from fliptosee.geometry.rotations import unit
-from fliptosee.geometry.stable_faces import stable_faces
+from fliptosee.geometry.stable_faces import landing_probability, stable_faces
 
 # Probabilities are sums of exact (Van Oosterom-Strackee) triangle solid angles in
 # float64: each is good to ~1e-16, so 1e-9 is round-off slack, not modelling slack.
@@ -72,6 +72,22 @@ def test_cuboid_2x1x1_closed_form():
     assert sum(f.probability for f in faces) == pytest.approx(1.0, abs=PROB_ATOL)
     # Sorted by decreasing probability: the four long faces come first.
     assert all(abs(f.normal_O[0]) < 0.5 for f in faces[:4])
+
+
+def test_landing_probability_sums_matching_stable_faces():
+    faces = stable_faces(box_corners(2, 1, 1), margin=1e-3)
+    p_end = rect_solid_angle(0.5, 0.5, 1.0) / (4 * np.pi)
+    p_long = rect_solid_angle(1.0, 0.5, 0.5) / (4 * np.pi)
+    tilt = np.array([np.cos(np.radians(8)), np.sin(np.radians(8)), 0.0])   # 8 deg off +x: still the end face
+    normals = np.array([[1.0, 0, 0], tilt, [0, 0, 1.0], [0, 0, -1.0], unit([1.0, 1.0, 0])])
+    p = landing_probability(faces, normals, np.radians(10))
+    np.testing.assert_allclose(p, [p_end, p_end, p_long, p_long, 0.0], atol=PROB_ATOL)
+    # The face the body rests on now (-z) never counts; a 20 deg radius spans no two faces (90 deg apart).
+    p = landing_probability(faces, normals, np.radians(10), exclude_O=np.array([0, 0, -1.0]))
+    np.testing.assert_allclose(p, [p_end, p_end, p_long, 0.0, 0.0], atol=PROB_ATOL)
+    # A 46 deg radius reaches both faces beside the diagonal: their probabilities add.
+    assert landing_probability(faces, normals[-1:], np.radians(46))[0] == pytest.approx(p_end + p_long, abs=PROB_ATOL)
+    assert landing_probability([], normals, np.radians(10)).tolist() == [0.0] * 5
 
 
 def test_icosahedron_twenty_equal_faces():

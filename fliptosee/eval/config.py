@@ -72,6 +72,8 @@ class MethodSpec:
         heads: robustness heads for the non-density rankings (candidate_aligned |
             mode_supervised).  The density ranking does not use a head, so it is
             evaluated once, whatever ``heads`` says.
+        hull: rerank the prior's candidates with the observed hull check
+            (``PlacementPrior.propose_batch(hull=True)``; learned mixture priors only).
     """
 
     name: str
@@ -79,6 +81,7 @@ class MethodSpec:
     checkpoints: tuple = ()
     rankings: tuple = ("density",)
     heads: tuple = ("candidate_aligned",)
+    hull: bool = False
 
     def __post_init__(self):
         for f in ("checkpoints", "rankings", "heads"):
@@ -104,6 +107,9 @@ class MethodSpec:
         if not self.checkpoints and self.rankings != ("density",):
             raise ValueError(f"MethodSpec {self.name!r}: geometric methods have one ranking "
                              f"(their own score); leave rankings unset, got {self.rankings}")
+        if self.hull is not False and (self.hull is not True or not self.checkpoints):
+            raise ValueError(f"MethodSpec {self.name!r}: hull must be true or false, and true only for a "
+                             f"learned method (checkpoints), got {self.hull!r}")
         if not self.label:
             object.__setattr__(self, "label", self.name)
 
@@ -205,19 +211,26 @@ class EvalConfig:
 def with_user_inputs(config: EvalConfig, checkpoints: tuple = (), name: str = "user",
                      rankings: tuple = ("density",), heads: tuple = ("candidate_aligned",),
                      table: str | None = None, split: str | None = None,
-                     mesh_dir: str | None = None) -> EvalConfig:
+                     mesh_dir: str | None = None, hull: bool = False) -> EvalConfig:
     """The config plus a user checkpoint (a learned method) and/or a user table / mesh folder.
 
     Args:
         checkpoints: one or more ``model.pt`` (seeds of one method) to add as method ``name``.
+        hull: also add it reranked by the observed hull check, as method ``<name>_hull``.
         table, split: replace the config's sets by this one split (set name = split).
         mesh_dir: YCB-style mesh folder for every set (``<id>/textured.obj``).
     """
     sets, methods = list(config.sets), list(config.methods)
     if checkpoints:
-        methods = [m for m in methods if m.name != name]
+        methods = [m for m in methods if m.name not in (name, f"{name}_hull")]
         methods.append(MethodSpec(name=name, checkpoints=tuple(checkpoints), rankings=tuple(rankings),
                                   heads=tuple(heads)))
+        if hull:
+            methods.append(MethodSpec(name=f"{name}_hull", label=f"{name} + hull check",
+                                      checkpoints=tuple(checkpoints), rankings=tuple(rankings),
+                                      heads=tuple(heads), hull=True))
+    elif hull:
+        raise ValueError("--hull reranks a user checkpoint: give --checkpoint too")
     if (table is None) != (split is None):
         raise ValueError("give --table and --split together")
     if table is not None:

@@ -28,6 +28,7 @@ import numpy as np
 from fliptosee.data.table import write_atomic
 
 FLIPTOSEE = "vmf-joint-candidate_aligned"
+HULL = "vmf_hull-joint-candidate_aligned"   # ours: FlipToSee reranked by the observed hull check
 # Only the paper numbers this project was given (issue 6); every other cell stays blank.
 PAPER: dict[tuple[str, str, str], float] = {
     ("vmf", "id", "success@1"): 96.93, ("vmf", "ood", "success@1"): 93.25,
@@ -37,10 +38,10 @@ PAPER: dict[tuple[str, str, str], float] = {
     (FLIPTOSEE, "id", "checks@5"): 1.05,
 }
 LABELS = {"chsa": "CHSA", "bbf": "BBF", "rpf": "RPF", "mlp": "MLP", "lsg": "LSG", "gmm": "GMM-MDN",
-          "vmf": "vMF-MDN", FLIPTOSEE: "FlipToSee (vMF, joint, cand.-aligned)", "flip": "flip (+z)",
-          "random": "random"}
+          "vmf": "vMF-MDN", FLIPTOSEE: "FlipToSee (vMF, joint, cand.-aligned)",
+          HULL: "FlipToSee + hull check (ours)", "flip": "flip (+z)", "random": "random"}
 GEOMETRIC_ROWS = ("chsa", "bbf", "rpf")
-LEARNED_ROWS = ("mlp", "lsg", "gmm", "vmf", FLIPTOSEE)
+LEARNED_ROWS = ("mlp", "lsg", "gmm", "vmf", FLIPTOSEE, HULL)
 FLOOR_ROWS = ("flip", "random")
 
 

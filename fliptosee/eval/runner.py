@@ -183,7 +183,8 @@ def _propose(config: EvalConfig, variant: Variant, checkpoint: str | None, draws
                                                    variant.method.name))[0], dtype=float).reshape(-1, 3)
                 for d in draws]
     prior = _prior(checkpoint, variant.head)
-    batch = prior.propose_batch([d.observation.points_C for d in draws], k, variant.ranking, seed=config.seed)
+    batch = prior.propose_batch([d.observation.points_C for d in draws], k, variant.ranking, seed=config.seed,
+                                hull=variant.method.hull)
     return [np.array([p.normal_C for p in props], dtype=float).reshape(-1, 3) for props in batch]
 
 
@@ -284,7 +285,7 @@ def _summarise(config: EvalConfig, set_index: int, variant: Variant, objects: li
     return {"schema": RESULT_SCHEMA, "set": s.name, "table": s.table, "split": s.split,
             "table_digest": table.header["config_digest"], "variant": variant.id,
             "method": variant.method.name, "label": variant.method.label, "learned": variant.method.learned,
-            "ranking": variant.ranking, "head": variant.head, "k": list(config.ks),
+            "ranking": variant.ranking, "head": variant.head, "hull": variant.method.hull, "k": list(config.ks),
             "n_checkpoints": n_ck, "n_objects": len(objects), "n_objects_in_split": n_total,
             "n_placements": len({(o["object_id"], r["placement"]) for o in objects
                                  for r in o["rows"][(variant.id, 0)]}),

@@ -209,3 +209,24 @@ def support_area(points_O: np.ndarray, n_O: np.ndarray, tol: float = 2e-3) -> fl
         return float(ConvexHull(uv).volume)  # in 2-D, "volume" is the area
     except QhullError:  # collinear contacts: a line support
         return 0.0
+
+
+def landing_probability(faces: list[HullFace], normals_O: np.ndarray, tol_rad: float,
+                        exclude_O: np.ndarray | None = None) -> np.ndarray:
+    """Quasi-static probability of landing on a stable face within ``tol_rad`` of each normal.
+
+    Args:
+        faces: :func:`stable_faces` of a body.  normals_O: (K, 3) unit normals.
+        tol_rad: angular match radius.  exclude_O: a (3,) normal whose faces within
+            ``tol_rad`` never count (e.g. the support the object rests on now).
+    Returns:
+        (K,) summed probabilities of the matching stable faces, in [0, 1].
+    """
+    normals_O = np.asarray(normals_O, dtype=float).reshape(-1, 3)
+    kept = [f for f in faces if f.stable and f.probability > 0
+            and (exclude_O is None or float(f.normal_O @ exclude_O) < np.cos(tol_rad))]
+    if not kept:
+        return np.zeros(len(normals_O))
+    F = np.array([f.normal_O for f in kept])
+    p = np.array([f.probability for f in kept])
+    return ((normals_O @ F.T >= np.cos(tol_rad)) * p).sum(axis=1)

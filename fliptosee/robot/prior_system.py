@@ -51,8 +51,11 @@ Proposer = Callable[[np.ndarray], list[RankedNormal]]
 
 
 def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str | None = None,
-                  seed: int = 0) -> Proposer:
+                  seed: int = 0, hull: bool = False) -> Proposer:
     """A function points_C (N, 3) -> ranked proposals, for ``method``.
+
+    ``hull`` (vmf only) reranks the prior's candidates with the observed hull check of
+    :meth:`fliptosee.prior.PlacementPrior.propose_batch`.
 
     A geometric method draws its rng from ``seed`` and the cloud's bytes, so a proposal is a
     function of its input alone (no state outside the Context of a system that wraps it).
@@ -63,6 +66,8 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
     """
     from fliptosee.baselines.geometric import GEOMETRIC_METHODS
 
+    if hull and method != "vmf":
+        raise ValueError(f"hull=True reranks a learned prior's candidates; method {method!r} is geometric")
     if method == "vmf":
         from pathlib import Path
 
@@ -81,7 +86,8 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
         def propose_vmf(points_C: np.ndarray) -> list[RankedNormal]:
             return [RankedNormal(np.asarray(p.normal_C, float), float(p.score), r, "vmf", float(p.density),
                                  p.robustness)
-                    for r, p in enumerate(prior.propose(points_C, k=k, ranking=use_ranking, seed=seed))]
+                    for r, p in enumerate(prior.propose(points_C, k=k, ranking=use_ranking, seed=seed,
+                                                                hull=hull))]
 
         return propose_vmf
     if method not in GEOMETRIC_METHODS:
@@ -104,7 +110,7 @@ class PlacementPriorSystem(LeafSystem):
     rather than an error, so a failed capture never stops a simulation.
 
     Args:
-        method, k, ranking, weights, seed: as :func:`make_proposer`.
+        method, k, ranking, weights, seed, hull: as :func:`make_proposer`.
         voxel: voxel-grid edge (m) to downsample the input with first; None: use it as is.
 
     Drake caches the output, so the proposer runs once per new input (per capture in
@@ -112,10 +118,10 @@ class PlacementPriorSystem(LeafSystem):
     """
 
     def __init__(self, method: str = "chsa", k: int = 5, ranking: str = "joint", weights: str | None = None,
-                 seed: int = 0, voxel: float | None = None):
+                 seed: int = 0, voxel: float | None = None, hull: bool = False):
         super().__init__()
         self.method, self.voxel = method, voxel
-        self._propose = make_proposer(method, k, ranking, weights, seed)
+        self._propose = make_proposer(method, k, ranking, weights, seed, hull)
         self._cloud = self.DeclareAbstractInputPort("point_cloud", AbstractValue.Make(PointCloud(0)))
         self.DeclareAbstractOutputPort("proposals", lambda: AbstractValue.Make([]), self._calc)
 
