@@ -6,7 +6,8 @@ Reports the median (and 90th percentile) wall time of one ``propose(cloud, k=5,
 ranking="joint")`` call, end to end (clean + resample + normalise, canonical yaw,
 FPS / ball query, encoder, mixture head, top-k, robustness head, rerank), and the
 median of each stage on its own, with the encoder in float32 and under bf16 autocast
-(``PlacementPrior.load(bf16=True)``, as trained).  Goal (issue 4): <= 10 ms on this CPU.
+(``PlacementPrior.load(bf16=True)``, as trained); then float32 with the observed hull
+check (``hull=True``).  Goal (issue 4): <= 10 ms on this CPU (prior plus rerank, no hull).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import torch
 from fliptosee.cli import read_cloud
 from fliptosee.examples import EXAMPLE_CLOUD
 from fliptosee.models.canonical import canonical_yaw, to_K
-from fliptosee.prior import PlacementPrior, prepare_cloud
+from fliptosee.prior import PlacementPrior, hull_probability, prepare_cloud
 
 
 def timed(fn, repeats: int) -> list[float]:
@@ -73,6 +74,13 @@ def main() -> None:
             with torch.no_grad():
                 for name, fn in stages.items():
                     print(f"  {name:<26} {statistics.median(timed(fn, args.repeats)):6.2f}")
+        prior.bf16 = False
+        with_hull = timed(lambda: prior.propose(cloud, k=5, ranking="joint", hull=True), args.repeats)
+        normals = np.array([p.normal_C for p in prior.propose(cloud, k=5)])
+        hull = timed(lambda: hull_probability(points[0].numpy(), normals), args.repeats)
+        print(f"\n{threads} thread(s), float32 + hull check: propose end to end  median "
+              f"{statistics.median(with_hull):6.2f}  p90 {np.percentile(with_hull, 90):6.2f}\n"
+              f"  {'hull check':<26} {statistics.median(hull):6.2f}")
 
 
 if __name__ == "__main__":
