@@ -2,8 +2,9 @@
 # with 256/64 FPS centres, bf16 autocast + torch.compile, cached indices; see BUILD-NOTES
 # "Training on CPU" for the accuracy-versus-compute study behind these settings.
 # Paper settings except lr and the epoch cap: Adam 1e-3 (paper 2e-4), batch 16, plateau x0.5,
-# patience 50/150 (prior) and 20/50 (head); 20 epochs (paper: up to 2000), ~30 min on 2 cores
-# (an epoch cap, not a time budget, so the same command trains the same number of steps).
+# patience 50/150 (prior) and 20/50 (head); 40 epochs (paper: up to 2000), the last 20 on a
+# cosine decay to 0; ~60 min on 2 cores (an epoch cap, not a time budget, so the same command
+# trains the same number of steps).
 name: blocks_gmm
 data: data/blocks
 out_dir: runs
@@ -21,6 +22,7 @@ warmup_steps: 200
 plateau_patience: 50
 early_stop_patience: 150
 head_patience: 50
-max_epochs: 20
+max_epochs: 40
+cosine_from_epoch: 20
 time_budget_min: 0
 seed: 0

@@ -2,8 +2,9 @@
 # with 256/64 FPS centres, bf16 autocast + torch.compile, cached indices; see BUILD-NOTES
 # "Training on CPU" for the accuracy-versus-compute study behind these settings.
 # Paper settings except lr and the epoch cap: Adam 1e-3 (paper 2e-4), batch 16, plateau x0.5,
-# patience 50/150 (prior) and 20/50 (head); 38 epochs (paper: up to 2000), ~55 min on 2 cores
-# (an epoch cap, not a time budget, so the same command trains the same number of steps).
+# patience 50/150 (prior) and 20/50 (head); 70 epochs (paper: up to 2000), the last 32 on a
+# cosine decay to 0; ~95 min on 2 cores (an epoch cap, not a time budget, so the same command
+# trains the same number of steps).
 name: blocks_vmf
 data: data/blocks
 out_dir: runs
@@ -21,6 +22,7 @@ warmup_steps: 200
 plateau_patience: 50
 early_stop_patience: 150
 head_patience: 50
-max_epochs: 38
+max_epochs: 70
+cosine_from_epoch: 38
 time_budget_min: 0
 seed: 0
