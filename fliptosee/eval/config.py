@@ -73,7 +73,7 @@ class MethodSpec:
             mode_supervised).  The density ranking does not use a head, so it is
             evaluated once, whatever ``heads`` says.
         hull: rerank the prior's candidates with the observed hull check
-            (``PlacementPrior.propose_batch(hull=True)``; learned mixture priors only).
+            (``PlacementPrior.propose_batch(hull=True)``; learned methods only).
     """
 
     name: str

@@ -66,7 +66,7 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
     """
     from fliptosee.baselines.geometric import GEOMETRIC_METHODS
 
-    if hull and method != "vmf":
+    if hull and method in GEOMETRIC_METHODS:
         raise ValueError(f"hull=True reranks a learned prior's candidates; method {method!r} is geometric")
     if method == "vmf":
         from pathlib import Path
