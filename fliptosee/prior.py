@@ -74,15 +74,9 @@ def hull_probability(cloud: np.ndarray, normals_C: np.ndarray, tol_rad: float = 
     Returns:
         (K,) probabilities in [0, 1].
     """
-    from fliptosee.geometry.stable_faces import landing_probability, stable_faces
+    from fliptosee.geometry.stable_faces import landing_probability, observed_hull_faces
 
-    cloud = np.asarray(cloud, dtype=float)
-    try:
-        with np.errstate(invalid="ignore", divide="ignore"):   # trimesh on near-flat hulls
-            faces = stable_faces(cloud - cloud.mean(axis=0), margin=1e-3, coplanar_tol_deg=1.0)
-    except ValueError:   # no 3-D hull
-        return np.zeros(len(normals_C))
-    return landing_probability(faces, normals_C, tol_rad, exclude_O=np.array([0.0, 0.0, -1.0]))
+    return landing_probability(observed_hull_faces(cloud), normals_C, tol_rad, exclude_O=np.array([0.0, 0.0, -1.0]))
 
 
 def prepare_cloud(points: np.ndarray, n_points: int, seed: int = 0) -> np.ndarray:
@@ -183,8 +177,9 @@ class PlacementPrior:
         result = []
         for b in range(len(batch)):
             normals, scores = p["normals"][b].astype(float), p["scores"][b].astype(float)
-            p_hull = hull_probability(batch[b].numpy(), normals) if hull else None
+            p_hull = None
             if hull:
+                p_hull = hull_probability(batch[b].numpy(), normals)
                 scores = scores + np.log(p_hull + HULL_FLOOR)
             order = np.argsort(-scores, kind="stable")
             result.append([Proposal(normals[j], float(p["density"][b, j]), None if q is None else float(q[b, j]),

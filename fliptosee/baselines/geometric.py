@@ -39,7 +39,7 @@ import open3d as o3d
 import trimesh
 
 from fliptosee.geometry.rotations import GRAVITY_W, angle_between, unit
-from fliptosee.geometry.stable_faces import stable_faces
+from fliptosee.geometry.stable_faces import observed_hull_faces
 
 GRAVITY_C = GRAVITY_W  # C is world-aligned (R_WC = I)
 EXCLUDE_RAD = float(np.deg2rad(10.0))  # the evaluation tolerance eps: "same face as now"
@@ -124,12 +124,7 @@ def chsa(points_C: np.ndarray, k: int = 5, rng: np.random.Generator | None = Non
         after the exclusions).
     """
     points_C = check_points_C(points_C, k, "chsa")
-    try:
-        with np.errstate(invalid="ignore", divide="ignore"):  # trimesh divides by a flat hull's 0 volume
-            faces = stable_faces(points_C - points_C.mean(axis=0), margin, coplanar_tol_deg)
-    except ValueError:  # < 4 points, flat cloud, or no stable face
-        return _empty()
-    faces = [f for f in faces if f.stable and f.probability > 0]
+    faces = observed_hull_faces(points_C, margin, coplanar_tol_deg)
     if not faces:
         return _empty()
     return finalise_proposals(np.array([f.normal_O for f in faces]),

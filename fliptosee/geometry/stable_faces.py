@@ -211,6 +211,27 @@ def support_area(points_O: np.ndarray, n_O: np.ndarray, tol: float = 2e-3) -> fl
         return 0.0
 
 
+def observed_hull_faces(points: np.ndarray, margin: float = 1e-3, coplanar_tol_deg: float = 1.0) -> list[HullFace]:
+    """The stable faces (probability > 0) of a point cloud's hull, its centroid standing in for the COM.
+
+    What CHSA and the prior's hull check read from one observed view: the true COM is
+    unknown, and the centroid of a partial view is biased toward the visible surfaces.
+
+    Args:
+        points: (N, 3) in any frame; faces come back in that frame.  margin,
+            coplanar_tol_deg: as :func:`stable_faces` (in the cloud's length units).
+    Returns:
+        The faces in :func:`stable_faces` order; [] for a degenerate (flat, < 4 points) cloud.
+    """
+    points = np.asarray(points, dtype=float)
+    try:
+        with np.errstate(invalid="ignore", divide="ignore"):  # trimesh divides by a flat hull's 0 volume
+            faces = stable_faces(points - points.mean(axis=0), margin, coplanar_tol_deg)
+    except ValueError:  # < 4 points, flat cloud, or no stable face
+        return []
+    return [f for f in faces if f.stable and f.probability > 0]
+
+
 def landing_probability(faces: list[HullFace], normals_O: np.ndarray, tol_rad: float,
                         exclude_O: np.ndarray | None = None) -> np.ndarray:
     """Quasi-static probability of landing on a stable face within ``tol_rad`` of each normal.

@@ -91,6 +91,11 @@ def _batches(n: int, size: int, rng: np.random.Generator | None):
         yield order[i:i + size]
 
 
+def _train_batches(n: int, size: int, rng: np.random.Generator | None):
+    """:func:`_batches` without a last batch of one (BatchNorm needs two samples)."""
+    return (b for b in _batches(n, size, rng) if len(b) >= 2)
+
+
 def _views_per_entry(cache: ViewCache) -> list[np.ndarray]:
     """Cache rows of each placement entry, for drawing one view per placement per epoch."""
     return [np.flatnonzero(cache.entry == e) for e in range(len(cache.targets_C))]
@@ -240,7 +245,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
                                                     ck["log"])
         decay_lr = ck.get("decay_lr")
     n_entries = len(train.targets_C)
-    steps_per_epoch = sum(1 for i in range(0, n_entries, cfg.batch_size) if n_entries - i >= 2)
+    steps_per_epoch = sum(1 for _ in _train_batches(n_entries, cfg.batch_size, None))
     views_of = _views_per_entry(train)
     train_idx = cache_indices(net, train.points_C, progress=progress, desc="train indices", root=cfg.cache_dir)
     vrows = val_rows(cfg, val)
@@ -256,8 +261,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
         cosine = 0 <= cfg.cosine_from_epoch <= epoch
         if cosine and decay_lr is None:   # the plateau rule's lr, or the peak if still warming up
             decay_lr = opt.param_groups[0]["lr"] if step >= cfg.warmup_steps else cfg.lr
-        for i, idx in enumerate(b for b in _batches(n_entries, cfg.batch_size, np_rng) if len(b) >= 2):
-            # (a batch of one is skipped: BatchNorm needs two samples)
+        for i, idx in enumerate(_train_batches(n_entries, cfg.batch_size, np_rng)):
             if cfg.warmup_steps and step < cfg.warmup_steps:
                 for g in opt.param_groups:
                     g["lr"] = cfg.lr * (step + 1) / cfg.warmup_steps
