@@ -2,12 +2,15 @@
 
     .venv/bin/python benchmarks/eval_cost.py                                   # full Table I (hours cold)
     .venv/bin/python benchmarks/eval_cost.py --max-objects 2 --geometric-only  # minutes
+    .venv/bin/python benchmarks/eval_cost.py --cache-dir cache/verify --repeats 1  # warm, after an evaluate
 
 Table I = every method with the density ranking, plus FlipToSee (vMF, joint,
 candidate-aligned), on the sets of ``--config`` (Block ID test + Block OOD).
 The cold run starts from an empty verification cache in a temporary folder
 (proposals shared within the run still hit); the warm runs reuse it, so they
-simulate nothing and cost rendering + proposing + scoring.  Reported: wall time
+simulate nothing and cost rendering + proposing + scoring.  ``--cache-dir`` uses an
+existing cache instead (e.g. the one ``fliptosee evaluate`` filled), read-only in
+effect when it is warm: then the first run is warm too.  Reported: wall time
 (median over ``--repeats`` warm runs), drops simulated, hit rate, and for a
 subset run an extrapolation to the whole sets (per-object task time x objects
 in the sets / workers; an estimate, labelled as such).  Not a test: prints figures.
@@ -46,12 +49,13 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3, help="warm runs (median reported)")
     ap.add_argument("--geometric-only", action="store_true", help="drop learned methods (no weights needed)")
+    ap.add_argument("--cache-dir", default=None, help="existing verification cache (default: a cold temporary one)")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="eval_cost_") as tmp:
         config = load_config(EvalConfig, args.config, args.set)
         config = dataclasses.replace(table_one(config, args.geometric_only), max_objects=args.max_objects,
-                                     workers=args.workers, cache_dir=str(Path(tmp) / "verify"),
+                                     workers=args.workers, cache_dir=args.cache_dir or str(Path(tmp) / "verify"),
                                      results_dir=str(Path(tmp) / "results"))
         print(f"config {args.config}: sets {[s.name for s in config.sets]}, "
               f"methods {[m.name for m in config.methods]}, max_objects {config.max_objects}, "
@@ -62,12 +66,13 @@ def main() -> None:
             out = run(config, progress=False)
             out["wall"] = time.perf_counter() - t0
             runs.append(out)
-            print(f"{'cold' if i == 0 else 'warm'} run {i}: {out['wall']:.1f} s wall, {out['objects']} objects, "
+            print(f"{'cold' if i == 0 and not args.cache_dir else 'warm'} run {i}: {out['wall']:.1f} s wall, "
+                  f"{out['objects']} objects, "
                   f"{out['views']} views, {out['drops']} drops, hit rate {out['hit_rate']:.3f}, "
                   f"per-object task time {out['object_seconds']:.1f} s")
         cold, warm = runs[0], runs[1:]
         warm_wall = statistics.median(r["wall"] for r in warm) if warm else float("nan")
-        print(f"cold: {cold['wall']:.1f} s, hit rate {cold['hit_rate']:.3f} ({cold['drops']} drops, "
+        print(f"{'first (given cache)' if args.cache_dir else 'cold'}: {cold['wall']:.1f} s, hit rate {cold['hit_rate']:.3f} ({cold['drops']} drops, "
               f"{1e3 * cold['object_seconds'] / max(cold['drops'], 1):.1f} ms task time per drop incl. "
               f"proposing)")
         print(f"warm: median {warm_wall:.1f} s over {len(warm)} runs, hit rate "

@@ -15,7 +15,7 @@ methods:
      rankings: [density, robustness, joint], heads: [mode_supervised, candidate_aligned]}
   - {name: vmf, label: vMF-MDN, checkpoints: [fliptosee/weights/vmf_blocks.pt],
      rankings: [density, robustness, joint], heads: [mode_supervised, candidate_aligned]}
-  # ours, beyond the paper: FlipToSee's candidates reranked by the observed hull check
+  # ours, beyond the paper: FlipToSee with the observed hull check (hull faces join the candidates)
   - {name: vmf_hull, label: FlipToSee + hull check, checkpoints: [fliptosee/weights/vmf_blocks.pt],
      rankings: [joint], heads: [candidate_aligned], hull: true}
   - {name: flip}

@@ -166,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
     pr.add_argument("--bf16", action="store_true",
                     help="encoder under bfloat16 autocast, as trained (faster on CPUs with AMX/AVX512-BF16)")
     pr.add_argument("--hull", action="store_true",
-                    help="rerank by the observed hull check too (an extension of the paper; see README)")
+                    help="the observed hull check: add the visible hull's stable faces to the candidates and "
+                         "score all by prior and hull (an extension of the paper; see README)")
     pr.add_argument("--json", action="store_true", help="print JSON")
     pr.add_argument("--plot", default=None, metavar="OUT.png", help="draw the cloud, proposals and density")
     pr.set_defaults(func=_predict)
@@ -183,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument("--robustness", nargs="*", default=["candidate_aligned"],
                     choices=["candidate_aligned", "mode_supervised"], help="robustness heads of --checkpoint")
     ev.add_argument("--hull", action="store_true",
-                    help="also evaluate --checkpoint reranked by the observed hull check (as <name>_hull)")
+                    help="also evaluate --checkpoint with the observed hull check (as <name>_hull)")
     ev.add_argument("--table", default=None, help="evaluate this ground-truth table directory instead ...")
     ev.add_argument("--split", default=None, help="... on this split (with --table)")
     ev.add_argument("--mesh-dir", default=None, help="mesh folder (<id>/textured.obj) of a YCB-style table")

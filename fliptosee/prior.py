@@ -30,6 +30,7 @@ WEIGHTS_DIR = Path(__file__).parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "vmf_blocks.pt"
 MIN_POINTS = 32
 HULL_TOL_RAD = float(np.deg2rad(10.0))   # the evaluation tolerance eps
+GRAVITY_C = np.array([0.0, 0.0, -1.0])   # the current support normal of a cloud in C
 HULL_FLOOR = 1e-3   # hull check: score += log(p_hull + HULL_FLOOR); a normal with no stable face drops ~7 nats
 
 
@@ -39,7 +40,8 @@ class Proposal:
 
     Attributes:
         normal_C: (3,) unit normal in the input frame.
-        density: the mixture's density score of the component (log pi + log C3 + kappa for vMF).
+        density: the mixture's density score of the component (log pi + log C3 + kappa for vMF);
+            with the hull check, the mixture's log density at the normal.
         robustness: q in [0, 1] from the robustness head, or None without one.
         score: the ranking score (density, log q or their sum; plus log(hull + HULL_FLOOR)
             with the hull check).
@@ -76,7 +78,30 @@ def hull_probability(cloud: np.ndarray, normals_C: np.ndarray, tol_rad: float = 
     """
     from fliptosee.geometry.stable_faces import landing_probability, observed_hull_faces
 
-    return landing_probability(observed_hull_faces(cloud), normals_C, tol_rad, exclude_O=np.array([0.0, 0.0, -1.0]))
+    return landing_probability(observed_hull_faces(cloud), normals_C, tol_rad, exclude_O=GRAVITY_C)
+
+
+def hull_candidates(faces: list, normals_C: np.ndarray, k: int, tol_rad: float = HULL_TOL_RAD) -> np.ndarray:
+    """Up to ``k`` stable faces of the observed hull that ``normals_C`` miss, for the hull check.
+
+    Most probable first; none within ``tol_rad`` of the current support (-z), of a normal
+    in ``normals_C`` (K, 3) or of another pick.
+
+    Args:
+        faces: :func:`~fliptosee.geometry.stable_faces.observed_hull_faces` of the cloud.
+    Returns:
+        (k', 3) unit normals in C, k' <= k.
+    """
+    cos_tol = np.cos(tol_rad)
+    taken = [*np.asarray(normals_C, dtype=float).reshape(-1, 3), GRAVITY_C]
+    picks = []
+    for f in sorted(faces, key=lambda f: -f.probability):           # stable: ties keep face order
+        if len(picks) == k:
+            break
+        if all(float(f.normal_O @ t) < cos_tol for t in taken):
+            picks.append(f.normal_O)
+            taken.append(f.normal_O)
+    return np.array(picks, dtype=float).reshape(-1, 3)
 
 
 def prepare_cloud(points: np.ndarray, n_points: int, seed: int = 0) -> np.ndarray:
@@ -158,10 +183,13 @@ class PlacementPrior:
         """Ranked proposals for each of several clouds (each (N_i, 3), any N_i).
 
         Args:
-            hull: rerank the k candidates by score + log(p + HULL_FLOOR), where p is
-                :func:`hull_probability` on the cloud: the prior says which faces exist,
-                the visible hull which of them it can rest on (an extension of the paper;
-                see BUILD-NOTES).
+            hull: the observed hull check (an extension of the paper; see BUILD-NOTES).
+                The candidates are the prior's k plus up to k stable faces of the visible
+                hull that they miss (:func:`hull_candidates`); every candidate is scored
+                by the prior (:meth:`PlacementPriorNet.score_normals`: the mixture's log
+                density, plus log q per ``ranking``) plus log(p + HULL_FLOOR), p its
+                :func:`hull_probability`, and the best k are returned.  The prior says
+                which faces exist, the visible hull which of them it can rest on.
         """
         if ranking not in RANKINGS:
             raise ValueError(f"ranking must be one of {RANKINGS}, got {ranking!r}")
@@ -170,21 +198,43 @@ class PlacementPrior:
                              f"(use ranking='density')")
         if not 1 <= k <= 20:
             raise ValueError(f"k must be in [1, 20], got {k}")
+        if hull and isinstance(self.net, RegressionNet):
+            raise ValueError(f"the hull check scores candidates by the prior's density; "
+                             f"a {self.net.method} regressor has none")
         batch = torch.from_numpy(np.stack([prepare_cloud(c, self.n_points, seed) for c in clouds]))
         out = self._forward(batch)
-        p = {name: v.numpy() for name, v in self.net.propose(out, k=k, ranking=ranking).items()}
+        p = self.net.propose(out, k=k, ranking=ranking)
+        if hull:
+            return self._hull_check(batch, out, p["normals"], k, ranking)
+        p = {name: v.numpy() for name, v in p.items()}
         q = np.exp(p["log_q"]) if "log_q" in p else None
+        return [[Proposal(p["normals"][b, j].astype(float), float(p["density"][b, j]),
+                          None if q is None else float(q[b, j]), float(p["scores"][b, j]))
+                 for j in range(p["normals"].shape[1])] for b in range(len(batch))]
+
+    def _hull_check(self, batch: torch.Tensor, out: dict[str, torch.Tensor], prior_normals: torch.Tensor,
+                    k: int, ranking: str) -> list[list[Proposal]]:
+        """:meth:`propose_batch` with ``hull=True``, given the prior's candidates (B, k', 3)."""
+        from fliptosee.geometry.stable_faces import landing_probability, observed_hull_faces
+
+        clouds = batch.numpy().astype(float)
+        faces = [observed_hull_faces(c) for c in clouds]
+        extra = [hull_candidates(f, n, k) for f, n in zip(faces, prior_normals.numpy())]
+        K0, E = prior_normals.shape[1], max(len(e) for e in extra)
+        U = torch.cat([prior_normals, prior_normals[:, :1].expand(-1, E, -1)], dim=1).clone()  # pad: a unit normal
+        for b, e in enumerate(extra):
+            U[b, K0:K0 + len(e)] = torch.from_numpy(e).to(U.dtype)
+        s = {name: v.numpy().astype(float) for name, v in self.net.score_normals(out, U, ranking).items()}
         result = []
         for b in range(len(batch)):
-            normals, scores = p["normals"][b].astype(float), p["scores"][b].astype(float)
-            p_hull = None
-            if hull:
-                p_hull = hull_probability(batch[b].numpy(), normals)
-                scores = scores + np.log(p_hull + HULL_FLOOR)
-            order = np.argsort(-scores, kind="stable")
-            result.append([Proposal(normals[j], float(p["density"][b, j]), None if q is None else float(q[b, j]),
-                                    float(scores[j]), None if p_hull is None else float(p_hull[j]))
-                           for j in order])
+            n = K0 + len(extra[b])
+            normals = U[b, :n].numpy().astype(float)
+            p_hull = landing_probability(faces[b], normals, HULL_TOL_RAD, exclude_O=GRAVITY_C)
+            scores = s["scores"][b, :n] + np.log(p_hull + HULL_FLOOR)
+            result.append([Proposal(normals[j], float(s["density"][b, j]),
+                                    float(np.exp(s["log_q"][b, j])) if "log_q" in s else None,
+                                    float(scores[j]), float(p_hull[j]))
+                           for j in np.argsort(-scores, kind="stable")[:k]])
         return result
 
     def propose(self, points_C: np.ndarray, k: int = 5, ranking: str = "joint", seed: int = 0,

@@ -217,11 +217,11 @@ def test_cli_evaluate_tiny_writes_results_tables_and_figure(checkpoint, tmp_path
         s1 = flip["success"]["mean"][0]
         np.testing.assert_allclose(flip["success"]["mean"], s1, atol=MEAN_ATOL)
         np.testing.assert_allclose(flip["checks"]["mean"], s1 + np.arange(1, 6) * (1 - s1), atol=1e-9)
-    # The joint ranking and the hull check reorder the same top-5 candidates: Recall@5 and
-    # Success@5 match density.
+    # The joint ranking reorders the same top-5 candidates: Recall@5 and Success@5 match
+    # density.  (The hull check may swap candidates for hull faces, so it need not.)
     for s in ("ood",):
         a = docs[(s, "vmf")]
-        for v in ("vmf-joint-candidate_aligned", "vmf_hull", "vmf_hull-joint-candidate_aligned"):
+        for v in ("vmf-joint-candidate_aligned",):
             b = docs[(s, v)]
             assert a["recall"]["mean"][-1] == pytest.approx(b["recall"]["mean"][-1], abs=MEAN_ATOL)
             assert a["success"]["mean"][-1] == pytest.approx(b["success"]["mean"][-1], abs=MEAN_ATOL)

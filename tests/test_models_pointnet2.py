@@ -136,6 +136,33 @@ def test_inference_folds_batchnorm_without_changing_the_result():
     torch.testing.assert_close(folded, unfolded.detach(), rtol=1e-12, atol=1e-12)
 
 
+def test_folded_weights_follow_every_change_to_the_layers():
+    # The folded pairs are cached; an in-place step, a load_state_dict and a dtype move
+    # must each be seen by the next inference call.
+    enc = PointNet2Encoder(PointNet2Config.lite()).double()
+    randomise_batchnorm(enc, 1)
+    enc.eval()
+    points = cloud(2, 1024, 3, torch.float64)
+    with torch.no_grad():
+        before = enc(points)
+        enc.sa2.norms[1].running_var.mul_(3.0)                       # in place (an optimiser step)
+        enc.sa1.linears[0].weight.add_(0.1)
+        after_step = enc(points)
+    assert not torch.allclose(before, after_step)
+    torch.testing.assert_close(after_step, enc(points).detach(), rtol=1e-12, atol=1e-12)
+    other = PointNet2Encoder(PointNet2Config.lite()).double()
+    randomise_batchnorm(other, 2)
+    enc.load_state_dict(other.state_dict())
+    with torch.no_grad():
+        loaded = enc(points)
+    torch.testing.assert_close(loaded, enc(points).detach(), rtol=1e-12, atol=1e-12)
+    enc.float()
+    with torch.no_grad():
+        moved = enc(points.float())
+    assert moved.dtype == torch.float32
+    torch.testing.assert_close(moved, loaded.float(), rtol=1e-4, atol=1e-4)
+
+
 def test_encoder_matches_reference_train_mode_float64():
     """Train mode (batch statistics) and gradients agree to float64 rounding."""
     torch.manual_seed(0)

@@ -138,23 +138,83 @@ def test_bf16_encoder_moves_proposals_by_a_fraction_of_a_degree():
     np.testing.assert_allclose([p.score for p in f32], [bf16[j].score for j in match], atol=0.15)
 
 
-def test_hull_check_reranks_the_same_candidates(checkpoint, cloud):
-    """hull=True keeps the k candidates and adds log(p_hull + HULL_FLOOR) to each score."""
-    from fliptosee.prior import HULL_FLOOR, hull_probability
+def test_hull_check_scores_the_prior_and_hull_candidates_alike(checkpoint, cloud):
+    """hull=True: the prior's k candidates plus the hull faces they miss, every one scored
+    by the prior's mixture log density + log q + log(p_hull + HULL_FLOOR); the best k."""
+    import torch
+
+    from fliptosee.geometry.stable_faces import observed_hull_faces
+    from fliptosee.prior import HULL_FLOOR, hull_candidates, hull_probability
 
     prior = PlacementPrior.load(checkpoint)
     plain = prior.propose(cloud, k=5, ranking="joint")
     hull = prior.propose(cloud, k=5, ranking="joint", hull=True)
-    by_normal = {tuple(np.round(p.normal_C, 6)): p for p in plain}
-    assert set(by_normal) == {tuple(np.round(p.normal_C, 6)) for p in hull}
-    scores = [p.score for p in hull]
-    assert scores == sorted(scores, reverse=True)
-    p_hull = hull_probability(prepare_cloud(cloud, prior.n_points), np.array([p.normal_C for p in hull]))
-    for p, ph in zip(hull, p_hull):
-        assert p.hull == pytest.approx(ph, abs=1e-12) and 0 <= ph <= 1
-        assert p.score == pytest.approx(by_normal[tuple(np.round(p.normal_C, 6))].score + np.log(ph + HULL_FLOOR),
-                                        abs=1e-9)
+    points = prepare_cloud(cloud, prior.n_points)
+    extra = hull_candidates(observed_hull_faces(points), np.array([p.normal_C for p in plain]), 5)
+    pool = np.concatenate([[p.normal_C for p in plain], extra])
+    assert len(hull) == 5 and len(pool) > 5                       # the hull adds candidates here
+    with torch.no_grad():
+        out = prior._forward(torch.from_numpy(points)[None])
+        want = prior.net.score_normals(out, torch.from_numpy(pool).float()[None], "joint")
+    score = want["scores"][0].double().numpy() + np.log(hull_probability(points, pool) + HULL_FLOOR)
+    best = np.argsort(-score, kind="stable")[:5]
+    np.testing.assert_allclose([p.normal_C for p in hull], pool[best], atol=1e-7)
+    np.testing.assert_allclose([p.score for p in hull], score[best], atol=1e-5)
+    np.testing.assert_allclose([p.density for p in hull], want["density"][0, best].numpy(), atol=1e-5)
+    np.testing.assert_allclose([p.hull for p in hull], hull_probability(points, pool[best]), atol=1e-12)
+    assert [p.score for p in hull] == sorted((p.score for p in hull), reverse=True)
     assert "hull" in hull[0].to_dict() and "hull" not in plain[0].to_dict()
+
+
+def test_score_normals_is_the_mixture_log_density(checkpoint):
+    """On a hand-built vMF mixture (in K = C), the closed form; at a sharp mean it exceeds
+    that component's density score log pi + log C3(kappa) + kappa by the others' share only."""
+    import torch
+
+    from fliptosee.models.vmf import log_c3
+
+    net = PlacementPrior.load(checkpoint, robustness=None).net
+    kappa = torch.tensor([[150.0, 2.0]], dtype=torch.float64)
+    out = {"R_CK": torch.eye(3, dtype=torch.float64)[None], "h": None,
+           "log_weights": torch.tensor([[0.7, 0.3]], dtype=torch.float64).log(),
+           "means": torch.tensor([[[1.0, 0, 0], [-1.0, 0, 0]]], dtype=torch.float64), "kappa": kappa}
+    n = torch.tensor([[[1.0, 0, 0], [0, 0, 1.0]]], dtype=torch.float64)
+    got = net.score_normals(out, n, "density")["density"][0]
+    lc3 = log_c3(kappa[0]).numpy()
+    peak = np.log(0.7) + lc3[0] + 150.0                                  # the sharp one's density score
+    want_x = np.logaddexp(peak, np.log(0.3) + lc3[1] - 2.0)              # + the broad one at n . mu = -1
+    want_z = np.logaddexp(np.log(0.7) + lc3[0], np.log(0.3) + lc3[1])    # n . mu = 0 for both
+    np.testing.assert_allclose(got.numpy(), [want_x, want_z], rtol=1e-12)
+    assert 0 < got[0] - peak < 2e-4                                      # the broad component's share
+    with pytest.raises(ValueError, match="robustness"):
+        net.score_normals(out, n, "joint")
+
+
+def test_hull_candidates_of_a_box_view():
+    """2 x 1 x 1 box on a long face: the faces the given normals miss, most probable first,
+    never the support (-z) and never within 10 deg of a given normal."""
+    import itertools
+
+    from fliptosee.geometry.stable_faces import observed_hull_faces
+    from fliptosee.prior import hull_candidates
+
+    corners = np.array(list(itertools.product((-1.0, 1.0), (-0.5, 0.5), (-0.5, 0.5))))
+    faces = observed_hull_faces(corners)
+    got = hull_candidates(faces, np.array([[0.0, 0.1, 0.995], [1.0, 0.0, 0.0]]), k=5)  # ~+z (5.7 deg), +x
+    assert sorted(map(tuple, np.round(got, 9))) == [(-1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 1.0, 0.0)]
+    assert abs(got[0][1]) == 1.0                                    # a long face (more probable) first
+    assert len(hull_candidates(faces, np.zeros((0, 3)), k=2)) == 2
+    assert hull_candidates([], np.zeros((0, 3)), k=5).shape == (0, 3)
+
+
+def test_hull_check_needs_a_mixture(cloud):
+    """A regressor has no density to score the hull's candidates with: a clear error."""
+    from fliptosee.prior import WEIGHTS_DIR
+
+    mlp = PlacementPrior.load(WEIGHTS_DIR / "mlp_blocks.pt")
+    assert len(mlp.propose(cloud, ranking="density")) == 1
+    with pytest.raises(ValueError, match="regressor has none"):
+        mlp.propose(cloud, ranking="density", hull=True)
 
 
 def test_hull_probability_of_a_box_view():

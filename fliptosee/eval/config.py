@@ -72,8 +72,9 @@ class MethodSpec:
         heads: robustness heads for the non-density rankings (candidate_aligned |
             mode_supervised).  The density ranking does not use a head, so it is
             evaluated once, whatever ``heads`` says.
-        hull: rerank the prior's candidates with the observed hull check
-            (``PlacementPrior.propose_batch(hull=True)``; learned methods only).
+        hull: the observed hull check on the prior's candidates
+            (``PlacementPrior.propose_batch(hull=True)``; mixture priors only, a
+            regressor's checkpoint errors when it is run).
     """
 
     name: str
@@ -216,7 +217,7 @@ def with_user_inputs(config: EvalConfig, checkpoints: tuple = (), name: str = "u
 
     Args:
         checkpoints: one or more ``model.pt`` (seeds of one method) to add as method ``name``.
-        hull: also add it reranked by the observed hull check, as method ``<name>_hull``.
+        hull: also add it with the observed hull check, as method ``<name>_hull``.
         table, split: replace the config's sets by this one split (set name = split).
         mesh_dir: YCB-style mesh folder for every set (``<id>/textured.obj``).
     """
@@ -230,7 +231,7 @@ def with_user_inputs(config: EvalConfig, checkpoints: tuple = (), name: str = "u
                                       checkpoints=tuple(checkpoints), rankings=tuple(rankings),
                                       heads=tuple(heads), hull=True))
     elif hull:
-        raise ValueError("--hull reranks a user checkpoint: give --checkpoint too")
+        raise ValueError("--hull applies to a user checkpoint: give --checkpoint too")
     if (table is None) != (split is None):
         raise ValueError("give --table and --split together")
     if table is not None:

@@ -28,7 +28,7 @@ import numpy as np
 from fliptosee.data.table import write_atomic
 
 FLIPTOSEE = "vmf-joint-candidate_aligned"
-HULL = "vmf_hull-joint-candidate_aligned"   # ours: FlipToSee reranked by the observed hull check
+HULL = "vmf_hull-joint-candidate_aligned"   # ours: FlipToSee with the observed hull check
 # Only the paper numbers this project was given (issue 6); every other cell stays blank.
 PAPER: dict[tuple[str, str, str], float] = {
     ("vmf", "id", "success@1"): 96.93, ("vmf", "ood", "success@1"): 93.25,

@@ -29,7 +29,9 @@ What is different from the classic implementation
   :meth:`PointNet2Encoder.indices` and may be passed in precomputed, so a
   caller can cache them per rendered view.
 - In inference (eval mode, no autograd) each BatchNorm is folded into the Linear
-  before it (:meth:`BatchNormReLU.fold`), and the ReLUs run in place.
+  before it (:meth:`BatchNormReLU.fold`, cached until the weights change), and the
+  ReLUs run in place.
+- Grouping is one ``index_select`` on flattened rows (:func:`gather`).
 - When a layer has input features (SA2), its first Linear is applied per point
   before grouping:  W [p_j - c; f_j] + b = (W_p p_j + W_f f_j + b) - W_p c.  That is
   N rows instead of S*K (512 vs 8192 in SA2); only rounding differs.
@@ -120,10 +122,16 @@ class SAIndices(NamedTuple):
 
 
 def gather(x: Tensor, idx: Tensor) -> Tensor:
-    """Rows of ``x`` picked per batch: (B, N, C), (B, *I) long -> (B, *I, C)."""
-    B, _, C = x.shape
-    flat = idx.reshape(B, -1, 1).expand(-1, -1, C)
-    return x.gather(1, flat).reshape(*idx.shape, C)
+    """Rows of ``x`` picked per batch: (B, N, C), (B, *I) long -> (B, *I, C).
+
+    One ``index_select`` on the (B*N, C) rows: on the CPU 8x faster than ``Tensor.gather``
+    with an index expanded over C (which reads the index once per channel), same values.
+    """
+    B, N, C = x.shape
+    flat = idx.reshape(B, -1)
+    if B > 1:
+        flat = flat + N * torch.arange(B, device=idx.device).unsqueeze(1)
+    return x.reshape(B * N, C).index_select(0, flat.reshape(-1)).reshape(*idx.shape, C)
 
 
 class SetAbstraction(nn.Module):
@@ -140,6 +148,7 @@ class SetAbstraction(nn.Module):
         widths = [3 + in_features, *mlp]
         self.linears = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
         self.norms = nn.ModuleList(BatchNormReLU(c, fused=fused_batchnorm) for c in mlp)
+        self._fold_cache: dict[int, tuple[tuple, tuple[Tensor, Tensor]]] = {}
 
     @torch.no_grad()
     def indices(self, xyz: Tensor) -> SAIndices:
@@ -159,9 +168,23 @@ class SetAbstraction(nn.Module):
         return not self.training and not torch.is_grad_enabled()
 
     def _affine(self, i: int) -> tuple[Tensor, Tensor]:
-        """Weight and bias of layer ``i``; in inference with its BatchNorm folded in."""
-        linear = self.linears[i]
-        return self.norms[i].fold(linear.weight, linear.bias) if self._folded() else (linear.weight, linear.bias)
+        """Weight and bias of layer ``i``; in inference with its BatchNorm folded in.
+
+        The folded pair is cached until any of its six source tensors is replaced,
+        written to (``_version``) or given new storage (``data_ptr``): folding every
+        call cost ~0.4 ms of a ~10 ms batch-1 prediction.  The key holds the sources,
+        so their addresses cannot be reused while it lives.
+        """
+        linear, norm = self.linears[i], self.norms[i]
+        if not self._folded():
+            return linear.weight, linear.bias
+        sources = (linear.weight, linear.bias, norm.weight, norm.bias, norm.running_mean, norm.running_var)
+        key = tuple((t, t.data_ptr(), t._version) for t in sources)
+        cached = self._fold_cache.get(i)
+        if cached is None or any(a is not b or pa != pb or va != vb
+                                 for (a, pa, va), (b, pb, vb) in zip(cached[0], key)):
+            cached = self._fold_cache[i] = (key, norm.fold(linear.weight, linear.bias))
+        return cached[1]
 
     def _mlp(self, x: Tensor) -> Tensor:
         """Layers 1.. of the shared MLP on the first layer's pre-activation (..., C1)."""

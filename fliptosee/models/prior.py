@@ -139,3 +139,19 @@ class PlacementPriorNet(nn.Module):
         if log_q is not None:
             result["log_q"] = take(log_q)
         return result
+
+    def score_normals(self, out: dict[str, Tensor], normals_C: Tensor, ranking: str = "density") -> dict[str, Tensor]:
+        """Score any unit normals (B, K, 3) in C, not only component means.
+
+        ``density`` is the mixture's log density at each normal (:meth:`head.log_prob`; at
+        a sharp component's mean it is that component's density score, up to the other
+        components' small share), ``log_q`` the robustness head's, and ``scores`` their
+        ranking as in :meth:`propose`.  All (B, K), in input order.
+        """
+        normals_K = to_K(normals_C, out["R_CK"])
+        density = self.head.log_prob(out, normals_K)
+        log_q = self.robustness.log_q(out["h"], normals_K) if self.robustness is not None else None
+        result = {"density": density, "scores": rank(density, log_q, ranking)[0]}
+        if log_q is not None:
+            result["log_q"] = log_q
+        return result

@@ -88,12 +88,16 @@ def _fps_one(points: np.ndarray, n: int, start: int) -> np.ndarray:
     x, y, z = (np.ascontiguousarray(points[:, k]) for k in range(3))
     idx = np.empty(n, np.int64)
     nearest = np.full(len(points), np.inf, points.dtype)
+    d, e = np.empty_like(x), np.empty_like(x)                             # no allocation per step
     last = start
     for i in range(n):
         idx[i] = last
-        d = (x - x[last]) ** 2
-        d += (y - y[last]) ** 2
-        d += (z - z[last]) ** 2
+        np.subtract(x, x[last], out=d)
+        d *= d
+        for c in (y, z):
+            np.subtract(c, c[last], out=e)
+            e *= e
+            d += e
         np.minimum(nearest, d, out=nearest)
         last = int(nearest.argmax())                                      # first max on ties
     return idx
@@ -108,16 +112,20 @@ def ball_query(points: Tensor, centres: Tensor, radius: float, nsample: int) -> 
     Returns:
         (B, S, nsample) long indices into ``points``; short rows padded with their first index.
     """
-    N = points.shape[1]
+    B, S = centres.shape[:2]
     inside = square_distance(centres, points) < radius * radius          # (B, S, N)
-    # Key = own index inside the ball, N outside; the nsample smallest keys are the
-    # first nsample in-ball indices in order (topk: 1.7x faster than cumsum + scatter).
-    key = torch.where(inside, torch.arange(N, dtype=torch.int32, device=points.device), N)
-    first = key.topk(min(nsample, N), dim=-1, largest=False, sorted=True).values
-    if nsample > N:
-        first = torch.cat([first, first.new_full((*first.shape[:2], nsample - N), N)], dim=-1)
-    first = torch.where(first == N, first[..., :1], first)               # pad with the first found
-    return torch.where(first == N, 0, first).long()                      # empty ball -> 0
+    # The in-ball points of each row in index order, ranked by their position among
+    # the row's hits; rank < nsample goes to slot rank.  Works on the ~S*45 hits, not
+    # the S*N mask (1.6x faster than a top-k of index keys at batch 1).
+    row, j = inside.view(B * S, -1).nonzero(as_tuple=True)               # row-major: j ascending
+    counts = torch.bincount(row, minlength=B * S)
+    rank = torch.arange(len(row), device=points.device) - (counts.cumsum(0) - counts)[row]
+    keep = rank < nsample
+    out = torch.full((B * S * nsample,), -1, dtype=torch.long, device=points.device)
+    out[row[keep] * nsample + rank[keep]] = j[keep]
+    out = out.view(B, S, nsample)
+    out = torch.where(out < 0, out[..., :1], out)                        # pad with the first found
+    return out.clamp_(min=0)                                             # empty ball -> 0
 
 
 def farthest_point_sample_naive(points: Tensor, n: int, start: Tensor | int | None = None) -> Tensor:

@@ -54,8 +54,8 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
                   seed: int = 0, hull: bool = False) -> Proposer:
     """A function points_C (N, 3) -> ranked proposals, for ``method``.
 
-    ``hull`` (vmf only) reranks the prior's candidates with the observed hull check of
-    :meth:`fliptosee.prior.PlacementPrior.propose_batch`.
+    ``hull`` (vmf only) applies the observed hull check of
+    :meth:`fliptosee.prior.PlacementPrior.propose_batch` to the prior's candidates.
 
     A geometric method draws its rng from ``seed`` and the cloud's bytes, so a proposal is a
     function of its input alone (no state outside the Context of a system that wraps it).
@@ -67,7 +67,7 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
     from fliptosee.baselines.geometric import GEOMETRIC_METHODS
 
     if hull and method in GEOMETRIC_METHODS:
-        raise ValueError(f"hull=True reranks a learned prior's candidates; method {method!r} is geometric")
+        raise ValueError(f"hull=True checks a learned prior's candidates; method {method!r} is geometric")
     if method == "vmf":
         from pathlib import Path
 
