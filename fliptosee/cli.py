@@ -112,6 +112,8 @@ def _demo(args: argparse.Namespace) -> int:
             overrides.append(f"{key}={value}")
     if args.meshcat:
         overrides.append("meshcat=true")
+    if args.hull:
+        overrides.append("hull=true")
     result = run(load_config(DemoConfig, args.config, overrides), progress=not args.quiet)
     print(f"demo: {len(result.steps) - 1} regrasp steps in {result.seconds:.1f} s; coverage "
           + " -> ".join(f"{100 * c:.1f} %" for c in result.coverages))
@@ -204,6 +206,7 @@ def main(argv: list[str] | None = None) -> int:
                          "geometric baselines, no weights needed)")
     dm.add_argument("--weights", default=None, metavar="MODEL.pt",
                     help="checkpoint for --method vmf (default: the committed fliptosee/weights/vmf_blocks.pt)")
+    dm.add_argument("--hull", action="store_true", help="the observed hull check on the vmf proposals (see README)")
     dm.add_argument("--out-dir", default=None, help="where the per-step cloud PNGs go (default runs/demo)")
     dm.add_argument("--seed", type=int, default=None, help="the run's seed (default 0)")
     dm.add_argument("--meshcat", action="store_true", help="serve Meshcat live on localhost; wait for Ctrl-C")

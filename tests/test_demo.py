@@ -30,10 +30,15 @@ def test_default_demo_is_the_learned_prior_and_demo_yaml_matches_it():
     assert Path(DemoConfig().out_dir).parts[0] == "runs" and Path(DemoConfig().html).parts[0] == "runs"
     with pytest.raises(ValueError, match="DemoConfig.method"):
         DemoConfig(method="gmm")
+    with pytest.raises(ValueError, match="DemoConfig.hull"):
+        DemoConfig(method="chsa", hull=True)
 
 
-def test_tiny_demo_runs_on_a_vmf_checkpoint_through_the_station_port(tmp_path, vmf_checkpoint):
-    config = load_config(DemoConfig, TINY, [f"out_dir={tmp_path}", "method=vmf", f"weights={vmf_checkpoint}"])
+@pytest.mark.parametrize("hull", [False, True])
+def test_tiny_demo_runs_on_a_vmf_checkpoint_through_the_station_port(tmp_path, vmf_checkpoint, hull):
+    config = load_config(DemoConfig, TINY, [f"out_dir={tmp_path}", "method=vmf", f"weights={vmf_checkpoint}",
+                                            f"hull={str(hull).lower()}"])
+    assert config.hull is hull
     result = run(config, progress=False)
     first, step = result.steps
     # A one-epoch prior proposes whatever it proposes; what matters is that the loop ran on it.

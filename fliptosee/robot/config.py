@@ -170,6 +170,8 @@ class DemoConfig:
             ``fliptosee/weights/vmf_blocks.pt`` (a missing file is a FileNotFoundError when
             the demo starts).  Ignored by the geometric methods.
         k: proposals per step.  ranking: ``density|robustness|joint`` (``vmf`` only).
+        hull: the observed hull check on the prior's proposals (``vmf`` only; see
+            :meth:`fliptosee.prior.PlacementPrior.propose_batch`).
         max_tries: proposals executed per step at most when execution fails.
         html: static Meshcat replay written here (None: no Meshcat at all).
         out_dir: PNGs of the cumulative cloud per step go here.  Both default under
@@ -187,6 +189,7 @@ class DemoConfig:
     weights: str | None = None
     k: int = 5
     ranking: str = "joint"
+    hull: bool = False
     max_tries: int = 3
     html: str | None = "runs/demo/demo.html"
     out_dir: str = "runs/demo"
@@ -208,5 +211,8 @@ class DemoConfig:
         known = ("vmf", "chsa", "bbf", "rpf", "flip", "random")
         if self.method not in known:
             raise ValueError(f"DemoConfig.method must be one of {'|'.join(known)}, got {self.method!r}")
+        if not isinstance(self.hull, bool) or (self.hull and self.method != "vmf"):
+            raise ValueError(f"DemoConfig.hull must be a bool, and true only with method vmf, "
+                             f"got hull={self.hull!r} with method {self.method!r}")
         if self.weights is not None and (not isinstance(self.weights, str) or not self.weights):
             raise ValueError(f"DemoConfig.weights must be a checkpoint path or null, got {self.weights!r}")
