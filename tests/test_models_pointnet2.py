@@ -122,12 +122,17 @@ def test_encoder_matches_reference_eval_mode():
     torch.testing.assert_close(h, h_ref, rtol=1e-5, atol=1e-5)
 
 
+def eval_encoder(seed: int) -> PointNet2Encoder:
+    """A float64 lite encoder with random BatchNorm statistics, in eval mode."""
+    enc = PointNet2Encoder(PointNet2Config.lite()).double()
+    randomise_batchnorm(enc, seed)
+    return enc.eval()
+
+
 def test_inference_folds_batchnorm_without_changing_the_result():
     # Eval mode without autograd folds each BatchNorm into its Linear; with autograd the
     # layers run as trained.  Same function: float64 agrees to rounding.
-    enc = PointNet2Encoder(PointNet2Config.lite()).double()
-    randomise_batchnorm(enc, 1)
-    enc.eval()
+    enc = eval_encoder(1)
     points = cloud(2, 1024, 1, torch.float64)
     with torch.no_grad():
         folded = enc(points)
@@ -139,9 +144,7 @@ def test_inference_folds_batchnorm_without_changing_the_result():
 def test_folded_weights_follow_every_change_to_the_layers():
     # The folded pairs are cached; an in-place step, a load_state_dict and a dtype move
     # must each be seen by the next inference call.
-    enc = PointNet2Encoder(PointNet2Config.lite()).double()
-    randomise_batchnorm(enc, 1)
-    enc.eval()
+    enc = eval_encoder(1)
     points = cloud(2, 1024, 3, torch.float64)
     with torch.no_grad():
         before = enc(points)
@@ -150,9 +153,7 @@ def test_folded_weights_follow_every_change_to_the_layers():
         after_step = enc(points)
     assert not torch.allclose(before, after_step)
     torch.testing.assert_close(after_step, enc(points).detach(), rtol=1e-12, atol=1e-12)
-    other = PointNet2Encoder(PointNet2Config.lite()).double()
-    randomise_batchnorm(other, 2)
-    enc.load_state_dict(other.state_dict())
+    enc.load_state_dict(eval_encoder(2).state_dict())
     with torch.no_grad():
         loaded = enc(points)
     torch.testing.assert_close(loaded, enc(points).detach(), rtol=1e-12, atol=1e-12)
