@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from fliptosee.geometry.modes import EPS_RAD
+from fliptosee.geometry.rotations import GRAVITY_W
 from fliptosee.models.canonical import encode_in_K
 from fliptosee.models.regression import RegressionNet
 from fliptosee.models.robustness import RANKINGS, RobustnessHead
@@ -29,8 +31,7 @@ from fliptosee.models.train import build_net, load_checkpoint, save_checkpoint, 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "vmf_blocks.pt"
 MIN_POINTS = 32
-HULL_TOL_RAD = float(np.deg2rad(10.0))   # the evaluation tolerance eps
-GRAVITY_C = np.array([0.0, 0.0, -1.0])   # the current support normal of a cloud in C
+GRAVITY_C = GRAVITY_W   # the current support normal of a cloud in C (world-aligned)
 HULL_FLOOR = 1e-3   # hull check: score += log(p_hull + HULL_FLOOR); a normal with no stable face drops ~7 nats
 
 
@@ -63,7 +64,7 @@ class Proposal:
         return d
 
 
-def hull_probability(cloud: np.ndarray, normals_C: np.ndarray, tol_rad: float = HULL_TOL_RAD) -> np.ndarray:
+def hull_probability(cloud: np.ndarray, normals_C: np.ndarray, tol_rad: float = EPS_RAD) -> np.ndarray:
     """The observed hull check: how likely each normal is a stable landing face of the visible hull.
 
     The visible points' convex hull stands in for the object and their centroid for its
@@ -81,7 +82,7 @@ def hull_probability(cloud: np.ndarray, normals_C: np.ndarray, tol_rad: float = 
     return landing_probability(observed_hull_faces(cloud), normals_C, tol_rad, exclude_O=GRAVITY_C)
 
 
-def hull_candidates(faces: list, normals_C: np.ndarray, k: int, tol_rad: float = HULL_TOL_RAD) -> np.ndarray:
+def hull_candidates(faces: list, normals_C: np.ndarray, k: int, tol_rad: float = EPS_RAD) -> np.ndarray:
     """Up to ``k`` stable faces of the observed hull that ``normals_C`` miss, for the hull check.
 
     Most probable first; none within ``tol_rad`` of the current support (-z), of a normal
@@ -229,7 +230,7 @@ class PlacementPrior:
         for b in range(len(batch)):
             n = K0 + len(extra[b])
             normals = U[b, :n].numpy().astype(float)
-            p_hull = landing_probability(faces[b], normals, HULL_TOL_RAD, exclude_O=GRAVITY_C)
+            p_hull = landing_probability(faces[b], normals, EPS_RAD, exclude_O=GRAVITY_C)
             scores = s["scores"][b, :n] + np.log(p_hull + HULL_FLOOR)
             result.append([Proposal(normals[j], float(s["density"][b, j]),
                                     float(np.exp(s["log_q"][b, j])) if "log_q" in s else None,

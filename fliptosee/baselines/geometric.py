@@ -38,11 +38,11 @@ import numpy as np
 import open3d as o3d
 import trimesh
 
+from fliptosee.geometry.modes import EPS_RAD
 from fliptosee.geometry.rotations import GRAVITY_W, angle_between, unit
 from fliptosee.geometry.stable_faces import observed_hull_faces
 
 GRAVITY_C = GRAVITY_W  # C is world-aligned (R_WC = I)
-EXCLUDE_RAD = float(np.deg2rad(10.0))  # the evaluation tolerance eps: "same face as now"
 _TIE_REL = 1e-9     # relative score difference below which two scores tie
 _TIE_DECIMALS = 6   # normals rounded to 1e-6 for tie-breaking (float noise is ~1e-15)
 
@@ -69,8 +69,8 @@ def _empty() -> tuple[np.ndarray, np.ndarray]:
 
 
 def finalise_proposals(normals_C: np.ndarray, scores: np.ndarray, k: int,
-                       exclude_rad: float = EXCLUDE_RAD,
-                       min_separation_rad: float = EXCLUDE_RAD) -> tuple[np.ndarray, np.ndarray]:
+                       exclude_rad: float = EPS_RAD,
+                       min_separation_rad: float = EPS_RAD) -> tuple[np.ndarray, np.ndarray]:
     """Rank, drop the current support and near-duplicates, keep the top k (see module docstring).
 
     Args:
@@ -103,8 +103,8 @@ def finalise_proposals(normals_C: np.ndarray, scores: np.ndarray, k: int,
 # ---------------------------------------------------------------- CHSA
 def chsa(points_C: np.ndarray, k: int = 5, rng: np.random.Generator | None = None, *,
          margin: float = 1e-3, coplanar_tol_deg: float = 1.0,
-         exclude_rad: float = EXCLUDE_RAD,
-         min_separation_rad: float = EXCLUDE_RAD) -> tuple[np.ndarray, np.ndarray]:
+         exclude_rad: float = EPS_RAD,
+         min_separation_rad: float = EPS_RAD) -> tuple[np.ndarray, np.ndarray]:
     """Convex-hull stability analysis: stable hull faces ranked by quasi-static landing probability.
 
     The observed cloud's convex hull stands in for the object, and the cloud's
@@ -151,8 +151,8 @@ def _box_axes(points_C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def bbf(points_C: np.ndarray, k: int = 5, rng: np.random.Generator | None = None, *,
-        exclude_rad: float = EXCLUDE_RAD,
-        min_separation_rad: float = EXCLUDE_RAD) -> tuple[np.ndarray, np.ndarray]:
+        exclude_rad: float = EPS_RAD,
+        min_separation_rad: float = EPS_RAD) -> tuple[np.ndarray, np.ndarray]:
     """Bounding-box faces: the 6 face normals of the cloud's oriented bounding box, by face area.
 
     Args:
@@ -173,8 +173,8 @@ def bbf(points_C: np.ndarray, k: int = 5, rng: np.random.Generator | None = None
 def rpf(points_C: np.ndarray, k: int = 5, rng: np.random.Generator | None = None, *,
         distance_threshold: float = 0.02, num_iterations: int = 1000,
         min_inlier_fraction: float = 0.05, max_planes: int = 10,
-        exclude_rad: float = EXCLUDE_RAD,
-        min_separation_rad: float = EXCLUDE_RAD) -> tuple[np.ndarray, np.ndarray]:
+        exclude_rad: float = EPS_RAD,
+        min_separation_rad: float = EPS_RAD) -> tuple[np.ndarray, np.ndarray]:
     """RANSAC plane fitting: planes peeled off one at a time, outward normals ranked by inlier count.
 
     Each round runs open3d ``segment_plane`` on the points not yet explained,

@@ -26,10 +26,9 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import maximum_bipartite_matching
 
+from fliptosee.geometry.modes import EPS_RAD
 from fliptosee.geometry.rotations import angle_between, unit
 
-EPS_DEG = 10.0  # the paper's angular tolerance for "same mode"
-EPS_RAD = float(np.deg2rad(EPS_DEG))
 KS = (1, 2, 3, 4, 5)
 
 

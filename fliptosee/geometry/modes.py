@@ -8,6 +8,9 @@ import numpy as np
 
 from fliptosee.geometry.rotations import unit
 
+EPS_DEG = 10.0                        # the paper's epsilon: modes are clustered at it, and two support
+EPS_RAD = float(np.deg2rad(EPS_DEG))  # normals within it are "the same face" everywhere in the package
+
 
 @dataclass(frozen=True)
 class Modes:

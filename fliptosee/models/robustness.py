@@ -21,6 +21,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from fliptosee.geometry.modes import EPS_RAD
+
 RANKINGS = ("density", "robustness", "joint")
 
 
@@ -57,7 +59,7 @@ def robustness_bce(logits: Tensor, labels: Tensor, mask: Tensor | None = None) -
 
 
 def candidate_aligned_targets(candidates: Tensor, targets: Tensor, mask: Tensor, robustness: Tensor,
-                              eps_rad: float = math.radians(10.0)) -> Tensor:
+                              eps_rad: float = EPS_RAD) -> Tensor:
     """Robustness label of each candidate: that of its nearest valid target within eps, else 0.
 
     Args:
@@ -73,7 +75,7 @@ def candidate_aligned_targets(candidates: Tensor, targets: Tensor, mask: Tensor,
 
 
 def candidate_aligned_targets_naive(candidates: Tensor, targets: Tensor, mask: Tensor, robustness: Tensor,
-                                    eps_rad: float = math.radians(10.0)) -> Tensor:
+                                    eps_rad: float = EPS_RAD) -> Tensor:
     """Loop twin of :func:`candidate_aligned_targets` (angles by acos in float64)."""
     B, K, _ = candidates.shape
     out = torch.zeros(B, K, dtype=robustness.dtype)

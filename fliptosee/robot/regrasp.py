@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import ConvexHull, cKDTree
 
+from fliptosee.geometry.modes import EPS_RAD
 from fliptosee.geometry.rotations import GRAVITY_W, angle_between
 from fliptosee.robot.grasps import antipodal_grasps, sample_hull_surface
 from fliptosee.robot.perception import (
@@ -48,7 +49,6 @@ from fliptosee.robot.planning import (
 )
 from fliptosee.robot.station import Q_HOME, StationParts, camera_pose_W
 
-EPS_RAD = np.deg2rad(10.0)   # the paper's placement tolerance: same face / settled as predicted
 COVERAGE_TOL = 0.005         # m, a true-surface point is covered if a cloud point is this close
 MERGE_VOXEL = 0.0025         # m, cumulative cloud resolution
 # A registration is trusted when its free-space inconsistency (perception.consistency_cost)
