@@ -68,13 +68,15 @@ def main() -> None:
             out = run(config, progress=False)
             out["wall"] = time.perf_counter() - t0
             runs.append(out)
-            print(f"{'cold' if i == 0 and not args.cache_dir else 'warm'} run {i}: {out['wall']:.1f} s wall, "
+            label = "warm" if i else ("given-cache" if args.cache_dir else "cold")
+            print(f"{label} run {i}: {out['wall']:.1f} s wall, "
                   f"{out['objects']} objects, "
                   f"{out['views']} views, {out['drops']} drops, hit rate {out['hit_rate']:.3f}, "
                   f"per-object task time {out['object_seconds']:.1f} s")
         cold, warm = runs[0], runs[1:]
         warm_wall = statistics.median(r["wall"] for r in warm) if warm else float("nan")
-        print(f"{'first (given cache)' if args.cache_dir else 'cold'}: {cold['wall']:.1f} s, hit rate {cold['hit_rate']:.3f} ({cold['drops']} drops, "
+        first = "first (given cache)" if args.cache_dir else "cold"
+        print(f"{first}: {cold['wall']:.1f} s, hit rate {cold['hit_rate']:.3f} ({cold['drops']} drops, "
               f"{1e3 * cold['object_seconds'] / max(cold['drops'], 1):.1f} ms task time per drop incl. "
               f"proposing)")
         print(f"warm: median {warm_wall:.1f} s over {len(warm)} runs, hit rate "

@@ -143,10 +143,11 @@ class PlacementPriorNet(nn.Module):
     def score_normals(self, out: dict[str, Tensor], normals_C: Tensor, ranking: str = "density") -> dict[str, Tensor]:
         """Score any unit normals (B, K, 3) in C, not only component means.
 
-        ``density`` is the mixture's log density at each normal (:meth:`head.log_prob`; at
-        a sharp component's mean it is that component's density score, up to the other
-        components' small share), ``log_q`` the robustness head's, and ``scores`` their
-        ranking as in :meth:`propose`.  All (B, K), in input order.
+        ``density`` is the mixture's log density at each normal (the head's ``log_prob``:
+        on S^2 for the vMF, where at a sharp component's mean it is that component's
+        density score plus the other components' small share; in R^3 for the GMM),
+        ``log_q`` the robustness head's, and ``scores`` their ranking as in
+        :meth:`propose`.  All (B, K), in input order.
         """
         normals_K = to_K(normals_C, out["R_CK"])
         density = self.head.log_prob(out, normals_K)
