@@ -15,6 +15,8 @@ from pathlib import Path
 
 import yaml
 
+from fliptosee.geometry.modes import EPS_DEG
+
 
 @dataclass(frozen=True)
 class PhysicsConfig:
@@ -119,7 +121,7 @@ class DatasetConfig:
     ycb_ids: tuple = ()
     n_drops: int = 1000
     clearance: float = 0.01
-    eps_deg: float = 10.0
+    eps_deg: float = EPS_DEG
     tilts_deg: tuple = (2.5, 5.0, 7.5, 10.0)
     n_tilt_dirs: int = 4
     perturb_clearance: float = 0.001
@@ -290,7 +292,7 @@ class TrainConfig:
     head_epochs: int = 200
     head_lr: float = 2e-4
     head_patience: int = 50
-    eps_deg: float = 10.0
+    eps_deg: float = EPS_DEG
     val_clouds: int = 0
     top_k: int = 5
     seed: int = 0

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from fliptosee.geometry.modes import EPS_RAD
-from fliptosee.geometry.rotations import GRAVITY_W
+from fliptosee.geometry.rotations import GRAVITY_C
 from fliptosee.models.canonical import encode_in_K
 from fliptosee.models.regression import RegressionNet
 from fliptosee.models.robustness import RANKINGS, RobustnessHead
@@ -31,7 +31,6 @@ from fliptosee.models.train import build_net, load_checkpoint, save_checkpoint, 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "vmf_blocks.pt"
 MIN_POINTS = 32
-GRAVITY_C = GRAVITY_W   # the current support normal of a cloud in C (world-aligned)
 HULL_FLOOR = 1e-3   # hull check: score += log(p_hull + HULL_FLOOR); a normal with no stable face drops ~7 nats
 
 
@@ -77,9 +76,16 @@ def hull_probability(cloud: np.ndarray, normals_C: np.ndarray, tol_rad: float = 
     Returns:
         (K,) probabilities in [0, 1].
     """
-    from fliptosee.geometry.stable_faces import landing_probability, observed_hull_faces
+    from fliptosee.geometry.stable_faces import observed_hull_faces
 
-    return landing_probability(observed_hull_faces(cloud), normals_C, tol_rad, exclude_O=GRAVITY_C)
+    return _landing_probability(observed_hull_faces(cloud), normals_C, tol_rad)
+
+
+def _landing_probability(faces: list, normals_C: np.ndarray, tol_rad: float = EPS_RAD) -> np.ndarray:
+    """:func:`hull_probability` given the cloud's observed hull faces."""
+    from fliptosee.geometry.stable_faces import landing_probability
+
+    return landing_probability(faces, normals_C, tol_rad, exclude_O=GRAVITY_C)
 
 
 def hull_candidates(faces: list, normals_C: np.ndarray, k: int, tol_rad: float = EPS_RAD) -> np.ndarray:
@@ -216,7 +222,7 @@ class PlacementPrior:
     def _hull_check(self, batch: torch.Tensor, out: dict[str, torch.Tensor], prior_normals: torch.Tensor,
                     k: int, ranking: str) -> list[list[Proposal]]:
         """:meth:`propose_batch` with ``hull=True``, given the prior's candidates (B, k', 3)."""
-        from fliptosee.geometry.stable_faces import landing_probability, observed_hull_faces
+        from fliptosee.geometry.stable_faces import observed_hull_faces
 
         clouds = batch.numpy().astype(float)
         faces = [observed_hull_faces(c) for c in clouds]
@@ -230,7 +236,7 @@ class PlacementPrior:
         for b in range(len(batch)):
             n = K0 + len(extra[b])
             normals = U[b, :n].numpy().astype(float)
-            p_hull = landing_probability(faces[b], normals, EPS_RAD, exclude_O=GRAVITY_C)
+            p_hull = _landing_probability(faces[b], normals)
             scores = s["scores"][b, :n] + np.log(p_hull + HULL_FLOOR)
             result.append([Proposal(normals[j], float(s["density"][b, j]),
                                     float(np.exp(s["log_q"][b, j])) if "log_q" in s else None,

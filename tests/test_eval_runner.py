@@ -254,3 +254,6 @@ def test_cli_evaluate_bad_inputs(tmp_path):
     assert bad.returncode == 2 and "does not exist" in bad.stderr
     bad = evaluate("--config", str(tmp_path / "missing.yaml"))
     assert bad.returncode == 2 and "config file not found" in bad.stderr
+    bad = evaluate("--config", "configs/eval_tiny.yaml", "--checkpoint", "fliptosee/weights/mlp_blocks.pt",
+                   "--name", "mine", "--hull")                       # caught before any work starts
+    assert bad.returncode == 2 and "mlp regressor" in bad.stderr

@@ -39,10 +39,9 @@ import open3d as o3d
 import trimesh
 
 from fliptosee.geometry.modes import EPS_RAD
-from fliptosee.geometry.rotations import GRAVITY_W, angle_between, unit
+from fliptosee.geometry.rotations import GRAVITY_C, angle_between, unit
 from fliptosee.geometry.stable_faces import observed_hull_faces
 
-GRAVITY_C = GRAVITY_W  # C is world-aligned (R_WC = I)
 _TIE_REL = 1e-9     # relative score difference below which two scores tie
 _TIE_DECIMALS = 6   # normals rounded to 1e-6 for tie-breaking (float noise is ~1e-15)
 

@@ -14,6 +14,7 @@ import itertools
 import numpy as np
 
 GRAVITY_W = np.array([0.0, 0.0, -1.0])
+GRAVITY_C = GRAVITY_W   # an observation frame C is world-aligned (R_WC = I): the current support
 
 
 def unit(v: np.ndarray, axis: int = -1) -> np.ndarray:
