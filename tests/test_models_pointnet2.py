@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 import torch
 import torch.nn.functional as F
 
-from fliptosee.models.batchnorm import BatchNormReLU, batch_norm_relu, batch_norm_relu_naive
+from fliptosee.models.batchnorm import BatchNormReLU, batch_norm_relu, batch_norm_relu_max, batch_norm_relu_naive
 from fliptosee.models.pointnet2 import PointNet2Config, PointNet2Encoder
 from fliptosee.models.pointnet2_reference import PointNet2Reference, copy_weights
 
@@ -71,6 +72,28 @@ def test_batch_norm_relu_module_is_batchnorm1d_plus_relu(fused):
     torch.testing.assert_close(ours(x), F.relu(ref(x)))
     with pytest.raises(ValueError, match=">= 2 rows"):
         ours.train()(torch.randn(1, 5, dtype=torch.float64))
+
+
+def test_batch_norm_relu_max_pools_before_normalising_with_the_same_values_and_gradients():
+    """max over K of relu(BN(x)) == relu(BN) of the max (scale >= 0) or of the min (scale < 0)."""
+    g = torch.Generator().manual_seed(5)
+    x = (torch.randn(6, 4, 9, 7, generator=g, dtype=torch.float64) * 0.3 + 1.0).requires_grad_()
+    w = (torch.rand(7, generator=g, dtype=torch.float64) + 0.5) * torch.tensor([1, -1, 1, -1, -1, 1, 1.0])
+    w.requires_grad_()
+    b = torch.randn(7, generator=g, dtype=torch.float64).requires_grad_()
+    dy = torch.randn(6, 4, 7, generator=g, dtype=torch.float64)
+    y, mean, var = batch_norm_relu_max(x, w, b, dim=2)
+    rows, mean_n, var_n = batch_norm_relu_naive(x.reshape(-1, 7), w, b)
+    y_n = rows.reshape(x.shape).max(dim=2).values
+    assert (y_n > 0).float().mean() > 0.3                     # the ReLU passes some, stops others
+    torch.testing.assert_close(y, y_n, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close((mean, var), (mean_n, var_n), rtol=1e-12, atol=1e-12)
+    for fast, naive in zip(torch.autograd.grad(y, (x, w, b), dy), torch.autograd.grad(y_n, (x, w, b), dy)):
+        torch.testing.assert_close(fast, naive, rtol=1e-10, atol=1e-12)
+    assert torch.autograd.gradcheck(lambda x, w, b: batch_norm_relu_max(x, w, b, dim=1)[0],
+                                    (x[:2, :2].detach().requires_grad_(), w, b))
+    with pytest.raises(ValueError, match=">= 2 rows"):
+        batch_norm_relu_max(torch.randn(1, 1, 3), torch.ones(3), torch.zeros(3), dim=1)
 
 
 def test_batch_norm_relu_float32_accuracy():
@@ -164,11 +187,17 @@ def test_folded_weights_follow_every_change_to_the_layers():
     torch.testing.assert_close(moved, loaded.float(), rtol=1e-4, atol=1e-4)
 
 
-def test_encoder_matches_reference_train_mode_float64():
-    """Train mode (batch statistics) and gradients agree to float64 rounding."""
+@pytest.mark.parametrize("compiling", [False, True])
+def test_encoder_matches_reference_train_mode_float64(compiling, monkeypatch):
+    """Train mode (batch statistics) and gradients agree to float64 rounding, on the eager path
+    and on the one a compiled graph takes (each SA's last BatchNorm after its max-pool)."""
+    monkeypatch.setattr(torch.compiler, "is_compiling", lambda: compiling)
     torch.manual_seed(0)
     enc = PointNet2Encoder(SMALL).double()
     ref = PointNet2Reference(SMALL).double()
+    with torch.no_grad():                                     # scales of both signs: max and min pools
+        for norm in (m for m in enc.modules() if isinstance(m, BatchNormReLU)):
+            norm.weight.mul_(torch.where(torch.rand(norm.weight.shape) < 0.3, -1.0, 1.0))
     copy_weights(enc, ref)
     points = cloud(3, 256, 1, torch.float64)
     r = torch.randn(3, 32, dtype=torch.float64)
@@ -182,6 +211,34 @@ def test_encoder_matches_reference_train_mode_float64():
     for name, buf in ref.state_dict().items():               # running statistics updated alike
         if "running" in name:
             torch.testing.assert_close(enc.state_dict()[name.replace("mlp_bns", "norms")], buf)
+
+
+def test_compiled_training_step_matches_float64():
+    """The compiled graph, as training runs it (fused BN), computes the encoder and its
+    gradients to float32 accuracy: relative errors against float64 measured ~1e-4, the
+    fused BatchNorm's (eager float32 is the same)."""
+    torch.manual_seed(0)
+    config = replace(SMALL, fused_batchnorm=True)
+    compiled, exact = PointNet2Encoder(config), PointNet2Encoder(config).double()
+    exact.load_state_dict(compiled.state_dict())
+    points = cloud(3, 256, 2)
+    indices = compiled.indices(points)
+    r = torch.randn(3, 32)
+    h = torch.compile(compiled)(points, indices)
+    h_exact = exact(points.double(), indices)
+    (h * r).sum().backward()
+    (h_exact * r.double()).sum().backward()
+
+    def rel(a, b):
+        return ((a.double() - b).norm() / b.norm()).item()
+    assert rel(h, h_exact) < 1e-3
+    for (name, p), (_, q) in zip(compiled.named_parameters(), exact.named_parameters()):
+        if name.endswith("bias") and ".linears." in name:
+            continue            # zero gradient in front of train-mode BN: pure rounding
+        assert rel(p.grad, q.grad) < 2e-3, name
+    for name, buf in exact.state_dict().items():
+        if "running" in name:
+            assert rel(compiled.state_dict()[name], buf) < 1e-4, name
 
 
 def test_copy_weights_round_trip_and_mismatch():

@@ -16,6 +16,9 @@ brings it back to ~1e-6, and fuses the ReLU so the backward pass needs no extra
 tensor.  Parameters, buffers and running-statistics updates are those of
 ``nn.BatchNorm1d`` (state dicts are interchangeable).
 
+``batch_norm_relu_max`` is the same op followed by a max-pool, normalising after the
+pooling (the compiled training graph's form of each set-abstraction layer's last layer).
+
 ``batch_norm_relu_naive`` is the float64-capable definition (autograd through
 ``mean`` and ``var``), used by the tests as the twin.
 """
@@ -71,6 +74,34 @@ def batch_norm_relu(x: Tensor, weight: Tensor, bias: Tensor, eps: float = 1e-5) 
     return _BatchNormReLURows.apply(x, weight, bias, eps)
 
 
+def batch_norm_relu_max(x: Tensor, weight: Tensor, bias: Tensor, dim: int,
+                        eps: float = 1e-5) -> tuple[Tensor, Tensor, Tensor]:
+    """Train-mode ``relu(batch_norm(x)).max(dim).values``, normalising after the pooling.
+
+    relu(a x + b) rises with x where a >= 0 and falls where a < 0, so its maximum over
+    ``dim`` is the normalised maximum of x on the first channels and of its minimum on the
+    others: the same values and gradients (up to rounding and ties), with S rows to
+    normalise instead of S*K and a backward that writes one dense tensor (the batch
+    statistics' gradient plus the pooled rows' scatter).  Statistics in at least float32.
+
+    Args:
+        x: (..., C) with >= 2 rows (elements per channel).  weight, bias: (C,).
+        dim: the dim to pool (not the last).
+    Returns:
+        y: x's shape without ``dim``.  mean: (C,) batch mean.  var: (C,) biased batch variance.
+    """
+    rows = x.reshape(-1, x.shape[-1])
+    if rows.shape[0] < 2:
+        raise ValueError(f"batch statistics need >= 2 rows per channel, got {rows.shape[0]}")
+    acc = torch.promote_types(x.dtype, torch.float32)
+    var, mean = torch.var_mean(rows.to(acc), dim=0, correction=0)
+    scale = weight.to(acc) * torch.rsqrt(var + eps)
+    sign = torch.where(scale.detach() >= 0, 1.0, -1.0).to(x.dtype)
+    peak = (x * sign).max(dim=dim).values * sign             # max where scale >= 0, else min
+    y = torch.relu((peak.to(acc) - mean) * scale + bias.to(acc)).to(x.dtype)
+    return y, mean.detach(), var.detach()
+
+
 def batch_norm_relu_naive(x: Tensor, weight: Tensor, bias: Tensor, eps: float = 1e-5) -> tuple[Tensor, Tensor, Tensor]:
     """Twin of :func:`batch_norm_relu` by definition, differentiated by autograd."""
     mean = x.mean(0)
@@ -99,6 +130,27 @@ class BatchNormReLU(nn.BatchNorm1d):
         scale = self.weight * torch.rsqrt(self.running_var + self.eps)
         return weight * scale[:, None], (bias - self.running_mean) * scale + self.bias
 
+    def max_pool(self, x: Tensor, dim: int) -> Tensor:
+        """``forward(x).max(dim).values`` for (..., C) pre-normalisation activations.
+
+        Compiled in training, the pooling comes first (:func:`batch_norm_relu_max`): the
+        same function, and inductor fuses it into fewer passes over the rows.  Eager,
+        ``forward`` then ``max`` is faster: ATen's BatchNorm kernels beat the unfused ops.
+        """
+        if not (self.training and torch.compiler.is_compiling()):
+            return self(x).max(dim=dim).values
+        y, mean, var = batch_norm_relu_max(x, self.weight, self.bias, dim, self.eps)
+        self._track(mean, var, x.numel() // x.shape[-1])
+        return y
+
+    def _track(self, mean: Tensor, var: Tensor, R: int) -> None:
+        """Running-statistics update of ``nn.BatchNorm1d`` from a batch of R rows."""
+        with torch.no_grad():
+            self.num_batches_tracked += 1
+            m = 1.0 / float(self.num_batches_tracked) if self.momentum is None else self.momentum
+            self.running_mean.lerp_(mean.to(self.running_mean.dtype), m)
+            self.running_var.lerp_((var * (R / (R - 1))).to(self.running_var.dtype), m)
+
     def forward(self, x: Tensor) -> Tensor:
         """(..., C) -> (..., C)."""
         rows = x.reshape(-1, x.shape[-1])
@@ -111,9 +163,5 @@ class BatchNormReLU(nn.BatchNorm1d):
         if self.fused:
             return F.relu(super().forward(rows)).reshape(x.shape)
         y, mean, var = batch_norm_relu(rows, self.weight, self.bias, self.eps)
-        with torch.no_grad():
-            self.num_batches_tracked += 1
-            m = 1.0 / float(self.num_batches_tracked) if self.momentum is None else self.momentum
-            self.running_mean.lerp_(mean.to(self.running_mean.dtype), m)
-            self.running_var.lerp_((var * (R / (R - 1))).to(self.running_var.dtype), m)
+        self._track(mean, var, R)
         return y.reshape(x.shape)

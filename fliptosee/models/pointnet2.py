@@ -31,6 +31,10 @@ What is different from the classic implementation
 - In inference (eval mode, no autograd) each BatchNorm is folded into the Linear
   before it (:meth:`BatchNormReLU.fold`, cached until the weights change), and the
   ReLUs run in place.
+- Compiled in training, each SA layer's last BatchNorm + ReLU runs after its max-pool
+  (:func:`~fliptosee.models.batchnorm.batch_norm_relu_max`): relu(BN(x)) is monotone in
+  x per channel, so the pooled value is the normalised max (or min, for a negative
+  scale).  Training steps ~1.15x faster (benchmarks/encoder_throughput.py).
 - Grouping is one ``index_select`` on flattened rows (:func:`gather`).
 - When a layer has input features (SA2), its first Linear is applied per point
   before grouping:  W [p_j - c; f_j] + b = (W_p p_j + W_f f_j + b) - W_p c.  That is
@@ -186,17 +190,18 @@ class SetAbstraction(nn.Module):
             cached = self._fold_cache[i] = (key, norm.fold(linear.weight, linear.bias))
         return cached[1]
 
-    def _mlp(self, x: Tensor) -> Tensor:
-        """Layers 1.. of the shared MLP on the first layer's pre-activation (..., C1)."""
+    def _mlp_pool(self, x: Tensor, dim: int) -> Tensor:
+        """Layers 1.. of the shared MLP on the first layer's pre-activation (..., C1), then
+        the max over ``dim``; in training the last BatchNorm runs after the pooling
+        (:meth:`BatchNormReLU.max_pool`)."""
         if self._folded():
             x = x.relu_()
             for i in range(1, len(self.linears)):
                 x = F.linear(x, *self._affine(i)).relu_()
-            return x
-        x = self.norms[0](x)
-        for linear, norm in zip(self.linears[1:], self.norms[1:]):
-            x = norm(linear(x))
-        return x
+            return x.amax(dim=dim)
+        for linear, norm in zip(self.linears[1:], self.norms[:-1]):
+            x = linear(norm(x))
+        return self.norms[-1].max_pool(x, dim)
 
     def forward(self, xyz: Tensor, features: Tensor | None,
                 idx: SAIndices | None = None) -> tuple[Tensor, Tensor] | Tensor:
@@ -211,7 +216,7 @@ class SetAbstraction(nn.Module):
         weight, bias = self._affine(0)
         if self.npoint is None:
             x = xyz if features is None else torch.cat([xyz, features], dim=-1)   # (B, N, 3 + C)
-            return self._pool(self._mlp(F.linear(x, weight, bias)), dim=1)
+            return self._mlp_pool(F.linear(x, weight, bias), dim=1)
         if idx is None:
             idx = self.indices(xyz)
         new_xyz = gather(xyz, idx.centres)                                       # (B, S, 3)
@@ -223,12 +228,7 @@ class SetAbstraction(nn.Module):
             W_p, W_f = weight[:, :3], weight[:, 3:]
             per_point = F.linear(xyz, W_p) + F.linear(features, W_f, bias)       # (B, N, C1)
             x = gather(per_point, idx.neighbours) - F.linear(new_xyz, W_p).unsqueeze(2)
-        return new_xyz, self._pool(self._mlp(x), dim=2)                          # max over K
-
-    def _pool(self, x: Tensor, dim: int) -> Tensor:
-        # In training, max rather than amax: its backward is a scatter of one index (2.5x
-        # faster than amax's tie-splitting backward), and the weight gradients are the same.
-        return x.amax(dim=dim) if self._folded() else x.max(dim=dim).values
+        return new_xyz, self._mlp_pool(x, dim=2)                                # max over K
 
 
 class PointNet2Encoder(nn.Module):
