@@ -7,7 +7,8 @@ ranking="joint")`` call, end to end (clean + resample + normalise, canonical yaw
 FPS / ball query, encoder, mixture head, top-k, robustness head, rerank), and the
 median of each stage on its own, with the encoder in float32 and under bf16 autocast
 (``PlacementPrior.load(bf16=True)``, as trained); then float32 with the observed hull
-check (``hull=True``).  Goal (issue 4): <= 10 ms on this CPU (prior plus rerank, no hull).
+check (``hull=True``), the three interleaved (rotating order), as are the stages.
+Goal (issue 4): <= 10 ms on this CPU (prior plus rerank, no hull).
 """
 
 from __future__ import annotations
@@ -25,14 +26,19 @@ from fliptosee.models.canonical import canonical_yaw, to_K
 from fliptosee.prior import PlacementPrior, hull_probability, prepare_cloud
 
 
-def timed(fn, repeats: int) -> list[float]:
-    for _ in range(5):
-        fn()
-    out = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        out.append(1e3 * (time.perf_counter() - t))
+def timed(fns: dict, repeats: int) -> dict[str, list[float]]:
+    """Wall times (ms) of each function, ``repeats`` each, run in a rotating order so that
+    load from other processes falls on all of them alike; 5 untimed calls each first."""
+    for fn in fns.values():
+        for _ in range(5):
+            fn()
+    out = {name: [] for name in fns}
+    names = list(fns)
+    for r in range(repeats):
+        for name in names[r % len(names):] + names[:r % len(names)]:
+            t = time.perf_counter()
+            fns[name]()
+            out[name].append(1e3 * (time.perf_counter() - t))
     return out
 
 
@@ -43,44 +49,45 @@ def main() -> None:
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     args = parser.parse_args()
     prior = PlacementPrior.load(args.weights)
+    prior16 = PlacementPrior(prior.net, prior.checkpoint, prior.robustness, bf16=True)
     net = prior.net
     cloud = read_cloud(EXAMPLE_CLOUD)
     print(f"weights {args.weights or 'committed'}; cloud {EXAMPLE_CLOUD.name} ({len(cloud)} points); "
-          f"median of {args.repeats} (ms)")
+          f"median (p90) of {args.repeats}, ms; the variants of each table are interleaved")
     for threads in args.threads:
         torch.set_num_threads(threads)
         points = torch.from_numpy(prepare_cloud(cloud, prior.n_points))[None]
         R_CK = canonical_yaw(points)
         points_K = to_K(points, R_CK)
+        normals = np.array([p.normal_C for p in prior.propose(cloud, k=5)])
         with torch.no_grad():
             idx = net.indices(points_K)
             h = net.encoder(points_K, idx)
-        for bf16 in (False, True):
-            prior.bf16 = bf16
+        end_to_end = timed({
+            "float32": lambda: prior.propose(cloud, k=5, ranking="joint"),
+            "bf16 encoder": lambda: prior16.propose(cloud, k=5, ranking="joint"),
+            "float32 + hull check": lambda: prior.propose(cloud, k=5, ranking="joint", hull=True),
+        }, args.repeats)
+        print(f"\n{threads} thread(s), propose(k=5, ranking='joint') end to end")
+        for name, t in end_to_end.items():
+            print(f"  {name:<26} {statistics.median(t):6.2f} ({np.percentile(t, 90):6.2f})")
 
-            def encoder():
-                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                    net.encoder(points_K, idx)
+        def encoder(bf16: bool):
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                net.encoder(points_K, idx)
 
-            stages = {
+        with torch.no_grad():
+            stages = timed({
                 "prepare_cloud": lambda: prepare_cloud(cloud, prior.n_points),
                 "FPS + ball query": lambda: net.indices(points_K),
-                "encoder (given indices)": encoder,
+                "encoder float32": lambda: encoder(False),
+                "encoder bf16": lambda: encoder(True),
                 "heads + top-k + rerank": lambda: net.propose(net.decode(h, R_CK), k=5, ranking="joint"),
-            }
-            end_to_end = timed(lambda: prior.propose(cloud, k=5, ranking="joint"), args.repeats)
-            print(f"\n{threads} thread(s), encoder {'bf16' if bf16 else 'float32'}: propose end to end  "
-                  f"median {statistics.median(end_to_end):6.2f}  p90 {np.percentile(end_to_end, 90):6.2f}")
-            with torch.no_grad():
-                for name, fn in stages.items():
-                    print(f"  {name:<26} {statistics.median(timed(fn, args.repeats)):6.2f}")
-        prior.bf16 = False
-        with_hull = timed(lambda: prior.propose(cloud, k=5, ranking="joint", hull=True), args.repeats)
-        normals = np.array([p.normal_C for p in prior.propose(cloud, k=5)])
-        hull = timed(lambda: hull_probability(points[0].numpy(), normals), args.repeats)
-        print(f"\n{threads} thread(s), float32 + hull check: propose end to end  median "
-              f"{statistics.median(with_hull):6.2f}  p90 {np.percentile(with_hull, 90):6.2f}\n"
-              f"  {'hull check':<26} {statistics.median(hull):6.2f}")
+                "hull check": lambda: hull_probability(points[0].numpy(), normals),
+            }, args.repeats)
+        print(f"{threads} thread(s), stages")
+        for name, t in stages.items():
+            print(f"  {name:<26} {statistics.median(t):6.2f} ({np.percentile(t, 90):6.2f})")
 
 
 if __name__ == "__main__":

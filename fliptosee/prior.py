@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fliptosee.geometry.modes import EPS_RAD
+from fliptosee.geometry.modes import EPS_RAD, pick_distinct
 from fliptosee.geometry.rotations import GRAVITY_C
 from fliptosee.models.canonical import encode_in_K
 from fliptosee.models.regression import RegressionNet
@@ -63,6 +63,13 @@ class Proposal:
         return d
 
 
+def _proposals(normals: np.ndarray, density: np.ndarray, q: np.ndarray | None, scores: np.ndarray,
+               hull: np.ndarray | None = None) -> list[Proposal]:
+    """One cloud's proposals from per-candidate arrays (first axis), already in rank order."""
+    return [Proposal(normals[j].astype(float), float(density[j]), None if q is None else float(q[j]),
+                     float(scores[j]), None if hull is None else float(hull[j])) for j in range(len(normals))]
+
+
 def hull_probability(cloud: np.ndarray, normals_C: np.ndarray, tol_rad: float = EPS_RAD) -> np.ndarray:
     """The observed hull check: how likely each normal is a stable landing face of the visible hull.
 
@@ -99,16 +106,9 @@ def hull_candidates(faces: list, normals_C: np.ndarray, k: int, tol_rad: float =
     Returns:
         (k', 3) unit normals in C, k' <= k.
     """
-    cos_tol = np.cos(tol_rad)
-    taken = [*np.asarray(normals_C, dtype=float).reshape(-1, 3), GRAVITY_C]
-    picks = []
-    for f in sorted(faces, key=lambda f: -f.probability):           # stable: ties keep face order
-        if len(picks) == k:
-            break
-        if all(float(f.normal_O @ t) < cos_tol for t in taken):
-            picks.append(f.normal_O)
-            taken.append(f.normal_O)
-    return np.array(picks, dtype=float).reshape(-1, 3)
+    ranked = np.array([f.normal_O for f in sorted(faces, key=lambda f: -f.probability)])  # stable sort
+    avoid = np.vstack([np.asarray(normals_C, dtype=float).reshape(-1, 3), GRAVITY_C])
+    return ranked[pick_distinct(ranked, k, avoid, tol_rad, tol_rad)].reshape(-1, 3)
 
 
 def prepare_cloud(points: np.ndarray, n_points: int, seed: int = 0) -> np.ndarray:
@@ -215,9 +215,8 @@ class PlacementPrior:
             return self._hull_check(batch, out, p["normals"], k, ranking)
         p = {name: v.numpy() for name, v in p.items()}
         q = np.exp(p["log_q"]) if "log_q" in p else None
-        return [[Proposal(p["normals"][b, j].astype(float), float(p["density"][b, j]),
-                          None if q is None else float(q[b, j]), float(p["scores"][b, j]))
-                 for j in range(p["normals"].shape[1])] for b in range(len(batch))]
+        return [_proposals(p["normals"][b], p["density"][b], None if q is None else q[b], p["scores"][b])
+                for b in range(len(batch))]
 
     def _hull_check(self, batch: torch.Tensor, out: dict[str, torch.Tensor], prior_normals: torch.Tensor,
                     k: int, ranking: str) -> list[list[Proposal]]:
@@ -238,10 +237,9 @@ class PlacementPrior:
             normals = U[b, :n].numpy().astype(float)
             p_hull = _landing_probability(faces[b], normals)
             scores = s["scores"][b, :n] + np.log(p_hull + HULL_FLOOR)
-            result.append([Proposal(normals[j], float(s["density"][b, j]),
-                                    float(np.exp(s["log_q"][b, j])) if "log_q" in s else None,
-                                    float(scores[j]), float(p_hull[j]))
-                           for j in np.argsort(-scores, kind="stable")[:k]])
+            best = np.argsort(-scores, kind="stable")[:k]
+            q = np.exp(s["log_q"][b, best]) if "log_q" in s else None
+            result.append(_proposals(normals[best], s["density"][b, best], q, scores[best], p_hull[best]))
         return result
 
     def propose(self, points_C: np.ndarray, k: int = 5, ranking: str = "joint", seed: int = 0,

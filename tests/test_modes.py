@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fliptosee.geometry.modes import cluster_normals, match_normals
+from fliptosee.geometry.modes import cluster_normals, match_normals, pick_distinct
 from fliptosee.geometry.rotations import angle_between, axis_angle_to_matrix, unit
 
 EPS = np.deg2rad(10.0)
@@ -98,3 +98,20 @@ def test_match_normals():
     assert match_normals(np.array([unit([1.0, 0.08, 0])]), b2, EPS).tolist() == [1]
     assert match_normals(np.zeros((0, 3)), b, EPS).shape == (0,)
     assert match_normals(a, np.zeros((0, 3)), EPS).tolist() == [-1] * len(a)
+
+
+def test_pick_distinct_skips_avoided_and_repeated_faces_in_order():
+    deg = np.deg2rad
+    normals = np.array([[0.0, 0.0, -1.0],                            # the support: avoided
+                        [1.0, 0.0, 0.0],
+                        [np.cos(deg(9.0)), np.sin(deg(9.0)), 0.0],   # 9 deg from the pick before: the same face
+                        [np.cos(deg(11.0)), np.sin(deg(11.0)), 0.0],  # 11 deg: another face
+                        [0.0, 1.0, 0.0],
+                        [0.0, 0.0, 1.0]])
+    g = np.array([0.0, 0.0, -1.0])
+    assert pick_distinct(normals, 5, g) == [1, 3, 4, 5]
+    assert pick_distinct(normals, 2, g) == [1, 3]                    # stops at k
+    assert pick_distinct(normals, 9, g, avoid_rad=-1.0) == [0, 1, 3, 4, 5]
+    assert pick_distinct(normals, 9, None, separation_rad=-1.0) == [0, 1, 2, 3, 4, 5]
+    assert pick_distinct(normals, 9, normals[4:]) == [0, 1, 3]       # avoid holds several rows
+    assert pick_distinct(np.zeros((0, 3)), 3, g) == []

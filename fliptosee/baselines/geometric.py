@@ -38,8 +38,8 @@ import numpy as np
 import open3d as o3d
 import trimesh
 
-from fliptosee.geometry.modes import EPS_RAD
-from fliptosee.geometry.rotations import GRAVITY_C, angle_between, unit
+from fliptosee.geometry.modes import EPS_RAD, pick_distinct
+from fliptosee.geometry.rotations import GRAVITY_C, unit
 from fliptosee.geometry.stable_faces import observed_hull_faces
 
 _TIE_REL = 1e-9     # relative score difference below which two scores tie
@@ -87,15 +87,7 @@ def finalise_proposals(normals_C: np.ndarray, scores: np.ndarray, k: int,
     r = np.round(n, _TIE_DECIMALS)
     # np.lexsort sorts by the last key first.
     order = np.lexsort((-r[:, 0], -r[:, 1], -r[:, 2], -np.round(s / scale / _TIE_REL)))
-    kept: list[int] = []
-    for i in order:
-        if angle_between(n[i], GRAVITY_C) <= exclude_rad:
-            continue
-        if any(angle_between(n[i], n[j]) <= min_separation_rad for j in kept):
-            continue
-        kept.append(int(i))
-        if len(kept) == k:
-            break
+    kept = order[pick_distinct(n[order], k, GRAVITY_C, exclude_rad, min_separation_rad)]
     return n[kept].reshape(-1, 3), s[kept]
 
 

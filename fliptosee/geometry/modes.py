@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fliptosee.geometry.rotations import unit
+from fliptosee.geometry.rotations import angle_between, unit
 
 EPS_DEG = 10.0                        # the paper's epsilon: modes are clustered at it, and two support
 EPS_RAD = float(np.deg2rad(EPS_DEG))  # normals within it are "the same face" everywhere in the package
@@ -62,3 +62,29 @@ def match_normals(a: np.ndarray, b: np.ndarray, eps_rad: float) -> np.ndarray:
     cos = np.asarray(a) @ np.asarray(b).T
     best = cos.argmax(axis=1)
     return np.where(cos[np.arange(len(a)), best] >= np.cos(eps_rad), best, -1)
+
+
+def pick_distinct(normals: np.ndarray, k: int, avoid: np.ndarray | None = None,
+                  avoid_rad: float = EPS_RAD, separation_rad: float = EPS_RAD) -> list[int]:
+    """Greedy, in the given order: up to k normals that name different faces.
+
+    A normal is skipped when it lies within ``avoid_rad`` of a row of ``avoid`` or within
+    ``separation_rad`` of an earlier pick (a negative angle skips nothing).
+
+    Args:
+        normals: (M, 3) unit normals, best first.  avoid: (A, 3) unit normals or None.
+    Returns:
+        Indices into ``normals`` of the picks, in order.
+    """
+    normals = np.asarray(normals, dtype=float).reshape(-1, 3)
+    avoid = np.zeros((0, 3)) if avoid is None else np.asarray(avoid, dtype=float).reshape(-1, 3)
+    picks: list[int] = []
+    for i, n in enumerate(normals):
+        if len(picks) == k:
+            break
+        if (angle_between(avoid, n) <= avoid_rad).any():
+            continue
+        if (angle_between(normals[picks], n) <= separation_rad).any():
+            continue
+        picks.append(i)
+    return picks

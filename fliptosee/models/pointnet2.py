@@ -195,10 +195,9 @@ class SetAbstraction(nn.Module):
         the max over ``dim``; in training the last BatchNorm runs after the pooling
         (:meth:`BatchNormReLU.max_pool`)."""
         if self._folded():
-            x = x.relu_()
             for i in range(1, len(self.linears)):
-                x = F.linear(x, *self._affine(i)).relu_()
-            return x.amax(dim=dim)
+                x = F.linear(x.relu_(), *self._affine(i))
+            return x.amax(dim=dim).relu_()             # max of relu = relu of max: fewer rows
         for linear, norm in zip(self.linears[1:], self.norms[:-1]):
             x = linear(norm(x))
         return self.norms[-1].max_pool(x, dim)
