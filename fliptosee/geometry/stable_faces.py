@@ -57,31 +57,36 @@ def _triangle_solid_angles(tri: np.ndarray) -> np.ndarray:
     return np.abs(2.0 * np.arctan2(num, den))
 
 
-def _merged_faces(hull: trimesh.Trimesh, coplanar_tol_rad: float) -> list[np.ndarray]:
+def _merged_faces(faces: np.ndarray, normals: np.ndarray, areas: np.ndarray, adjacency: np.ndarray,
+                  coplanar_tol_rad: float) -> list[np.ndarray]:
     """Triangle index groups of hull faces, merged by region growing.
 
     Seeds are taken largest triangle first; a group grows over adjacent
     triangles whose normal is within ``coplanar_tol_rad`` of the seed's normal.
     Comparing with the seed, not the neighbour, stops a group creeping round
     the rounded edges of a scanned object.
+
+    Args:
+        faces: (T, 3) hull triangles.  normals, areas: theirs.  adjacency: (A, 2)
+            pairs of triangles sharing an edge.
     """
-    neighbours = [[] for _ in range(len(hull.faces))]
-    for i, j in hull.face_adjacency:
+    neighbours = [[] for _ in range(len(faces))]
+    for i, j in adjacency.tolist():
         neighbours[i].append(j)
         neighbours[j].append(i)
     cos_tol = np.cos(coplanar_tol_rad)
-    group_of = np.full(len(hull.faces), -1)
+    group_of = np.full(len(faces), -1)
     groups = []
-    for seed in np.argsort(-hull.area_faces, kind="stable"):
+    for seed in np.argsort(-areas, kind="stable"):
         if group_of[seed] >= 0:
             continue
-        n_seed = hull.face_normals[seed]
+        near = (normals @ normals[seed] >= cos_tol).tolist()
         group_of[seed] = len(groups)
         members, frontier = [seed], [seed]
         while frontier:
             f = frontier.pop()
             for g in neighbours[f]:
-                if group_of[g] < 0 and hull.face_normals[g] @ n_seed >= cos_tol:
+                if group_of[g] < 0 and near[g]:
                     group_of[g] = len(groups)
                     members.append(g)
                     frontier.append(g)
@@ -89,11 +94,28 @@ def _merged_faces(hull: trimesh.Trimesh, coplanar_tol_rad: float) -> list[np.nda
     return groups
 
 
-def _boundary_edges(hull: trimesh.Trimesh, tris: np.ndarray) -> np.ndarray:
-    """(E, 2) vertex indices of edges used by exactly one triangle of the group."""
-    edges = np.sort(hull.faces[tris][:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2), axis=1)
-    uniq, counts = np.unique(edges, axis=0, return_counts=True)
-    return uniq[counts == 1]
+class _Edges:
+    """The triangle edges of a closed hull: (3T, 2) sorted vertex pairs (triangle t's are rows
+    3t..3t+2), each with the group of its triangle and of the triangle across it."""
+
+    def __init__(self, faces: np.ndarray, tri_to_group: np.ndarray, n_vertices: int):
+        self.pairs = np.sort(faces[:, [[0, 1], [1, 2], [2, 0]]], axis=2).reshape(-1, 2)
+        self.keys = self.pairs[:, 0] * n_vertices + self.pairs[:, 1]      # lexicographic order of pairs
+        order = np.argsort(self.keys, kind="stable")
+        first, second = order[0::2], order[1::2]
+        if len(order) % 2 or not np.array_equal(self.keys[first], self.keys[second]):
+            raise ValueError("the convex hull is not closed (an edge is not shared by two triangles)")
+        across = np.empty_like(order)
+        across[first], across[second] = second, first
+        self.group = np.repeat(tri_to_group, 3)
+        self.other = self.group[across]
+
+    def boundary(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Group k's boundary edges, (E, 2) sorted like ``np.unique(axis=0)``, and the group
+        across each (E,)."""
+        sel = np.flatnonzero((self.group == k) & (self.other != k))
+        sel = sel[np.argsort(self.keys[sel], kind="stable")]
+        return self.pairs[sel], self.other[sel]
 
 
 def stable_faces(vertices_O: np.ndarray, margin: float = 1e-3,
@@ -118,36 +140,41 @@ def stable_faces(vertices_O: np.ndarray, margin: float = 1e-3,
         raise ValueError(f"points have no 3-D convex hull: {exc}") from exc
     if not hull.volume > 0:  # qhull returns a zero-volume hull for flat or collinear points
         raise ValueError("points have no 3-D convex hull (zero volume: flat or collinear)")
-    if not hull.contains(np.zeros((1, 3)))[0]:
+    # Plain arrays: trimesh re-validates its cache on every attribute access.
+    V, F = np.asarray(hull.vertices), np.asarray(hull.faces)
+    tri_normals, tri_areas = np.asarray(hull.face_normals), np.asarray(hull.area_faces)
+    # Inside a convex hull = inside every face plane; within 1e-6 of the size is on the boundary
+    # (a flat cloud's hull is a slab ~1e-7 thick).
+    depth = np.einsum("ij,ij->i", tri_normals, V[F[:, 0]]).min()
+    if not depth > 1e-6 * np.linalg.norm(V, axis=1).max():
         raise ValueError("the centre of mass (origin) must lie inside the convex hull")
 
-    groups = _merged_faces(hull, np.deg2rad(coplanar_tol_deg))
-    tri_to_group = np.empty(len(hull.faces), dtype=int)
+    groups = _merged_faces(F, tri_normals, tri_areas, np.asarray(hull.face_adjacency),
+                           np.deg2rad(coplanar_tol_deg))
+    tri_to_group = np.empty(len(F), dtype=int)
     for k, g in enumerate(groups):
         tri_to_group[g] = k
-    # Map each undirected hull edge to the (two) groups that share it.
-    edge_groups: dict[tuple[int, int], list[int]] = {}
-    for t, f in enumerate(hull.faces):
-        for i, j in ((0, 1), (1, 2), (2, 0)):
-            edge_groups.setdefault(tuple(sorted((f[i], f[j]))), []).append(tri_to_group[t])
+    edges = _Edges(F, tri_to_group, len(V))
 
-    solid = _triangle_solid_angles(hull.vertices[hull.faces])
+    solid = _triangle_solid_angles(V[F])
     n_groups = len(groups)
-    areas = np.array([hull.area_faces[g].sum() for g in groups])
-    normals = np.array([unit(hull.area_faces[g] @ hull.face_normals[g]) for g in groups])
+    areas = np.array([tri_areas[g].sum() for g in groups])
+    normals = np.array([unit(tri_areas[g] @ tri_normals[g]) for g in groups])
+    corners = [V[np.unique(F[g])] for g in groups]
     # Supporting plane of each merged face: its outermost vertex along the normal.
-    heights = np.array([float((hull.vertices[np.unique(hull.faces[g])] @ normals[k]).max())
-                        for k, g in enumerate(groups)])
+    heights = np.array([float((c @ normals[k]).max()) for k, c in enumerate(corners)])
     margins = np.empty(n_groups)
     tip_to = np.full(n_groups, -1)
-    for k, g in enumerate(groups):
+    for k in range(n_groups):
         n = normals[k]
         p = heights[k] * n  # COM projected onto the face plane.
-        edges = _boundary_edges(hull, g)
-        a, b = hull.vertices[edges[:, 0]], hull.vertices[edges[:, 1]]
-        centroid = hull.vertices[np.unique(hull.faces[g])].mean(axis=0)
+        boundary, across = edges.boundary(k)
+        a, b = V[boundary[:, 0]], V[boundary[:, 1]]
+        centroid = corners[k].mean(axis=0)
         # In-plane inward normal of each boundary edge.
-        inward = np.cross(n, b - a)
+        d = b - a
+        inward = np.stack([n[1] * d[:, 2] - n[2] * d[:, 1], n[2] * d[:, 0] - n[0] * d[:, 2],
+                           n[0] * d[:, 1] - n[1] * d[:, 0]], axis=1)                 # n x (b - a)
         inward /= np.linalg.norm(inward, axis=1, keepdims=True)
         flip = np.einsum("ij,ij->i", centroid - a, inward) < 0
         inward[flip] *= -1
@@ -158,8 +185,7 @@ def stable_faces(vertices_O: np.ndarray, margin: float = 1e-3,
             denom = inward @ (p - centroid)
             with np.errstate(divide="ignore", invalid="ignore"):
                 t_cross = np.where(denom < 0, np.einsum("ij,ij->i", a - centroid, inward) / denom, np.inf)
-            for e in edges[np.argsort(t_cross, kind="stable")]:
-                q = next(q for q in edge_groups[tuple(sorted(e))] if q != k)
+            for q in across[np.argsort(t_cross, kind="stable")]:
                 if heights[q] < heights[k]:
                     tip_to[k] = q
                     break
