@@ -3,7 +3,7 @@
 # "Training on CPU" for the accuracy-versus-compute study behind these settings.
 # Paper settings except lr and the epoch cap: Adam 1e-3 (paper 2e-4), batch 16, plateau x0.5,
 # patience 50/150 (prior) and 20/50 (head); 70 epochs (paper: up to 2000), the last 32 on a
-# cosine decay to 0; ~95 min on 2 cores (an epoch cap, not a time budget, so the same command
+# cosine decay to 0; ~80 min on 2 cores alone, heads ~10 min more (an epoch cap, not a time budget, so the same command
 # trains the same number of steps).
 name: blocks_vmf
 data: data/blocks
