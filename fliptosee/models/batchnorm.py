@@ -136,6 +136,8 @@ class BatchNormReLU(nn.BatchNorm1d):
         Compiled in training, the pooling comes first (:func:`batch_norm_relu_max`): the
         same function, and inductor fuses it into fewer passes over the rows.  Eager,
         ``forward`` then ``max`` is faster: ATen's BatchNorm kernels beat the unfused ops.
+        ``max``, not ``amax``, both ways: its backward scatters to one index, 2.5x faster
+        than amax's tie-splitting one, with the same weight gradients.
         """
         if not (self.training and torch.compiler.is_compiling()):
             return self(x).max(dim=dim).values
