@@ -76,9 +76,9 @@ def main() -> None:
         cold, warm = runs[0], runs[1:]
         warm_wall = statistics.median(r["wall"] for r in warm) if warm else float("nan")
         first = "first (given cache)" if args.cache_dir else "cold"
-        print(f"{first}: {cold['wall']:.1f} s, hit rate {cold['hit_rate']:.3f} ({cold['drops']} drops, "
-              f"{1e3 * cold['object_seconds'] / max(cold['drops'], 1):.1f} ms task time per drop incl. "
-              f"proposing)")
+        per_drop = (f", {1e3 * cold['object_seconds'] / cold['drops']:.1f} ms task time per drop incl. proposing"
+                    if cold["drops"] else "")
+        print(f"{first}: {cold['wall']:.1f} s, hit rate {cold['hit_rate']:.3f} ({cold['drops']} drops{per_drop})")
         print(f"warm: median {warm_wall:.1f} s over {len(warm)} runs, hit rate "
               f"{statistics.median(r['hit_rate'] for r in warm) if warm else float('nan'):.3f}")
         if cold["objects"] < cold["objects_in_sets"]:
