@@ -1,0 +1,95 @@
+"""Seed spread of the robustness heads on a frozen prior (an accuracy probe, no timing).
+
+    .venv/bin/python benchmarks/head_seeds.py [--weights MODEL.pt] [--seeds 0 1 2] [--json out.json]
+
+Retrains both robustness heads of a trained vMF/GMM prior (``candidate_aligned`` and
+``mode_supervised``, exactly as ``fliptosee train`` does, with the prior frozen) once per
+seed, and reports for each: the best val BCE and the Success@1 proxy (top-1 within 10 deg of
+a valid alternative) of the robustness and joint rankings on every val cloud, with the
+mean and standard deviation over seeds.  It measures how much of a Table II gap between
+rankings or supervisions one head seed can move; the prior's own seed is not varied (one
+prior run is ~80 min of both cores).  The committed heads are seed 0 of the same recipe.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import statistics
+
+import torch
+
+from fliptosee.config import TrainConfig
+from fliptosee.data.cache import build_view_cache
+from fliptosee.data.table import GroundTruthTable
+from fliptosee.models.train import (ROBUSTNESS_TARGETS, cache_indices, prior_features, take_indices,
+                                    train_robustness_head)
+from fliptosee.prior import PlacementPrior
+
+
+def top1_hits(top: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor, eps_rad: float) -> torch.Tensor:
+    """(B,) bool: each top-1 normal (B, 3) lies within eps of a valid target (B, T, 3)."""
+    cos = torch.einsum("bc,btc->bt", top, targets).masked_fill(~mask, -2.0)
+    return cos.max(dim=1).values >= math.cos(eps_rad)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--weights", default=None, help="checkpoint (default: the committed vMF prior)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--json", default=None, help="also write the report here")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    prior = PlacementPrior.load(args.weights, robustness=None)
+    net, ck = prior.net, prior.checkpoint
+    cfg = TrainConfig(**ck["train_config"])
+    table = GroundTruthTable.load(cfg.data)
+    caches = {split: build_view_cache(table, [split], views, cfg.n_points, cfg.seed, cfg.cache_dir, cfg.workers)
+              for split, views in (("train", cfg.train_views), ("val", None))}
+    features = tuple(prior_features(net, caches[split], cfg.top_k, progress=True, desc=f"{split} features",
+                                    root=cfg.cache_dir) for split in ("train", "val"))
+    val = caches["val"]
+    val_idx = cache_indices(net, val.points_C, root=cfg.cache_dir)
+    with torch.no_grad():                     # the prior's outputs on every val cloud, once
+        batches = []
+        for start in range(0, len(val), 256):
+            rows = torch.arange(start, min(start + 256, len(val))).numpy()
+            e = val.entry[rows]
+            batches.append((net(torch.from_numpy(val.points_C[rows]), take_indices(val_idx, rows)),
+                            torch.from_numpy(val.targets_C[e]), torch.from_numpy(val.target_mask[e])))
+    eps = math.radians(cfg.eps_deg)
+    report = {"weights": args.weights or "committed", "val_clouds": len(val), "runs": []}
+    for seed in args.seeds:
+        for kind in ROBUSTNESS_TARGETS:
+            head, metrics = train_robustness_head(dataclasses.replace(cfg, seed=seed), net, caches["train"], val,
+                                                  kind, features)
+            net.robustness = head.eval()
+            run = {"seed": seed, "targets": kind, "val_bce": round(metrics["val_bce"], 4)}
+            with torch.no_grad():
+                for ranking in ("robustness", "joint"):
+                    hits = torch.cat([top1_hits(net.propose(out, k=cfg.top_k, ranking=ranking)["normals"][:, 0], T, M, eps)
+                                      for out, T, M in batches])
+                    run[ranking] = round(float(hits.float().mean()), 4)
+            print(json.dumps(run), flush=True)
+            report["runs"].append(run)
+    net.robustness = None
+    summary = {}
+    for kind in ROBUSTNESS_TARGETS:
+        runs = [r for r in report["runs"] if r["targets"] == kind]
+        for key in ("val_bce", "robustness", "joint"):
+            values = [r[key] for r in runs]
+            summary[f"{kind} {key}"] = {"mean": round(statistics.mean(values), 4),
+                                        "std": round(statistics.stdev(values), 4) if len(values) > 1 else None}
+    report["summary"] = summary
+    text = json.dumps(report, indent=1)
+    print(text)
+    if args.json:
+        with open(args.json, "w") as f:
+            f.write(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
