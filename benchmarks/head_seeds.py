@@ -27,6 +27,7 @@ from fliptosee.data.table import GroundTruthTable
 from fliptosee.models.train import (ROBUSTNESS_TARGETS, cache_indices, prior_features, take_indices,
                                     train_robustness_head)
 from fliptosee.prior import PlacementPrior
+from json_report import emit          # benchmarks/, the script's folder
 
 
 def top1_hits(top: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor, eps_rad: float) -> torch.Tensor:
@@ -84,11 +85,7 @@ def main() -> None:
             summary[f"{kind} {key}"] = {"mean": round(statistics.mean(values), 4),
                                         "std": round(statistics.stdev(values), 4) if len(values) > 1 else None}
     report["summary"] = summary
-    text = json.dumps(report, indent=1)
-    print(text)
-    if args.json:
-        with open(args.json, "w") as f:
-            f.write(text + "\n")
+    emit(report, args.json)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,6 @@ Train close to val means the prior underfits rather than overfits.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 
 import numpy as np
@@ -30,6 +29,7 @@ from fliptosee.data.cache import ViewCache, build_view_cache
 from fliptosee.data.table import GroundTruthTable
 from fliptosee.models.vmf import log_c3
 from fliptosee.prior import PlacementPrior
+from json_report import emit          # benchmarks/, the script's folder
 
 COS_EPS = math.cos(math.radians(10.0))
 
@@ -117,11 +117,7 @@ def main() -> None:
         rng = np.random.default_rng(np.random.SeedSequence([args.seed, len(cache)]))
         rows = np.sort(rng.choice(len(cache), min(args.clouds, len(cache)), replace=False))
         report[split] = probe(priors, cache, rows)
-    text = json.dumps(report, indent=1)
-    print(text)
-    if args.json:
-        with open(args.json, "w") as f:
-            f.write(text + "\n")
+    emit(report, args.json)
 
 
 if __name__ == "__main__":
