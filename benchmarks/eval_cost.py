@@ -62,20 +62,19 @@ def main() -> None:
         print(f"config {args.config}: sets {[s.name for s in config.sets]}, "
               f"methods {[m.name for m in config.methods]}, max_objects {config.max_objects}, "
               f"workers {config.workers}")
+        first = "given-cache" if args.cache_dir else "cold"
         runs = []
         for i in range(1 + args.repeats):
             t0 = time.perf_counter()
             out = run(config, progress=False)
             out["wall"] = time.perf_counter() - t0
             runs.append(out)
-            label = "warm" if i else ("given-cache" if args.cache_dir else "cold")
-            print(f"{label} run {i}: {out['wall']:.1f} s wall, "
+            print(f"{'warm' if i else first} run {i}: {out['wall']:.1f} s wall, "
                   f"{out['objects']} objects, "
                   f"{out['views']} views, {out['drops']} drops, hit rate {out['hit_rate']:.3f}, "
                   f"per-object task time {out['object_seconds']:.1f} s")
         cold, warm = runs[0], runs[1:]
         warm_wall = statistics.median(r["wall"] for r in warm) if warm else float("nan")
-        first = "first (given cache)" if args.cache_dir else "cold"
         per_drop = (f", {1e3 * cold['object_seconds'] / cold['drops']:.1f} ms task time per drop incl. proposing"
                     if cold["drops"] else "")
         print(f"{first}: {cold['wall']:.1f} s, hit rate {cold['hit_rate']:.3f} ({cold['drops']} drops{per_drop})")

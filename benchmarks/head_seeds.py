@@ -19,21 +19,15 @@ import json
 import math
 import statistics
 
+import numpy as np
 import torch
 
 from fliptosee.config import TrainConfig
-from fliptosee.data.cache import build_view_cache
 from fliptosee.data.table import GroundTruthTable
-from fliptosee.models.train import (ROBUSTNESS_TARGETS, cache_indices, prior_features, take_indices,
-                                    train_robustness_head)
+from fliptosee.models.train import (ROBUSTNESS_TARGETS, cache_indices, head_features, success_at_1, take_indices,
+                                    train_robustness_head, view_caches)
 from fliptosee.prior import PlacementPrior
 from json_report import emit          # benchmarks/, the script's folder
-
-
-def top1_hits(top: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor, eps_rad: float) -> torch.Tensor:
-    """(B,) bool: each top-1 normal (B, 3) lies within eps of a valid target (B, T, 3)."""
-    cos = torch.einsum("bc,btc->bt", top, targets).masked_fill(~mask, -2.0)
-    return cos.max(dim=1).values >= math.cos(eps_rad)
 
 
 def main() -> None:
@@ -47,17 +41,14 @@ def main() -> None:
     prior = PlacementPrior.load(args.weights, robustness=None)
     net, ck = prior.net, prior.checkpoint
     cfg = TrainConfig(**ck["train_config"])
-    table = GroundTruthTable.load(cfg.data)
-    caches = {split: build_view_cache(table, [split], views, cfg.n_points, cfg.seed, cfg.cache_dir, cfg.workers)
-              for split, views in (("train", cfg.train_views), ("val", None))}
-    features = tuple(prior_features(net, caches[split], cfg.top_k, progress=True, desc=f"{split} features",
-                                    root=cfg.cache_dir) for split in ("train", "val"))
+    caches = view_caches(cfg, GroundTruthTable.load(cfg.data))
+    features = head_features(cfg, net, caches)
     val = caches["val"]
     val_idx = cache_indices(net, val.points_C, root=cfg.cache_dir)
     with torch.no_grad():                     # the prior's outputs on every val cloud, once
         batches = []
         for start in range(0, len(val), 256):
-            rows = torch.arange(start, min(start + 256, len(val))).numpy()
+            rows = np.arange(start, min(start + 256, len(val)))
             e = val.entry[rows]
             batches.append((net(torch.from_numpy(val.points_C[rows]), take_indices(val_idx, rows)),
                             torch.from_numpy(val.targets_C[e]), torch.from_numpy(val.target_mask[e])))
@@ -71,8 +62,7 @@ def main() -> None:
             run = {"seed": seed, "targets": kind, "val_bce": round(metrics["val_bce"], 4)}
             with torch.no_grad():
                 for ranking in ("robustness", "joint"):
-                    hits = torch.cat([top1_hits(net.propose(out, k=cfg.top_k, ranking=ranking)["normals"][:, 0], T, M, eps)
-                                      for out, T, M in batches])
+                    hits = torch.cat([success_at_1(net, out, T, M, eps, ranking, cfg.top_k) for out, T, M in batches])
                     run[ranking] = round(float(hits.float().mean()), 4)
             print(json.dumps(run), flush=True)
             report["runs"].append(run)

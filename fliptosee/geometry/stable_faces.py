@@ -57,7 +57,7 @@ def _triangle_solid_angles(tri: np.ndarray) -> np.ndarray:
     return np.abs(2.0 * np.arctan2(num, den))
 
 
-def _merged_faces(faces: np.ndarray, normals: np.ndarray, areas: np.ndarray, adjacency: np.ndarray,
+def _merged_faces(normals: np.ndarray, areas: np.ndarray, adjacency: np.ndarray,
                   coplanar_tol_rad: float) -> list[np.ndarray]:
     """Triangle index groups of hull faces, merged by region growing.
 
@@ -67,15 +67,15 @@ def _merged_faces(faces: np.ndarray, normals: np.ndarray, areas: np.ndarray, adj
     the rounded edges of a scanned object.
 
     Args:
-        faces: (T, 3) hull triangles.  normals, areas: theirs.  adjacency: (A, 2)
-            pairs of triangles sharing an edge.
+        normals, areas: (T, 3) and (T,) of the hull triangles.  adjacency: (A, 2) pairs
+            of triangles sharing an edge.
     """
-    neighbours = [[] for _ in range(len(faces))]
+    neighbours = [[] for _ in range(len(normals))]
     for i, j in adjacency.tolist():
         neighbours[i].append(j)
         neighbours[j].append(i)
     cos_tol = np.cos(coplanar_tol_rad)
-    group_of = np.full(len(faces), -1)
+    group_of = np.full(len(normals), -1)
     groups = []
     for seed in np.argsort(-areas, kind="stable"):
         if group_of[seed] >= 0:
@@ -149,8 +149,7 @@ def stable_faces(vertices_O: np.ndarray, margin: float = 1e-3,
     if not depth > 1e-6 * np.linalg.norm(V, axis=1).max():
         raise ValueError("the centre of mass (origin) must lie inside the convex hull")
 
-    groups = _merged_faces(F, tri_normals, tri_areas, np.asarray(hull.face_adjacency),
-                           np.deg2rad(coplanar_tol_deg))
+    groups = _merged_faces(tri_normals, tri_areas, np.asarray(hull.face_adjacency), np.deg2rad(coplanar_tol_deg))
     tri_to_group = np.empty(len(F), dtype=int)
     for k, g in enumerate(groups):
         tri_to_group[g] = k

@@ -192,8 +192,8 @@ class SetAbstraction(nn.Module):
 
     def _mlp_pool(self, x: Tensor, dim: int) -> Tensor:
         """Layers 1.. of the shared MLP on the first layer's pre-activation (..., C1), then
-        the max over ``dim``; in training the last BatchNorm runs after the pooling
-        (:meth:`BatchNormReLU.max_pool`)."""
+        the max over ``dim`` (:meth:`BatchNormReLU.max_pool`: compiled in training, the last
+        BatchNorm runs after the pooling)."""
         if self._folded():
             for i in range(1, len(self.linears)):
                 x = F.linear(x.relu_(), *self._affine(i))

@@ -78,9 +78,12 @@ def yaw_batch(points: Tensor, targets: Tensor, gen: torch.Generator, jitter: flo
     return points, targets @ R.transpose(1, 2)
 
 
-def success_at_1(net: nn.Module, out: dict, targets: Tensor, mask: Tensor, eps_rad: float) -> Tensor:
-    """(B,) bool: the top-1 proposal lies within eps of a valid target (the val Success@1 proxy)."""
-    top = net.propose(out, k=1)["normals"][:, 0]                       # (B, 3)
+def success_at_1(net: nn.Module, out: dict, targets: Tensor, mask: Tensor, eps_rad: float,
+                 ranking: str = "density", k: int = 1) -> Tensor:
+    """(B,) bool: the top-1 proposal lies within eps of a valid target (the val Success@1 proxy).
+
+    ``ranking`` other than density reranks the top ``k`` candidates (as :meth:`propose`)."""
+    top = net.propose(out, k=k, ranking=ranking)["normals"][:, 0]     # (B, 3)
     cos = torch.einsum("bc,btc->bt", top, targets).masked_fill(~mask, -2.0)
     return cos.max(dim=1).values >= math.cos(eps_rad)
 
@@ -343,6 +346,20 @@ def prior_features(net: PlacementPriorNet, cache: ViewCache, k: int, batch_size:
     return Features(torch.cat(hs), torch.cat(cands), torch.cat(frames))
 
 
+def view_caches(cfg: TrainConfig, table: GroundTruthTable, progress: bool = True) -> dict[str, ViewCache]:
+    """A run's ``train`` (``cfg.train_views`` per placement) and ``val`` (the eval views) caches."""
+    return {split: build_view_cache(table, [split], views, cfg.n_points, cfg.seed, cfg.cache_dir, cfg.workers,
+                                    progress=progress)
+            for split, views in (("train", cfg.train_views), ("val", None))}
+
+
+def head_features(cfg: TrainConfig, net: PlacementPriorNet, caches: dict[str, ViewCache],
+                  progress: bool = True) -> tuple[Features, Features]:
+    """:func:`prior_features` of the train and val caches: the robustness heads' inputs."""
+    return tuple(prior_features(net, caches[split], cfg.top_k, progress=progress, desc=f"{split} features",
+                                root=cfg.cache_dir) for split in ("train", "val"))
+
+
 def train_robustness_head(cfg: TrainConfig, net: PlacementPriorNet, train: ViewCache, val: ViewCache,
                           targets_kind: str, features: tuple[Features, Features], progress: bool = True
                           ) -> tuple[RobustnessHead, dict]:
@@ -437,9 +454,7 @@ def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> 
     table = GroundTruthTable.load(cfg.data)
     run_dir = Path(cfg.out_dir) / cfg.name
     run_dir.mkdir(parents=True, exist_ok=True)
-    caches = {split: build_view_cache(table, [split], views, cfg.n_points, cfg.seed, cfg.cache_dir, cfg.workers,
-                                      progress=progress)
-              for split, views in (("train", cfg.train_views), ("val", None))}
+    caches = view_caches(cfg, table, progress)
     net = build_net(model_args(cfg))
     train_prior(cfg, net, caches["train"], caches["val"], run_dir, progress)
     ck = load_checkpoint(run_dir / "best.pt")
@@ -451,8 +466,7 @@ def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> 
              "table_digest": table.header["config_digest"], "val": val, "robustness_heads": {},
              "command": command}
     if cfg.method not in REGRESSORS and cfg.robustness_heads:
-        features = tuple(prior_features(net, caches[split], cfg.top_k, progress=progress, desc=f"{split} features",
-                                        root=cfg.cache_dir) for split in ("train", "val"))
+        features = head_features(cfg, net, caches, progress)
         for kind in ROBUSTNESS_TARGETS:
             head, metrics = train_robustness_head(cfg, net, caches["train"], caches["val"], kind, features,
                                                   progress)
