@@ -2,9 +2,10 @@
 # with 256/64 FPS centres, bf16 autocast + torch.compile, cached indices; see BUILD-NOTES
 # "Training on CPU" for the accuracy-versus-compute study behind these settings.
 # Paper settings except lr and the epoch cap: Adam 1e-3 (paper 2e-4), batch 16, plateau x0.5,
-# patience 50/150 (prior) and 20/50 (head); 70 epochs (paper: up to 2000), the last 32 on a
-# cosine decay to 0; ~80 min on 2 cores alone, heads ~10 min more (an epoch cap, not a time budget, so the same command
-# trains the same number of steps).
+# patience 50/150 (prior) and 20/50 (head); 130 epochs (paper: up to 2000): 38 at the
+# constant lr, a cosine decay to 0 over epochs 38-70, then a warm restart from 5e-4 decaying
+# to 0 at 130; ~2.4 h on 2 cores alone, heads ~10 min more (an epoch cap, not a time budget,
+# so the same command trains the same number of steps).
 name: blocks_vmf
 data: data/blocks
 out_dir: runs
@@ -22,7 +23,9 @@ warmup_steps: 200
 plateau_patience: 50
 early_stop_patience: 150
 head_patience: 50
-max_epochs: 70
+max_epochs: 130
 cosine_from_epoch: 38
+cosine_restarts: [70]
+restart_lr: 5.0e-4
 time_budget_min: 0
 seed: 0

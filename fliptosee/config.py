@@ -207,6 +207,12 @@ def _set_dotted(data: dict, dotted: str, value) -> None:
     data[keys[-1]] = value
 
 
+def from_dict(cls, data: dict):
+    """Build ``cls`` from a plain mapping, as :func:`to_dict` writes it (nested, lists for
+    tuples); a field the mapping lacks (one added since it was written) takes its default."""
+    return _build(cls, data)
+
+
 def load_config(cls, path: str | Path | None = None, overrides: typing.Sequence[str] = ()):
     """Build ``cls`` from a YAML file plus ``key=value`` overrides (dotted keys nest; values are YAML).
 
@@ -224,7 +230,7 @@ def load_config(cls, path: str | Path | None = None, overrides: typing.Sequence[
             raise ValueError(f"override {item!r} must look like key=value")
         key, raw = item.split("=", 1)
         _set_dotted(data, key.strip(), yaml.safe_load(raw))
-    return _build(cls, data)
+    return from_dict(cls, data)
 
 
 @dataclass(frozen=True)
@@ -251,6 +257,11 @@ class TrainConfig:
             to 0 at ``max_epochs``, per step, in place of the plateau rule (-1: never, the
             paper's schedule).  Resuming a finished constant-lr run with a larger
             ``max_epochs`` and this set to its epoch count continues it exactly.
+        cosine_restarts: epochs at which the cosine starts again (warm restarts), from
+            ``restart_lr``; each cycle ends at 0 at the next restart or at ``max_epochs``.
+            Resuming a finished cosine run with a larger ``max_epochs`` and its epoch count
+            here continues it exactly.
+        restart_lr: the lr each restart starts from (0: the first cycle's starting lr).
         early_stop_patience: epochs without val improvement before stopping.
         max_epochs: hard cap.  time_budget_min: wall-clock cap (0: none).
         jitter_sigma: Gaussian point jitter (cloud units).
@@ -284,6 +295,8 @@ class TrainConfig:
     warmup_steps: int = 0
     plateau_patience: int = 50
     cosine_from_epoch: int = -1
+    cosine_restarts: tuple = ()
+    restart_lr: float = 0.0
     early_stop_patience: int = 150
     max_epochs: int = 2000
     time_budget_min: float = 0.0
@@ -314,6 +327,13 @@ class TrainConfig:
         if not -1 <= self.cosine_from_epoch < self.max_epochs:
             raise ValueError(f"TrainConfig.cosine_from_epoch must be -1 (off) or in [0, max_epochs = "
                              f"{self.max_epochs}), got {self.cosine_from_epoch}")
+        bounds = [self.cosine_from_epoch, *self.cosine_restarts, self.max_epochs]
+        if self.cosine_restarts and (self.cosine_from_epoch < 0 or any(a >= b for a, b in zip(bounds, bounds[1:]))):
+            raise ValueError(f"TrainConfig.cosine_restarts must rise strictly between cosine_from_epoch "
+                             f"({self.cosine_from_epoch}, which must be >= 0) and max_epochs ({self.max_epochs}), "
+                             f"got {list(self.cosine_restarts)}")
+        if self.restart_lr < 0:
+            raise ValueError(f"TrainConfig.restart_lr must be >= 0, got {self.restart_lr}")
         if self.val_clouds < 0:
             raise ValueError(f"TrainConfig.val_clouds must be >= 0, got {self.val_clouds}")
         if self.time_budget_min < 0 or self.warmup_steps < 0 or self.weight_decay < 0 or self.jitter_sigma < 0:

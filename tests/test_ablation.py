@@ -6,7 +6,7 @@ import pytest
 
 from fliptosee.config import DatasetConfig, load_config
 from fliptosee.eval.ablation import drop_count_recall, markdown, train_sweep
-from fliptosee.models.train import load_checkpoint
+from fliptosee.models.train import load_checkpoint, save_checkpoint
 
 
 def test_train_sweep_trains_each_variant_once(tmp_path):
@@ -22,6 +22,16 @@ def test_train_sweep_trains_each_variant_once(tmp_path):
     again = train_sweep("configs/train_tiny.yaml", variants, common, progress=False)
     assert again == rows   # read back, not retrained
     assert stamps == [(tmp_path / "runs" / v / "model.pt").stat().st_mtime_ns for v in variants]
+    # A run from before a config field existed is read back; one with another value is retrained.
+    m4, m8 = (tmp_path / "runs" / v / "model.pt" for v in variants)
+    for path, edit in ((m4, lambda c: c.pop("restart_lr")), (m8, lambda c: c.update(lr=0.5))):
+        ck = load_checkpoint(path)
+        edit(ck["train_config"])
+        save_checkpoint(path, ck)
+    stamps = [p.stat().st_mtime_ns for p in (m4, m8)]
+    assert train_sweep("configs/train_tiny.yaml", variants, common, progress=False)[0] == rows[0]
+    assert m4.stat().st_mtime_ns == stamps[0] and m8.stat().st_mtime_ns != stamps[1]
+    assert load_checkpoint(m8)["train_config"]["lr"] == load_checkpoint(m4)["train_config"]["lr"]
 
 
 def test_drop_count_recall_full_count_recovers_every_mode():

@@ -23,8 +23,9 @@ def test_example_cloud_is_the_rendered_view():
 def test_predict_with_the_shipped_weights_finds_true_modes():
     """No --weights: the committed vMF prior, on the example view (golden for these weights).
 
-    Measured: ranks 2, 3 and 4 are true alternatives (within 10 deg); rank 1, (0, +1, 0), is not:
-    the hidden side of the block makes +y and -y look alike from this camera.
+    Measured: ranks 1, 2 and 4 ((0, 0, +1), (0, -1, 0), (+1, 0, 0)) are true alternatives
+    (within 1.6 deg); ranks 3 and 5, (0, +1, 0) and (-1, 0, 0), are 44 deg from any: the hidden
+    side of the block makes the opposite faces look alike from this camera.
     """
     out = subprocess.run([sys.executable, "-m", "fliptosee.cli", "predict", str(EXAMPLE_CLOUD), "--json"],
                          capture_output=True, text=True, timeout=120)
@@ -35,4 +36,4 @@ def test_predict_with_the_shipped_weights_finds_true_modes():
     assert scores == sorted(scores, reverse=True)
     targets_C = GroundTruthTable.load("data/blocks")[EXAMPLE_OBJECT].placement(EXAMPLE_PLACEMENT).targets_C
     hits = [min(angle_between(np.array(p["normal"]), t) for t in targets_C) < np.radians(10) for p in props]
-    assert sum(hits) >= 3
+    assert hits[0] and sum(hits) >= 3

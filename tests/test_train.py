@@ -85,25 +85,53 @@ def test_prior_only_run_has_no_heads_and_ranks_by_density(tmp_path):
         prior.propose(cloud, ranking="joint")
 
 
-def test_cosine_decay_resumes_a_constant_lr_run_exactly(tmp_path):
-    """A constant-lr run resumed with ``cosine_from_epoch`` = its length trains what one run would."""
+def test_cosine_decay_and_its_restart_resume_exactly(tmp_path):
+    """A constant-lr run resumed with ``cosine_from_epoch`` = its length, then that finished
+    cosine run resumed with a restart at its length, train what one run would."""
     import math
 
     import torch
 
     base = ["configs/train_tiny.yaml"]
     over = [f"cache_dir={tmp_path}/cache", "robustness_heads=false", "warmup_steps=0", "lr=1e-3"]
-    one = load_config(TrainConfig, *base, over + [f"out_dir={tmp_path}/one", "max_epochs=3", "cosine_from_epoch=1"])
-    run(one, progress=False)
+    restart = ["max_epochs=4", "cosine_from_epoch=1", "cosine_restarts=[3]", "restart_lr=5e-4"]
+    run(load_config(TrainConfig, *base, over + [f"out_dir={tmp_path}/one"] + restart), progress=False)
     legs = over + [f"out_dir={tmp_path}/legs"]
     run(load_config(TrainConfig, *base, legs + ["max_epochs=1"]), progress=False)
     run(load_config(TrainConfig, *base, legs + ["max_epochs=3", "cosine_from_epoch=1"]), progress=False)
+    run(load_config(TrainConfig, *base, legs + restart), progress=False)
     a, b = (load_checkpoint(tmp_path / d / "tiny_vmf/last.pt") for d in ("one", "legs"))
     assert [r["lr"] for r in a["log"]] == [r["lr"] for r in b["log"]]
     for k, v in a["state_dict"].items():
         torch.testing.assert_close(v, b["state_dict"][k], rtol=1e-5, atol=1e-6)
-    # Epoch 0 at the constant lr; the last step of epoch 2 sits just before the cosine's end.
+    # Epoch 0 at the constant lr; the last step of epoch 2 sits just before the first cosine's
+    # end, the last of epoch 3 just before the restart's end.
     steps = a["log"][2]["step"] - a["log"][0]["step"]   # steps in the two decay epochs
     assert a["log"][0]["lr"] == 1e-3 and a["decay_lr"] == 1e-3
     assert math.isclose(a["log"][2]["lr"], 1e-3 * 0.5 * (1 + math.cos(math.pi * (steps - 1) / steps)))
     assert math.isclose(a["log"][1]["lr"], 1e-3 * 0.5 * (1 + math.cos(math.pi * (steps / 2 - 1) / steps)))
+    per_epoch = steps // 2
+    assert math.isclose(a["log"][3]["lr"], 5e-4 * 0.5 * (1 + math.cos(math.pi * (per_epoch - 1) / per_epoch)))
+
+
+def test_cosine_lr_cycles():
+    import dataclasses
+    import math
+
+    import pytest
+
+    from fliptosee.models.train import cosine_lr
+
+    cfg = TrainConfig(max_epochs=10, cosine_from_epoch=2, cosine_restarts=(6,), restart_lr=5e-4)
+    assert cosine_lr(cfg, 1e-3, 2, 0, 4) == 1e-3
+    assert math.isclose(cosine_lr(cfg, 1e-3, 4, 0, 4), 0.5e-3)            # half way through the first cycle
+    assert math.isclose(cosine_lr(cfg, 1e-3, 5, 3, 4), 1e-3 * 0.5 * (1 + math.cos(math.pi * 15 / 16)))
+    assert cosine_lr(cfg, 1e-3, 6, 0, 4) == 5e-4                          # the restart
+    assert math.isclose(cosine_lr(cfg, 1e-3, 8, 0, 4), 2.5e-4)
+    assert cosine_lr(dataclasses.replace(cfg, restart_lr=0.0), 1e-3, 6, 0, 4) == 1e-3
+    for bad in ({"cosine_from_epoch": -1}, {"cosine_restarts": (6, 6)}, {"cosine_restarts": (10,)},
+                {"cosine_restarts": (2,)}):
+        with pytest.raises(ValueError, match="cosine_restarts"):
+            dataclasses.replace(cfg, **bad)
+    with pytest.raises(ValueError, match="restart_lr"):
+        dataclasses.replace(cfg, restart_lr=-1.0)

@@ -20,12 +20,15 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from fliptosee.config import DatasetConfig, TrainConfig, load_config, to_dict
+from fliptosee.config import DatasetConfig, TrainConfig, from_dict, load_config, to_dict
 
 
 def train_sweep(base: str | Path, variants: Mapping[str, Sequence[str]], common: Sequence[str] = (),
                 progress: bool = True) -> list[dict]:
     """Train (or read back) one prior per variant; one row of validation metrics each.
+
+    A variant whose ``model.pt`` was trained with the same config (fields added to
+    :class:`TrainConfig` since then at their defaults) is read back, not retrained.
 
     Args:
         base: the training config (``configs/train_vmf.yaml``).
@@ -46,7 +49,7 @@ def train_sweep(base: str | Path, variants: Mapping[str, Sequence[str]], common:
         bar.set_postfix_str(name)
         cfg = load_config(TrainConfig, base, [*common, *overrides, f"name={name}"])
         final = Path(cfg.out_dir) / name / "model.pt"
-        if not (final.is_file() and load_checkpoint(final)["train_config"] == to_dict(cfg)):
+        if not (final.is_file() and from_dict(TrainConfig, load_checkpoint(final)["train_config"]) == cfg):
             final = run(cfg, progress=False)   # one bar per run is enough in a notebook
         ck = load_checkpoint(final)
         log = load_checkpoint(final.with_name("last.pt"))["log"]

@@ -5,7 +5,8 @@
    distances only, so they stay valid under the yaw augmentation; the jitter is
    applied after them (it perturbs the points, not the neighbourhoods).
 2. Prior: Adam + linear warm-up + ReduceLROnPlateau (x0.5 on val loss), optionally
-   a cosine decay to 0 over the last epochs (``cosine_from_epoch``), + early stopping; one epoch = one random cached view of every training placement,
+   a cosine decay to 0 over the last epochs (``cosine_from_epoch``; warm restarts at
+   ``cosine_restarts``), + early stopping; one epoch = one random cached view of every training placement,
    yawed about gravity and jittered, with targets yawed identically.  The encoder
    may run compiled and under bf16 autocast; heads and losses stay float32.
 3. Robustness heads (vMF and GMM priors only), the prior frozen: its float32
@@ -227,6 +228,20 @@ def _plot_curve(rows: list[dict], path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def cosine_lr(cfg: TrainConfig, start_lr: float, epoch: int, i: int, steps_per_epoch: int) -> float:
+    """The cosine schedule's lr at step ``i`` of ``epoch`` (>= ``cfg.cosine_from_epoch``).
+
+    The cycles run between ``cosine_from_epoch``, each of ``cosine_restarts`` and
+    ``max_epochs``; each falls from its starting lr (``start_lr`` for the first,
+    ``restart_lr`` or else ``start_lr`` for the restarts) to 0 at its end.
+    """
+    bounds = [cfg.cosine_from_epoch, *cfg.cosine_restarts, cfg.max_epochs]
+    c = max(j for j in range(len(bounds) - 1) if bounds[j] <= epoch)
+    peak = cfg.restart_lr if c and cfg.restart_lr else start_lr
+    done = ((epoch - bounds[c]) * steps_per_epoch + i) / ((bounds[c + 1] - bounds[c]) * steps_per_epoch)
+    return peak * 0.5 * (1 + math.cos(math.pi * done))
+
+
 def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCache, run_dir: Path,
                 progress: bool = True) -> dict:
     """Train ``net`` (resuming from ``run_dir/last.pt`` if present); returns the best val metrics."""
@@ -269,10 +284,8 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
                 for g in opt.param_groups:
                     g["lr"] = cfg.lr * (step + 1) / cfg.warmup_steps
             elif cosine:
-                done = ((epoch - cfg.cosine_from_epoch) * steps_per_epoch + i) / (
-                    (cfg.max_epochs - cfg.cosine_from_epoch) * steps_per_epoch)
                 for g in opt.param_groups:
-                    g["lr"] = decay_lr * 0.5 * (1 + math.cos(math.pi * done))
+                    g["lr"] = cosine_lr(cfg, decay_lr, epoch, i, steps_per_epoch)
             s = pick[idx]
             points, targets = yaw_batch(torch.from_numpy(train.points_C[s]), torch.from_numpy(train.targets_C[idx]),
                                         gen, cfg.jitter_sigma)
