@@ -22,7 +22,7 @@ import statistics
 import numpy as np
 import torch
 
-from fliptosee.config import TrainConfig
+from fliptosee.config import TrainConfig, from_dict
 from fliptosee.data.table import GroundTruthTable
 from fliptosee.models.train import (ROBUSTNESS_TARGETS, cache_indices, head_features, success_at_1, take_indices,
                                     train_robustness_head, view_caches)
@@ -40,7 +40,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     prior = PlacementPrior.load(args.weights, robustness=None)
     net, ck = prior.net, prior.checkpoint
-    cfg = TrainConfig(**ck["train_config"])
+    cfg = from_dict(TrainConfig, ck["train_config"])
     caches = view_caches(cfg, GroundTruthTable.load(cfg.data))
     features = head_features(cfg, net, caches)
     val = caches["val"]
