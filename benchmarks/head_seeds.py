@@ -8,7 +8,7 @@ seed, and reports for each: the best val BCE and the Success@1 proxy (top-1 with
 a valid alternative) of the robustness and joint rankings on every val cloud, with the
 mean and standard deviation over seeds.  It measures how much of a Table II gap between
 rankings or supervisions one head seed can move; the prior's own seed is not varied (one
-prior run is ~2.4 h of both cores).  The committed heads are seed 0 of the same recipe.
+prior run is ~3.5 h of both cores).  The committed heads are seed 0 of the same recipe.
 """
 
 from __future__ import annotations

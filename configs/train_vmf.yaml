@@ -2,10 +2,10 @@
 # with 256/64 FPS centres, bf16 autocast + torch.compile, cached indices; see BUILD-NOTES
 # "Training on CPU" for the accuracy-versus-compute study behind these settings.
 # Paper settings except lr and the epoch cap: Adam 1e-3 (paper 2e-4), batch 16, plateau x0.5,
-# patience 50/150 (prior) and 20/50 (head); 130 epochs (paper: up to 2000): 38 at the
-# constant lr, a cosine decay to 0 over epochs 38-70, then a warm restart from 5e-4 decaying
-# to 0 at 130; ~2.4 h on 2 cores alone, heads ~10 min more (an epoch cap, not a time budget,
-# so the same command trains the same number of steps).
+# patience 50/150 (prior) and 20/50 (head); 190 epochs (paper: up to 2000): 38 at the
+# constant lr, a cosine decay to 0 over epochs 38-70, then two warm restarts from 5e-4, each
+# decaying to 0 (at 130 and at 190); ~3.5 h on 2 cores alone, heads ~10 min more (an epoch
+# cap, not a time budget, so the same command trains the same number of steps).
 name: blocks_vmf
 data: data/blocks
 out_dir: runs
@@ -23,9 +23,9 @@ warmup_steps: 200
 plateau_patience: 50
 early_stop_patience: 150
 head_patience: 50
-max_epochs: 130
+max_epochs: 190
 cosine_from_epoch: 38
-cosine_restarts: [70]
+cosine_restarts: [70, 130]
 restart_lr: 5.0e-4
 time_budget_min: 0
 seed: 0

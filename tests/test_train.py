@@ -67,6 +67,26 @@ def test_cli_publish_copies_weights_and_card(tiny_checkpoint, tmp_path):
         publish(tiny_checkpoint.parent / "last.pt", "x", tmp_path)
 
 
+def test_committed_weights_are_what_their_configs_train():
+    """Each committed model card's train config is ``configs/train_<method>.yaml`` up to the run
+    name and the thread count (rounding only), and the weights file carries the same config:
+    the README's reproduce loop trains what is committed."""
+    import dataclasses
+
+    from fliptosee.config import from_dict
+    from fliptosee.prior import WEIGHTS_DIR
+
+    cards = sorted(WEIGHTS_DIR.glob("*_blocks.json"))
+    assert [c.stem for c in cards] == ["gmm_blocks", "lsg_blocks", "mlp_blocks", "vmf_blocks"]
+    for path in cards:
+        card = json.loads(path.read_text())
+        trained = from_dict(TrainConfig, card["train_config"])
+        config = load_config(TrainConfig, f"configs/train_{card['method']}.yaml")
+        assert dataclasses.replace(trained, name=config.name, threads=config.threads) == config, path.name
+        assert card["command"].startswith(f"fliptosee train --config configs/train_{card['method']}.yaml")
+        assert load_checkpoint(path.with_suffix(".pt"))["train_config"] == card["train_config"], path.name
+
+
 def test_prior_only_run_has_no_heads_and_ranks_by_density(tmp_path):
     import numpy as np
     import pytest
