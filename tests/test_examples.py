@@ -36,4 +36,4 @@ def test_predict_with_the_shipped_weights_finds_true_modes():
     assert scores == sorted(scores, reverse=True)
     targets_C = GroundTruthTable.load("data/blocks")[EXAMPLE_OBJECT].placement(EXAMPLE_PLACEMENT).targets_C
     hits = [min(angle_between(np.array(p["normal"]), t) for t in targets_C) < np.radians(10) for p in props]
-    assert hits[0] and sum(hits) >= 3
+    assert hits == [True, True, True, False, False]

@@ -1,4 +1,5 @@
-"""End-to-end training on the tiny table: CLI, checkpoint contents, resume."""
+"""End-to-end training on the tiny table (CLI, checkpoint contents, resume, the lr schedule), and
+the committed weights' configs."""
 
 from __future__ import annotations
 
