@@ -173,7 +173,9 @@ def to_dict(cfg) -> dict:
     return json.loads(json.dumps(d, default=list))
 
 
-def _build(cls, data: dict):
+def from_dict(cls, data: dict):
+    """Build ``cls`` from a plain mapping, as :func:`to_dict` writes it (nested, lists for
+    tuples); a field the mapping lacks (one added since it was written) takes its default."""
     if not isinstance(data, dict):
         raise ValueError(f"{cls.__name__}: expected a mapping, got {data!r}")
     hints = typing.get_type_hints(cls)
@@ -185,7 +187,7 @@ def _build(cls, data: dict):
     for key, value in data.items():
         hint = hints[key]
         if dataclasses.is_dataclass(hint):
-            value = _build(hint, value)
+            value = from_dict(hint, value)
         elif hint is tuple and isinstance(value, list):
             value = tuple(value)
         elif hint is dict and isinstance(value, dict):
@@ -205,12 +207,6 @@ def _set_dotted(data: dict, dotted: str, value) -> None:
     for k in keys[:-1]:
         data = data.setdefault(k, {})
     data[keys[-1]] = value
-
-
-def from_dict(cls, data: dict):
-    """Build ``cls`` from a plain mapping, as :func:`to_dict` writes it (nested, lists for
-    tuples); a field the mapping lacks (one added since it was written) takes its default."""
-    return _build(cls, data)
 
 
 def load_config(cls, path: str | Path | None = None, overrides: typing.Sequence[str] = ()):
@@ -327,7 +323,7 @@ class TrainConfig:
         if not -1 <= self.cosine_from_epoch < self.max_epochs:
             raise ValueError(f"TrainConfig.cosine_from_epoch must be -1 (off) or in [0, max_epochs = "
                              f"{self.max_epochs}), got {self.cosine_from_epoch}")
-        bounds = [self.cosine_from_epoch, *self.cosine_restarts, self.max_epochs]
+        bounds = self.cosine_bounds()
         if self.cosine_restarts and (self.cosine_from_epoch < 0 or any(a >= b for a, b in zip(bounds, bounds[1:]))):
             raise ValueError(f"TrainConfig.cosine_restarts must rise strictly between cosine_from_epoch "
                              f"({self.cosine_from_epoch}, which must be >= 0) and max_epochs ({self.max_epochs}), "
@@ -340,3 +336,8 @@ class TrainConfig:
             raise ValueError("TrainConfig: time_budget_min, warmup_steps, weight_decay and jitter_sigma "
                              f"must be >= 0, got {self.time_budget_min}, {self.warmup_steps}, "
                              f"{self.weight_decay}, {self.jitter_sigma}")
+
+    def cosine_bounds(self) -> list[int]:
+        """The epochs where the cosine cycles start and end: ``cosine_from_epoch``, each of
+        ``cosine_restarts``, ``max_epochs``."""
+        return [self.cosine_from_epoch, *self.cosine_restarts, self.max_epochs]

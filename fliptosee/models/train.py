@@ -235,7 +235,7 @@ def cosine_lr(cfg: TrainConfig, start_lr: float, epoch: int, i: int, steps_per_e
     ``max_epochs``; each falls from its starting lr (``start_lr`` for the first,
     ``restart_lr`` or else ``start_lr`` for the restarts) to 0 at its end.
     """
-    bounds = [cfg.cosine_from_epoch, *cfg.cosine_restarts, cfg.max_epochs]
+    bounds = cfg.cosine_bounds()
     c = max(j for j in range(len(bounds) - 1) if bounds[j] <= epoch)
     peak = cfg.restart_lr if c and cfg.restart_lr else start_lr
     done = ((epoch - bounds[c]) * steps_per_epoch + i) / ((bounds[c + 1] - bounds[c]) * steps_per_epoch)
