@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from fliptosee.config import PhysicsConfig, SettleCriteria, to_dict
+from fliptosee.config import PhysicsConfig, SettleCriteria, from_dict, to_dict
 from fliptosee.data.table import GroundTruthTable, write_atomic
 from fliptosee.eval.config import EvalConfig, MethodSpec
 from fliptosee.eval.metrics import ViewRecord, evaluate_views
@@ -210,8 +210,8 @@ def evaluate_object(set_index: int, object_index: int) -> dict:
     draws = [ds.draw(i) for i, (e, _) in enumerate(ds.samples) if ds.entries[e].object_index == object_index]
     dcfg = table.config
     eps_rad = float(np.deg2rad(dcfg["eps_deg"]))
-    criteria = SettleCriteria(**dcfg["settle"])
-    physics = PhysicsConfig(**dcfg["physics"])
+    criteria = from_dict(SettleCriteria, dcfg["settle"])
+    physics = from_dict(PhysicsConfig, dcfg["physics"])
     cache = ObjectVerifyCache(config.cache_dir or None, table.header["config_digest"], record.id)
     R_WO = {e.placement: e.R_WO for e in ds.entries if e.object_index == object_index}
     scene = None
