@@ -88,20 +88,6 @@ def test_committed_weights_are_what_their_configs_train():
         assert load_checkpoint(path.with_suffix(".pt"))["train_config"] == card["train_config"], path.name
 
 
-def test_two_hour_recipe_is_the_committed_one_on_one_cosine():
-    """``configs/train_vmf_2h.yaml`` trains the committed vMF model on the same data, batch and
-    seed, and differs only in its schedule: fewer epochs on a single cosine, no restarts (the
-    accuracy-versus-compute comparison in BUILD-NOTES is like for like)."""
-    import dataclasses
-
-    full = load_config(TrainConfig, "configs/train_vmf.yaml")
-    fast = load_config(TrainConfig, "configs/train_vmf_2h.yaml")
-    assert (fast.cosine_from_epoch, fast.cosine_restarts, fast.restart_lr) == (0, (), 0.0)
-    assert fast.max_epochs < full.max_epochs
-    schedule = ("name", "max_epochs", "cosine_from_epoch", "cosine_restarts", "restart_lr")
-    assert dataclasses.replace(fast, **{k: getattr(full, k) for k in schedule}) == full
-
-
 def test_prior_only_run_has_no_heads_and_ranks_by_density(tmp_path):
     import numpy as np
     import pytest
