@@ -64,6 +64,23 @@ def test_one_regrasp_on_a_small_block_reveals_new_surface(tmp_path):
     assert all(p.stat().st_size > 5000 for p in result.pngs)
 
 
+def test_one_regrasp_on_a_ycb_scan_reveals_new_surface(tmp_path):
+    """The station on a real scan (its convex hull collides with the fingers): the foam brick,
+    one regrasp, the CHSA baseline.  Skips without the YCB meshes."""
+    from fliptosee.geometry.ycb import resolve_ycb_dir
+
+    try:
+        ycb_dir = resolve_ycb_dir()
+    except FileNotFoundError as err:
+        pytest.skip(str(err))
+    config = load_config(DemoConfig, TINY, [f"out_dir={tmp_path}", "station.object=061_foam_brick",
+                                            f"station.ycb_dir={ycb_dir}"])
+    first, step = run(config, progress=False).steps
+    assert step.chosen is not None and step.proposals[step.chosen].status == "feasible"
+    assert step.settled_as_predicted is True and step.settle_error_deg <= 10.0
+    assert step.coverage > first.coverage + 0.15
+
+
 def test_cli_demo_runs_and_rejects_a_bad_object(tmp_path):
     cmd = [sys.executable, "-m", "fliptosee.cli", "demo", "--config", str(TINY), "--regrasps", "0",
            "--out-dir", str(tmp_path), "--quiet"]
