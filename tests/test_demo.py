@@ -10,6 +10,7 @@ import pytest
 pytest.importorskip("pydrake")
 
 from fliptosee.config import load_config
+from fliptosee.geometry.ycb import resolve_ycb_dir
 from fliptosee.robot.config import DemoConfig
 from fliptosee.robot.demo import run
 from fliptosee.robot.meshcat import chromium, screenshot_html
@@ -67,8 +68,6 @@ def test_one_regrasp_on_a_small_block_reveals_new_surface(tmp_path):
 def test_one_regrasp_on_a_ycb_scan_reveals_new_surface(tmp_path):
     """The station on a real scan (its convex hull collides with the fingers): the foam brick,
     one regrasp, the CHSA baseline.  Skips without the YCB meshes."""
-    from fliptosee.geometry.ycb import resolve_ycb_dir
-
     try:
         ycb_dir = resolve_ycb_dir()
     except FileNotFoundError as err:
