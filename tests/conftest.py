@@ -20,3 +20,14 @@ def tiny_checkpoint(tmp_path_factory) -> Path:
     cfg = load_config(TrainConfig, Path(__file__).resolve().parents[1] / "configs" / "train_tiny.yaml",
                       [f"out_dir={root}/runs", f"cache_dir={root}/cache", "max_epochs=1", "head_epochs=1"])
     return Path(run(cfg, progress=False))
+
+
+@pytest.fixture(scope="session")
+def ycb_root() -> Path:
+    """The YCB mesh folder (``$FLIPTOSEE_YCB_DIR``); tests that take it skip without one."""
+    from fliptosee.geometry.ycb import resolve_ycb_dir
+
+    try:
+        return resolve_ycb_dir()
+    except FileNotFoundError as err:
+        pytest.skip(str(err))

@@ -10,7 +10,6 @@ import pytest
 pytest.importorskip("pydrake")
 
 from fliptosee.config import load_config
-from fliptosee.geometry.ycb import resolve_ycb_dir
 from fliptosee.robot.config import DemoConfig
 from fliptosee.robot.demo import run
 from fliptosee.robot.meshcat import chromium, screenshot_html
@@ -65,15 +64,11 @@ def test_one_regrasp_on_a_small_block_reveals_new_surface(tmp_path):
     assert all(p.stat().st_size > 5000 for p in result.pngs)
 
 
-def test_one_regrasp_on_a_ycb_scan_reveals_new_surface(tmp_path):
+def test_one_regrasp_on_a_ycb_scan_reveals_new_surface(tmp_path, ycb_root):
     """The station on a real scan (its convex hull collides with the fingers): the foam brick,
     one regrasp, the CHSA baseline.  Skips without the YCB meshes."""
-    try:
-        ycb_dir = resolve_ycb_dir()
-    except FileNotFoundError as err:
-        pytest.skip(str(err))
     config = load_config(DemoConfig, TINY, [f"out_dir={tmp_path}", "station.object=061_foam_brick",
-                                            f"station.ycb_dir={ycb_dir}"])
+                                            f"station.ycb_dir={ycb_root}"])
     first, step = run(config, progress=False).steps
     assert step.chosen is not None and step.proposals[step.chosen].status == "feasible"
     assert step.settled_as_predicted is True and step.settle_error_deg <= 10.0

@@ -34,14 +34,6 @@ COM_ATOL = 1e-9
 
 
 @pytest.fixture(scope="module")
-def ycb_root() -> Path:
-    try:
-        return resolve_ycb_dir()
-    except FileNotFoundError as err:
-        pytest.skip(str(err))
-
-
-@pytest.fixture(scope="module")
 def ycb_objects(ycb_root):
     return {ycb_id: ycb_object(ycb_id, ycb_root) for ycb_id in SOURCES_EXTENTS}
 
