@@ -35,7 +35,8 @@ fi
 if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
-if ! .venv/bin/python -c 'import fliptosee, pydrake, torch, open3d, pytest, ray, nbclient, ipykernel' 2>/dev/null; then
+if ! .venv/bin/python -c 'import fliptosee, pydrake, torch, open3d, pytest, ray, nbclient, ipykernel' 2>/dev/null \
+   || [ ! -x .venv/bin/ruff ]; then
   .venv/bin/python -m pip install -q --upgrade pip
   .venv/bin/python -m pip install -q -e '.[test]'
 fi

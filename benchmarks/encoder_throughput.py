@@ -15,7 +15,9 @@ What it measures
     float32 or bfloat16 autocast; ``PointNet2Config(fused_batchnorm=True)``
     (ATen's fused BatchNorm kernel: faster, ~1e-4 less accurate in the batch
     variance, see ``fliptosee.models.batchnorm``); and ``torch.compile``
-    (``--compile``; skipped with a note if it fails).  The reference always
+    (``--compile``; skipped with a note if it fails).  Training runs the compiled
+    fused-BN encoder in bf16 where the CPU has native bf16 and in float32 elsewhere
+    (``bf16: auto``); the header says which this CPU is.  The reference always
     computes its indices in ``forward`` (that is the classic code).
 
     Each timed repeat runs every variant once, in a rotating order, so load from
@@ -43,6 +45,7 @@ from dataclasses import dataclass, field, replace
 import torch
 
 from fliptosee.models.pointnet2 import PointNet2Config, PointNet2Encoder
+from fliptosee.models.precision import native_bf16
 from fliptosee.models.pointnet2_reference import PointNet2Reference, copy_weights
 
 
@@ -107,7 +110,8 @@ def main() -> None:
     parser.add_argument("--npoint", type=int, nargs=2, default=None, metavar=("SA1", "SA2"),
                         help="FPS centres of the two sampled layers (default 512 128; training uses 256 64)")
     parser.add_argument("--compile", action="store_true",
-                        help="add torch.compile variants (fp32, and bf16 + fused BN: the training set-up)")
+                        help="add torch.compile variants (fp32; fused BN in fp32 and bf16: the training set-up "
+                             "without and with native bf16)")
     parser.add_argument("--no-reference", action="store_true", help="skip the (slow) reference")
     parser.add_argument("--no-reference-warmup", action="store_true",
                         help="skip the reference's untimed warm-up step (it is eager code; saves a slow step)")
@@ -147,6 +151,8 @@ def main() -> None:
     if args.compile:
         m = ours()
         variants.append(Variant("ours fp32 torch.compile, cached", m, cached=True, call=torch.compile(m)))
+        m = ours(fused_batchnorm=True)
+        variants.append(Variant("ours fp32 fused BN compile, cached", m, cached=True, call=torch.compile(m)))
         m = ours(fused_batchnorm=True)
         variants.append(Variant("ours bf16 fused BN compile, cached", m, cached=True, bf16=True,
                                 call=torch.compile(m)))
@@ -191,7 +197,8 @@ def main() -> None:
     print(f"PointNet++ SSG encoder ({'lite' if args.lite else 'full'} width, h = {config.feature_dim}, "
           f"npoint {config.npoint}), "
           f"batch {args.batch} x {args.points} points, torch {torch.__version__}, "
-          f"{torch.get_num_threads()} threads, CPU capability {torch.backends.cpu.get_cpu_capability()}")
+          f"{torch.get_num_threads()} threads, CPU capability {torch.backends.cpu.get_cpu_capability()}, "
+          f"native bf16 {native_bf16()}")
     print(f"medians of {args.repeats} training steps and {args.latency_repeats} batch-1 calls "
           f"(training phase {t_train:.0f} s)")
     if compile_note:

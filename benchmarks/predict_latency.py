@@ -23,6 +23,7 @@ import torch
 from fliptosee.cli import read_cloud
 from fliptosee.examples import EXAMPLE_CLOUD
 from fliptosee.models.canonical import canonical_yaw, to_K
+from fliptosee.models.precision import native_bf16
 from fliptosee.prior import PlacementPrior, hull_probability, prepare_cloud
 
 
@@ -53,7 +54,8 @@ def main() -> None:
     net = prior.net
     cloud = read_cloud(EXAMPLE_CLOUD)
     print(f"weights {args.weights or 'committed'}; cloud {EXAMPLE_CLOUD.name} ({len(cloud)} points); "
-          f"median (p90) of {args.repeats}, ms; the variants of each table are interleaved")
+          f"median (p90) of {args.repeats}, ms; the variants of each table are interleaved; "
+          f"CPU capability {torch.backends.cpu.get_cpu_capability()}, native bf16: {native_bf16()}")
     for threads in args.threads:
         torch.set_num_threads(threads)
         points = torch.from_numpy(prepare_cloud(cloud, prior.n_points))[None]

@@ -1,5 +1,5 @@
 # gmm on Block ID train (val for early stopping), on 2 CPU cores: lite encoder (width 0.5)
-# with 256/64 FPS centres, bf16 autocast + torch.compile, cached indices; see BUILD-NOTES
+# with 256/64 FPS centres, bf16 autocast (where native) + torch.compile, cached indices; see BUILD-NOTES
 # "Training on CPU" for the accuracy-versus-compute study behind these settings.
 # Paper settings except lr and the epoch cap: Adam 1e-3 (paper 2e-4), batch 16, plateau x0.5,
 # patience 50/150 (prior) and 20/50 (head); 40 epochs (paper: up to 2000), the last 20 on a
@@ -12,7 +12,7 @@ method: gmm
 width: 0.5
 npoint: [256, 64]
 nsample: [32, 64]
-bf16: true
+bf16: auto   # bf16 autocast where the CPU has native bf16 (AMX / AVX512-BF16), float32 elsewhere
 compile: true
 train_views: 4
 val_clouds: 2000

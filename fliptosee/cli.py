@@ -166,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
     pr.add_argument("--ranking", choices=["density", "robustness", "joint"], default="joint")
     pr.add_argument("--weights", default=None, help="checkpoint (default: the committed vMF prior)")
     pr.add_argument("--bf16", action="store_true",
-                    help="encoder under bfloat16 autocast, as trained (faster on CPUs with AMX/AVX512-BF16)")
+                    help="encoder under bfloat16 autocast, as trained (faster on CPUs with AMX/AVX512-BF16, "
+                         "much slower on others: it warns there)")
     pr.add_argument("--hull", action="store_true",
                     help="the observed hull check: add the visible hull's stable faces to the candidates and "
                          "score all by prior and hull (an extension of the paper; see README)")

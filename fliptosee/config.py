@@ -243,7 +243,9 @@ class TrainConfig:
             instead of the two-pass exact one (1.55x); see BUILD-NOTES.
         compile: ``torch.compile`` the encoder for training steps (~25 s to compile).
         bf16: run the encoder under bfloat16 autocast in training (the heads and losses stay
-            float32); 1.5-1.8x on CPUs with AMX / AVX512-BF16, see BUILD-NOTES.
+            float32): ``true``, ``false``, or ``auto``: bf16 where the CPU has native bf16
+            (AMX / AVX512-BF16: 1.5-1.8x faster), float32 elsewhere (emulated bf16 is ~8x
+            slower; :mod:`fliptosee.models.precision`).  A run records what it resolved to.
         n_points: points per cloud.
         n_components: mixture components M.  kappa_max: vMF concentration cap.
         train_views: cached views per training placement (of the 32-camera lattice).
@@ -280,7 +282,7 @@ class TrainConfig:
     nsample: tuple = (32, 64)
     fused_batchnorm: bool = True
     compile: bool = False
-    bf16: bool = False
+    bf16: bool | str = False
     n_points: int = 1024
     n_components: int = 14
     kappa_max: float = 150.0
@@ -315,6 +317,8 @@ class TrainConfig:
         _require_positive(self, "width", "n_points", "n_components", "kappa_max", "train_views",
                           "batch_size", "lr", "plateau_patience", "early_stop_patience", "max_epochs",
                           "head_epochs", "head_lr", "head_patience", "eps_deg", "top_k", "threads", "workers")
+        if not (isinstance(self.bf16, bool) or self.bf16 == "auto"):
+            raise ValueError(f"TrainConfig.bf16 must be true, false or auto, got {self.bf16!r}")
         if len(self.npoint) != 2 or len(self.nsample) != 2 or max(self.npoint) > self.n_points:
             raise ValueError(f"TrainConfig.npoint {self.npoint} and nsample {self.nsample} need two entries "
                              f"each, with npoint <= n_points ({self.n_points})")

@@ -24,6 +24,7 @@ import torch
 from fliptosee.geometry.modes import EPS_RAD, pick_distinct
 from fliptosee.geometry.rotations import GRAVITY_C
 from fliptosee.models.canonical import encode_in_K
+from fliptosee.models.precision import resolve_bf16
 from fliptosee.models.regression import RegressionNet
 from fliptosee.models.robustness import RANKINGS, RobustnessHead
 from fliptosee.models.train import build_net, load_checkpoint, save_checkpoint, write_model_card
@@ -144,23 +145,24 @@ def prepare_cloud(points: np.ndarray, n_points: int, seed: int = 0) -> np.ndarra
 class PlacementPrior:
     """A trained network (vMF/GMM prior with an optional robustness head, or a regressor)."""
 
-    def __init__(self, net: torch.nn.Module, checkpoint: dict, robustness: str | None, bf16: bool = False):
+    def __init__(self, net: torch.nn.Module, checkpoint: dict, robustness: str | None, bf16: bool | str = False):
         self.net = net.eval()
         self.checkpoint = checkpoint
         self.robustness = robustness
-        self.bf16 = bf16
+        self.bf16 = resolve_bf16(bf16)
         self.n_points = int(checkpoint["train_config"]["n_points"])
 
     @classmethod
     def load(cls, path: str | Path | None = None, robustness: str | None = "candidate_aligned",
-             bf16: bool = False) -> "PlacementPrior":
+             bf16: bool | str = False) -> "PlacementPrior":
         """Load a checkpoint (``model.pt`` of ``fliptosee train``); no path: the committed weights.
 
         Args:
             robustness: which robustness head to rank with (``candidate_aligned``,
                 ``mode_supervised``) or None for density only.
             bf16: run the encoder under bfloat16 autocast, as it was trained (heads stay
-                float32).  ~1.7x faster on CPUs with AMX / AVX512-BF16, slower on others;
+                float32).  ~1.7x faster on CPUs with AMX / AVX512-BF16, many times slower on
+                others (True warns there; ``"auto"`` uses it only where it is native);
                 proposals move by a fraction of a degree (see BUILD-NOTES).
         """
         if path is None and not DEFAULT_WEIGHTS.is_file():

@@ -70,8 +70,9 @@ def test_cli_publish_copies_weights_and_card(tiny_checkpoint, tmp_path):
 
 def test_committed_weights_are_what_their_configs_train():
     """Each committed model card's train config is ``configs/train_<method>.yaml`` up to the run
-    name and the thread count (rounding only), and the weights file carries the same config:
-    the README's reproduce loop trains what is committed."""
+    name, the thread count (rounding only) and what ``bf16: auto`` resolved to on the machine
+    that trained it, and the weights file carries the same config: the README's reproduce
+    loop trains what is committed."""
     import dataclasses
 
     from fliptosee.config import from_dict
@@ -83,22 +84,27 @@ def test_committed_weights_are_what_their_configs_train():
         card = json.loads(path.read_text())
         trained = from_dict(TrainConfig, card["train_config"])
         config = load_config(TrainConfig, f"configs/train_{card['method']}.yaml")
-        assert dataclasses.replace(trained, name=config.name, threads=config.threads) == config, path.name
+        assert config.bf16 == "auto" and isinstance(trained.bf16, bool), path.name
+        assert dataclasses.replace(trained, name=config.name, threads=config.threads, bf16="auto") == config, \
+            path.name
         assert card["command"].startswith(f"fliptosee train --config configs/train_{card['method']}.yaml")
         assert load_checkpoint(path.with_suffix(".pt"))["train_config"] == card["train_config"], path.name
 
 
 def test_prior_only_run_has_no_heads_and_ranks_by_density(tmp_path):
+    """(With ``bf16: auto``, the checkpoint records the precision it resolved to.)"""
     import numpy as np
     import pytest
 
+    from fliptosee.models.precision import native_bf16
     from fliptosee.prior import PlacementPrior
 
     cfg = load_config(TrainConfig, "configs/train_tiny.yaml",
                       [f"out_dir={tmp_path}/runs", f"cache_dir={tmp_path}/cache", "max_epochs=1",
-                       "robustness_heads=false"])
+                       "robustness_heads=false", "bf16=auto"])
     ck = load_checkpoint(run(cfg, progress=False))
     assert ck["robustness_heads"] == {}
+    assert ck["train_config"]["bf16"] is native_bf16()   # what ran, not "auto"
     prior = PlacementPrior.load(tmp_path / "runs/tiny_vmf/model.pt")
     cloud = np.random.default_rng(0).normal(size=(300, 3)) * [0.1, 0.05, 0.03]
     assert len(prior.propose(cloud, k=3, ranking="density")) == 3
@@ -156,3 +162,24 @@ def test_cosine_lr_cycles():
             dataclasses.replace(cfg, **bad)
     with pytest.raises(ValueError, match="restart_lr"):
         dataclasses.replace(cfg, restart_lr=-1.0)
+
+
+def test_bf16_setting_resolves_against_the_cpu(monkeypatch):
+    """``auto`` is bf16 exactly where the CPU has native bf16; ``true`` stays true but warns
+    where it is emulated (many times slower); anything else is refused by name."""
+    import pytest
+
+    from fliptosee.models import precision
+
+    for native in (False, True):
+        monkeypatch.setattr(precision, "native_bf16", lambda native=native: native)
+        assert precision.resolve_bf16("auto") is native
+        assert precision.resolve_bf16(False) is False
+    monkeypatch.setattr(precision, "native_bf16", lambda: False)
+    with pytest.warns(RuntimeWarning, match="without native bf16"):
+        assert precision.resolve_bf16(True) is True
+    with pytest.raises(ValueError, match="bf16 must be true, false or auto"):
+        precision.resolve_bf16("fast")
+    with pytest.raises(ValueError, match="TrainConfig.bf16 must be true, false or auto"):
+        load_config(TrainConfig, "configs/train_tiny.yaml", ["bf16=fast"])
+    assert load_config(TrainConfig, "configs/train_vmf.yaml").bf16 == "auto"

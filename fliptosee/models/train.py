@@ -8,7 +8,8 @@
    a cosine decay to 0 over the last epochs (``cosine_from_epoch``; warm restarts at
    ``cosine_restarts``), + early stopping; one epoch = one random cached view of every training placement,
    yawed about gravity and jittered, with targets yawed identically.  The encoder
-   may run compiled and under bf16 autocast; heads and losses stay float32.
+   may run compiled and under bf16 autocast (``bf16: auto``: where the CPU has native
+   bf16, :mod:`~fliptosee.models.precision`); heads and losses stay float32.
 3. Robustness heads (vMF and GMM priors only), the prior frozen: its float32
    features and top-k candidates of every cached view are computed once, then one
    head is trained on candidate-aligned targets and one mode-supervised.
@@ -24,7 +25,7 @@ import hashlib
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +38,7 @@ from fliptosee.data.cache import ViewCache, build_view_cache
 from fliptosee.data.table import GroundTruthTable, write_atomic
 from fliptosee.models.canonical import encode_in_K, to_K
 from fliptosee.models.pointnet2 import PointNet2Config, SAIndices
+from fliptosee.models.precision import resolve_bf16
 from fliptosee.models.prior import PlacementPriorNet, PriorConfig
 from fliptosee.models.regression import REGRESSORS, RegressionNet
 from fliptosee.models.robustness import (RobustnessHead, candidate_aligned_targets, mode_supervised_targets,
@@ -246,6 +248,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
                 progress: bool = True) -> dict:
     """Train ``net`` (resuming from ``run_dir/last.pt`` if present); returns the best val metrics."""
     eps = math.radians(cfg.eps_deg)
+    bf16 = resolve_bf16(cfg.bf16) if cfg.bf16 == "auto" else cfg.bf16
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     plateau = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=cfg.plateau_patience)
     np_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1]))
@@ -290,14 +293,14 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
             points, targets = yaw_batch(torch.from_numpy(train.points_C[s]), torch.from_numpy(train.targets_C[idx]),
                                         gen, cfg.jitter_sigma)
             mask = torch.from_numpy(train.target_mask[idx])
-            out = forward(net, encoder, points, take_indices(train_idx, s), cfg.bf16)
+            out = forward(net, encoder, points, take_indices(train_idx, s), bf16)
             loss = net.nll(out, targets, mask)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             step += 1
             total, count = total + loss.item() * len(idx), count + len(idx)
-        metrics = evaluate(net, val, eps, vrows, val_idx, cfg.bf16)
+        metrics = evaluate(net, val, eps, vrows, val_idx, bf16)
         if not cosine:
             plateau.step(metrics["loss"])
         elapsed = elapsed0 + time.perf_counter() - t0
@@ -462,6 +465,9 @@ def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> 
     Args:
         command: the command line that asked for it, recorded in the model card.
     """
+    if cfg.bf16 == "auto" and progress:
+        tqdm.write(f"bf16: auto -> {'bf16 autocast' if resolve_bf16('auto') else 'float32 (no native bf16 on this CPU)'}")
+    cfg = replace(cfg, bf16=resolve_bf16(cfg.bf16))   # the checkpoints record what ran
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     table = GroundTruthTable.load(cfg.data)

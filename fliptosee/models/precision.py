@@ -1,0 +1,40 @@
+"""Where bfloat16 autocast pays: the CPU's native bf16 support, and a ``bf16`` setting resolved against it.
+
+On a CPU with AMX tiles or AVX512-BF16, the encoder's training step runs 1.5-1.8x faster
+under bf16 autocast than in float32.  On one without them (AVX2 only, e.g. AMD EPYC Zen 3),
+the bf16 matrix products are emulated and the same step is ~8x *slower* than float32
+(``benchmarks/encoder_throughput.py``; BUILD-NOTES "Training on 2 CPU cores").  So the
+committed training configs say ``bf16: auto``.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import torch
+
+
+def native_bf16() -> bool:
+    """Whether this CPU multiplies bf16 matrices natively (AMX tiles or AVX512-BF16)."""
+    return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+
+
+def resolve_bf16(setting: bool | str) -> bool:
+    """The autocast switch a ``bf16`` setting means on this CPU.
+
+    Args:
+        setting: ``"auto"`` (bf16 exactly where :func:`native_bf16`), or True / False as given;
+            True on a CPU without native bf16 warns that it is slower than float32 there.
+
+    Raises:
+        ValueError: any other value.
+    """
+    if setting == "auto":
+        return native_bf16()
+    if not isinstance(setting, bool):
+        raise ValueError(f"bf16 must be true, false or auto, got {setting!r}")
+    if setting and not native_bf16():
+        warnings.warn(f"bf16 autocast on a CPU without native bf16 (capability "
+                      f"{torch.backends.cpu.get_cpu_capability()}) is several times slower than float32; "
+                      f"use bf16=false or bf16=auto", RuntimeWarning, stacklevel=2)
+    return setting
