@@ -119,6 +119,7 @@ def test_yaw_equivariance(checkpoint, cloud, phi):
         assert pb.score == pytest.approx(pa.score, abs=1e-4)
 
 
+@pytest.mark.filterwarnings("ignore:bf16 autocast on a CPU without native bf16")   # bf16 on any CPU, on purpose
 def test_bf16_encoder_moves_proposals_by_a_fraction_of_a_degree():
     """bf16 autocast on the encoder (as trained) proposes the same normals as float32.
 
