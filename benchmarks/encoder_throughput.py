@@ -45,8 +45,8 @@ from dataclasses import dataclass, field, replace
 import torch
 
 from fliptosee.models.pointnet2 import PointNet2Config, PointNet2Encoder
-from fliptosee.models.precision import native_bf16
 from fliptosee.models.pointnet2_reference import PointNet2Reference, copy_weights
+from fliptosee.models.precision import native_bf16
 
 
 @dataclass

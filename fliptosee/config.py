@@ -244,7 +244,7 @@ class TrainConfig:
         compile: ``torch.compile`` the encoder for training steps (~25 s to compile).
         bf16: run the encoder under bfloat16 autocast in training (the heads and losses stay
             float32): ``true``, ``false``, or ``auto``: bf16 where the CPU has native bf16
-            (AMX / AVX512-BF16: 1.5-1.8x faster), float32 elsewhere (emulated bf16 is ~8x
+            (AMX / AVX512-BF16: 1.5-1.8x faster), float32 elsewhere (emulated bf16 is ~9x
             slower; :mod:`fliptosee.models.precision`).  A run records what it resolved to.
         n_points: points per cloud.
         n_components: mixture components M.  kappa_max: vMF concentration cap.

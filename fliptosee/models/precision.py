@@ -2,7 +2,7 @@
 
 On a CPU with AMX tiles or AVX512-BF16, the encoder's training step runs 1.5-1.8x faster
 under bf16 autocast than in float32.  On one without them (AVX2 only, e.g. AMD EPYC Zen 3),
-the bf16 matrix products are emulated and the same step is ~8x *slower* than float32
+the bf16 matrix products are emulated and the same step was 8.8x *slower* than float32
 (``benchmarks/encoder_throughput.py``; BUILD-NOTES "Training on 2 CPU cores").  So the
 committed training configs say ``bf16: auto``.
 """
@@ -35,6 +35,7 @@ def resolve_bf16(setting: bool | str) -> bool:
         raise ValueError(f"bf16 must be true, false or auto, got {setting!r}")
     if setting and not native_bf16():
         warnings.warn(f"bf16 autocast on a CPU without native bf16 (capability "
-                      f"{torch.backends.cpu.get_cpu_capability()}) is several times slower than float32; "
+                      f"{torch.backends.cpu.get_cpu_capability()}) is many times slower than float32 (8.8x in "
+                      f"training on an AVX2 CPU, BUILD-NOTES); "
                       f"use bf16=false or bf16=auto", RuntimeWarning, stacklevel=2)
     return setting
