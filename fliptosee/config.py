@@ -167,6 +167,13 @@ def _require_positive(cfg, *names: str) -> None:
             raise ValueError(f"{type(cfg).__name__}.{name} must be positive, got {value!r}")
 
 
+def check_bf16(value, name: str = "bf16") -> None:
+    """Raise unless ``value`` is a ``bf16`` setting: true, false or ``"auto"`` (see
+    :func:`fliptosee.models.precision.resolve_bf16`)."""
+    if not (isinstance(value, bool) or value == "auto"):
+        raise ValueError(f"{name} must be true, false or auto, got {value!r}")
+
+
 def to_dict(cfg) -> dict:
     """Plain, JSON-able dict of a (nested) config dataclass."""
     d = dataclasses.asdict(cfg)
@@ -317,8 +324,7 @@ class TrainConfig:
         _require_positive(self, "width", "n_points", "n_components", "kappa_max", "train_views",
                           "batch_size", "lr", "plateau_patience", "early_stop_patience", "max_epochs",
                           "head_epochs", "head_lr", "head_patience", "eps_deg", "top_k", "threads", "workers")
-        if not (isinstance(self.bf16, bool) or self.bf16 == "auto"):
-            raise ValueError(f"TrainConfig.bf16 must be true, false or auto, got {self.bf16!r}")
+        check_bf16(self.bf16, "TrainConfig.bf16")
         if len(self.npoint) != 2 or len(self.nsample) != 2 or max(self.npoint) > self.n_points:
             raise ValueError(f"TrainConfig.npoint {self.npoint} and nsample {self.nsample} need two entries "
                              f"each, with npoint <= n_points ({self.n_points})")

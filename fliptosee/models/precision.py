@@ -13,6 +13,8 @@ import warnings
 
 import torch
 
+from fliptosee.config import check_bf16
+
 
 def native_bf16() -> bool:
     """Whether this CPU multiplies bf16 matrices natively (AMX tiles or AVX512-BF16)."""
@@ -29,10 +31,9 @@ def resolve_bf16(setting: bool | str) -> bool:
     Raises:
         ValueError: any other value.
     """
+    check_bf16(setting)
     if setting == "auto":
         return native_bf16()
-    if not isinstance(setting, bool):
-        raise ValueError(f"bf16 must be true, false or auto, got {setting!r}")
     if setting and not native_bf16():
         warnings.warn(f"bf16 autocast on a CPU without native bf16 (capability "
                       f"{torch.backends.cpu.get_cpu_capability()}) is many times slower than float32 (8.8x in "

@@ -248,7 +248,10 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
                 progress: bool = True) -> dict:
     """Train ``net`` (resuming from ``run_dir/last.pt`` if present); returns the best val metrics."""
     eps = math.radians(cfg.eps_deg)
-    bf16 = resolve_bf16(cfg.bf16) if cfg.bf16 == "auto" else cfg.bf16   # run() passes it resolved
+    bf16 = resolve_bf16(cfg.bf16)
+    if cfg.bf16 == "auto" and progress:
+        tqdm.write(f"bf16: auto -> {'bf16 autocast' if bf16 else 'float32 (no native bf16 on this CPU)'}")
+    cfg = replace(cfg, bf16=bf16)   # the checkpoints (and so the model card) record what ran
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     plateau = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=cfg.plateau_patience)
     np_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1]))
@@ -465,10 +468,6 @@ def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> 
     Args:
         command: the command line that asked for it, recorded in the model card.
     """
-    bf16 = resolve_bf16(cfg.bf16)
-    if cfg.bf16 == "auto" and progress:
-        tqdm.write(f"bf16: auto -> {'bf16 autocast' if bf16 else 'float32 (no native bf16 on this CPU)'}")
-    cfg = replace(cfg, bf16=bf16)   # the checkpoints record what ran
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     table = GroundTruthTable.load(cfg.data)
