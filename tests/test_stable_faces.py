@@ -202,3 +202,34 @@ def test_support_area_of_box_faces_and_edges():
     # Balanced on an edge the support is a segment, and on a corner a point: zero area.
     assert support_area(box, np.array([1.0, 1.0, 0.0]) / np.sqrt(2)) == 0.0
     assert support_area(box, np.array([2.0, 1.0, 0.5])) == 0.0
+
+
+@pytest.mark.parametrize("points", [box_corners(2, 1, 1), np.random.default_rng(3).normal(size=(60, 3))])
+def test_boundary_edges_of_every_face_by_definition(points):
+    """``_Edges.boundaries`` lists, per merged face, the edges its triangles do not share with
+    each other (sorted like ``np.unique``), each with the face across it."""
+    from fliptosee.geometry.stable_faces import _Edges, _merged_faces
+
+    hull = trimesh.convex.convex_hull(points)
+    F = np.asarray(hull.faces)
+    groups = _merged_faces(np.asarray(hull.face_normals), np.asarray(hull.area_faces),
+                           np.asarray(hull.face_adjacency), np.deg2rad(1.0))
+    tri_to_group = np.empty(len(F), dtype=int)
+    for k, g in enumerate(groups):
+        tri_to_group[g] = k
+    pairs, group, other, start = _Edges(F, tri_to_group, len(hull.vertices)).boundaries(len(groups))
+    assert start[0] == 0 and start[-1] == len(pairs) and np.all(np.diff(start) >= 3)
+    face_of_edge = {}                                   # sorted vertex pair -> the triangles on it
+    for t, f in enumerate(F):
+        for e in ((f[0], f[1]), (f[1], f[2]), (f[2], f[0])):
+            face_of_edge.setdefault(tuple(sorted(e)), []).append(t)
+    for k in range(len(groups)):
+        expected = sorted(e for e, ts in face_of_edge.items()
+                          if sorted(tri_to_group[ts].tolist()).count(k) == 1)
+        rows = slice(start[k], start[k + 1])
+        assert [tuple(p) for p in pairs[rows].tolist()] == expected
+        assert np.all(group[rows] == k)
+        for e, o in zip(expected, other[rows]):
+            assert sorted(tri_to_group[face_of_edge[e]].tolist()) == sorted([k, o])
+    if len(points) == 8:                                 # a box: 6 rectangles of 4 edges
+        assert len(groups) == 6 and np.all(np.diff(start) == 4)

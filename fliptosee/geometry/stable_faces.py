@@ -110,12 +110,19 @@ class _Edges:
         self.group = np.repeat(tri_to_group, 3)
         self.other = self.group[across]
 
-    def boundary(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Group k's boundary edges, (E, 2) sorted like ``np.unique(axis=0)``, and the group
-        across each (E,)."""
-        sel = np.flatnonzero((self.group == k) & (self.other != k))
-        sel = sel[np.argsort(self.keys[sel], kind="stable")]
-        return self.pairs[sel], self.other[sel]
+    def boundaries(self, n_groups: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every group's boundary edges, grouped: group k's are rows ``start[k]:start[k + 1]``,
+        sorted like ``np.unique(axis=0)``.
+
+        Returns:
+            pairs (E, 2) vertex pairs, group (E,) of each edge, other (E,) the group across
+            it, start (n_groups + 1,).
+        """
+        sel = np.flatnonzero(self.group != self.other)
+        sel = sel[np.lexsort((self.keys[sel], self.group[sel]))]
+        group = self.group[sel]
+        start = np.searchsorted(group, np.arange(n_groups + 1))
+        return self.pairs[sel], group, self.other[sel], start
 
 
 def stable_faces(vertices_O: np.ndarray, margin: float = 1e-3,
@@ -162,32 +169,32 @@ def stable_faces(vertices_O: np.ndarray, margin: float = 1e-3,
     corners = [V[np.unique(F[g])] for g in groups]
     # Supporting plane of each merged face: its outermost vertex along the normal.
     heights = np.array([float((c @ normals[k]).max()) for k, c in enumerate(corners)])
-    margins = np.empty(n_groups)
+    centroids = np.array([c.mean(axis=0) for c in corners])
+    projections = heights[:, None] * normals                     # the COM projected onto each face plane
+    # Every group's boundary edges at once (each face's rows start[k]:start[k + 1]).
+    boundary, group, across, start = edges.boundaries(n_groups)
+    a, b = V[boundary[:, 0]], V[boundary[:, 1]]
+    n, p, centroid = normals[group], projections[group], centroids[group]
+    # In-plane inward normal of each boundary edge.
+    d = b - a
+    inward = np.stack([n[:, 1] * d[:, 2] - n[:, 2] * d[:, 1], n[:, 2] * d[:, 0] - n[:, 0] * d[:, 2],
+                       n[:, 0] * d[:, 1] - n[:, 1] * d[:, 0]], axis=1)            # n x (b - a)
+    inward /= np.linalg.norm(inward, axis=1, keepdims=True)
+    flip = np.einsum("ij,ij->i", centroid - a, inward) < 0
+    inward[flip] *= -1
+    margins = np.minimum.reduceat(np.einsum("ij,ij->i", p - a, inward), start[:-1])
     tip_to = np.full(n_groups, -1)
-    for k in range(n_groups):
-        n = normals[k]
-        p = heights[k] * n  # COM projected onto the face plane.
-        boundary, across = edges.boundary(k)
-        a, b = V[boundary[:, 0]], V[boundary[:, 1]]
-        centroid = corners[k].mean(axis=0)
-        # In-plane inward normal of each boundary edge.
-        d = b - a
-        inward = np.stack([n[1] * d[:, 2] - n[2] * d[:, 1], n[2] * d[:, 0] - n[0] * d[:, 2],
-                           n[0] * d[:, 1] - n[1] * d[:, 0]], axis=1)                 # n x (b - a)
-        inward /= np.linalg.norm(inward, axis=1, keepdims=True)
-        flip = np.einsum("ij,ij->i", centroid - a, inward) < 0
-        inward[flip] *= -1
-        dist = np.einsum("ij,ij->i", p - a, inward)
-        margins[k] = dist.min()
-        if margins[k] < margin:
-            # Tip over the edge crossed first by the segment centroid -> p, to a lower face.
-            denom = inward @ (p - centroid)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t_cross = np.where(denom < 0, np.einsum("ij,ij->i", a - centroid, inward) / denom, np.inf)
-            for q in across[np.argsort(t_cross, kind="stable")]:
-                if heights[q] < heights[k]:
-                    tip_to[k] = q
-                    break
+    for k in np.flatnonzero(margins < margin):
+        # Tip over the edge crossed first by the segment centroid -> p, to a lower face.
+        rows = slice(start[k], start[k + 1])
+        denom = inward[rows] @ (projections[k] - centroids[k])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_cross = np.where(denom < 0, np.einsum("ij,ij->i", a[rows] - centroids[k], inward[rows]) / denom,
+                               np.inf)
+        for q in across[rows][np.argsort(t_cross, kind="stable")]:
+            if heights[q] < heights[k]:
+                tip_to[k] = q
+                break
     stable = margins >= margin
     if not stable.any():
         raise ValueError("no stable face: every COM projection falls outside its face")
