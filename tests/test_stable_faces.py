@@ -225,7 +225,7 @@ def test_boundary_edges_of_every_face_by_definition(points):
             face_of_edge.setdefault(tuple(sorted(e)), []).append(t)
     for k in range(len(groups)):
         expected = sorted(e for e, ts in face_of_edge.items()
-                          if sorted(tri_to_group[ts].tolist()).count(k) == 1)
+                          if tri_to_group[ts].tolist().count(k) == 1)   # not shared within face k
         rows = slice(start[k], start[k + 1])
         assert [tuple(p) for p in pairs[rows].tolist()] == expected
         assert np.all(group[rows] == k)
