@@ -35,8 +35,7 @@ fi
 if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
-if ! .venv/bin/python -c 'import fliptosee, pydrake, torch, open3d, pytest, ray, nbclient, ipykernel' 2>/dev/null \
-   || [ ! -x .venv/bin/ruff ]; then
+if ! .venv/bin/python -c 'import fliptosee, pydrake, torch, open3d, pytest, ray, nbclient, ipykernel, ruff' 2>/dev/null; then
   .venv/bin/python -m pip install -q --upgrade pip
   .venv/bin/python -m pip install -q -e '.[test]'
 fi

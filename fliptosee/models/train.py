@@ -248,10 +248,10 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
                 progress: bool = True) -> dict:
     """Train ``net`` (resuming from ``run_dir/last.pt`` if present); returns the best val metrics."""
     eps = math.radians(cfg.eps_deg)
-    bf16 = resolve_bf16(cfg.bf16)
-    if cfg.bf16 == "auto" and progress:
-        tqdm.write(f"bf16: auto -> {'bf16 autocast' if bf16 else 'float32 (no native bf16 on this CPU)'}")
-    cfg = replace(cfg, bf16=bf16)   # the checkpoints (and so the model card) record what ran
+    auto = cfg.bf16 == "auto"
+    cfg = replace(cfg, bf16=resolve_bf16(cfg.bf16))   # the checkpoints (and so the model card) record what ran
+    if auto and progress:
+        tqdm.write(f"bf16: auto -> {'bf16 autocast' if cfg.bf16 else 'float32 (no native bf16 on this CPU)'}")
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     plateau = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=cfg.plateau_patience)
     np_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1]))
@@ -296,14 +296,14 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
             points, targets = yaw_batch(torch.from_numpy(train.points_C[s]), torch.from_numpy(train.targets_C[idx]),
                                         gen, cfg.jitter_sigma)
             mask = torch.from_numpy(train.target_mask[idx])
-            out = forward(net, encoder, points, take_indices(train_idx, s), bf16)
+            out = forward(net, encoder, points, take_indices(train_idx, s), cfg.bf16)
             loss = net.nll(out, targets, mask)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             step += 1
             total, count = total + loss.item() * len(idx), count + len(idx)
-        metrics = evaluate(net, val, eps, vrows, val_idx, bf16)
+        metrics = evaluate(net, val, eps, vrows, val_idx, cfg.bf16)
         if not cosine:
             plateau.step(metrics["loss"])
         elapsed = elapsed0 + time.perf_counter() - t0
