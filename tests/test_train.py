@@ -69,21 +69,25 @@ def test_cli_publish_copies_weights_and_card(tiny_checkpoint, tmp_path):
 
 
 def test_committed_weights_are_what_their_configs_train():
-    """Each committed model card's train config is ``configs/train_<method>.yaml`` up to the run
-    name, the thread count (rounding only) and what ``bf16: auto`` resolved to on the machine
-    that trained it, and the weights file carries the same config: the README's reproduce
-    loop trains what is committed."""
+    """Each committed model card's train config is ``configs/train_<method>.yaml`` (with
+    ``seed=<s>`` for a ``_s<s>`` seed replicate) up to the run name, the thread count (rounding
+    only) and what ``bf16: auto`` resolved to on the machine that trained it, and the weights
+    file carries the same config: the README's reproduce loops train what is committed."""
     import dataclasses
+    import re
 
     from fliptosee.config import from_dict
     from fliptosee.prior import WEIGHTS_DIR
 
-    cards = sorted(WEIGHTS_DIR.glob("*_blocks.json"))
-    assert [c.stem for c in cards] == ["gmm_blocks", "lsg_blocks", "mlp_blocks", "vmf_blocks"]
+    cards = sorted(WEIGHTS_DIR.glob("*_blocks*.json"))
+    assert [c.stem for c in cards] == ["gmm_blocks", "lsg_blocks", "lsg_blocks_s1", "lsg_blocks_s2", "mlp_blocks",
+                                       "vmf_blocks"]
     for path in cards:
         card = json.loads(path.read_text())
         trained = from_dict(TrainConfig, card["train_config"])
-        config = load_config(TrainConfig, f"configs/train_{card['method']}.yaml")
+        replicate = re.search(r"_s(\d+)$", path.stem)
+        seed = [f"seed={replicate[1]}"] if replicate else []
+        config = load_config(TrainConfig, f"configs/train_{card['method']}.yaml", seed)
         assert config.bf16 == "auto" and isinstance(trained.bf16, bool), path.name
         assert dataclasses.replace(trained, name=config.name, threads=config.threads, bf16="auto") == config, \
             path.name
