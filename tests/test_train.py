@@ -74,7 +74,6 @@ def test_committed_weights_are_what_their_configs_train():
     only) and what ``bf16: auto`` resolved to on the machine that trained it, and the weights
     file carries the same config: the README's reproduce loops train what is committed."""
     import dataclasses
-    import re
 
     from fliptosee.config import from_dict
     from fliptosee.prior import WEIGHTS_DIR
@@ -85,9 +84,9 @@ def test_committed_weights_are_what_their_configs_train():
     for path in cards:
         card = json.loads(path.read_text())
         trained = from_dict(TrainConfig, card["train_config"])
-        replicate = re.search(r"_s(\d+)$", path.stem)
-        seed = [f"seed={replicate[1]}"] if replicate else []
-        config = load_config(TrainConfig, f"configs/train_{card['method']}.yaml", seed)
+        seed = card["seed"]
+        assert path.stem == f"{card['method']}_blocks" + (f"_s{seed}" if seed else ""), path.name
+        config = load_config(TrainConfig, f"configs/train_{card['method']}.yaml", [f"seed={seed}"])
         assert config.bf16 == "auto" and isinstance(trained.bf16, bool), path.name
         assert dataclasses.replace(trained, name=config.name, threads=config.threads, bf16="auto") == config, \
             path.name
