@@ -9,7 +9,8 @@ methods:
   - {name: chsa}
   - {name: bbf}
   - {name: rpf}
-  - {name: mlp, label: MLP, checkpoints: [fliptosee/weights/mlp_blocks.pt]}
+  - {name: mlp, label: MLP, checkpoints: [fliptosee/weights/mlp_blocks.pt, fliptosee/weights/mlp_blocks_s1.pt,
+                                         fliptosee/weights/mlp_blocks_s2.pt]}
   - {name: lsg, label: LSG, checkpoints: [fliptosee/weights/lsg_blocks.pt, fliptosee/weights/lsg_blocks_s1.pt,
                                          fliptosee/weights/lsg_blocks_s2.pt]}
   - {name: gmm, label: GMM-MDN, checkpoints: [fliptosee/weights/gmm_blocks.pt],
