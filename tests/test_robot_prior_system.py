@@ -127,6 +127,51 @@ def test_regrasp_loop_takes_its_proposals_from_the_station_port(monkeypatch):
     assert {p.method for p in report.proposals} == {"chsa"}
 
 
+def test_a_failed_execution_replans_on_the_new_view_and_never_retries_that_normal(monkeypatch):
+    """A failed try may have moved the object: the loop observes again, builds a new planner on
+    the new estimate and skips the normal that failed; at most ``max_tries`` executions."""
+    from pydrake.systems.analysis import Simulator
+
+    from fliptosee.robot import regrasp
+    from fliptosee.robot.config import PlannerConfig, StationConfig
+    from fliptosee.robot.planning import Feasibility
+    from fliptosee.robot.regrasp import MERGE_VOXEL, Explorer, StepReport
+    from fliptosee.robot.station import make_station
+
+    diagram = make_station(StationConfig(object="l_small"), prior=PlacementPriorSystem("chsa", k=5, voxel=MERGE_VOXEL))
+    explorer = Explorer(diagram, Simulator(diagram), PlannerConfig(), np.random.default_rng(0), max_tries=2)
+    explorer.observe(StepReport(0), np.eye(4))
+    assert len(explorer.proposals) >= 3
+    planned_on, executed = [], []
+
+    class Planner:   # every proposal feasible; a higher-ranked one reveals more
+        grasps = [object()]
+
+        def check(self, p, visibility):
+            rank = [q.normal_C.tolist() for q in explorer.proposals].index(p.normal_C.tolist())
+            return Feasibility(p, True, "", SimpleNamespace(visibility=-rank))
+
+    def make_planner(cloud_W, *args, **kwargs):
+        planned_on.append(len(explorer.views))
+        return Planner(), None
+
+    def execute(planner, plan):
+        executed.append(plan)
+        return "grasp missed (fingers closed on nothing)"
+
+    monkeypatch.setattr(regrasp, "make_planner", make_planner)
+    monkeypatch.setattr(Explorer, "execute", lambda self, planner, plan: execute(planner, plan))
+    monkeypatch.setattr(Explorer, "go_home", lambda self, planner: None)
+    first = explorer.proposals[0].normal_C
+    report = explorer.step(1)
+    assert planned_on == [1, 2]            # the second plan saw the view taken after the failure
+    assert len(executed) == 2 and report.chosen is None
+    assert report.executed.count("grasp missed") == 2
+    status = {tuple(p.normal_C): p.status for p in report.proposals}
+    assert status[tuple(first)] == "failed this step"   # same object, same pose: the same normal
+    assert list(status.values()).count("failed this step") == 1
+
+
 def test_explorer_refuses_a_station_without_a_prior():
     from pydrake.systems.analysis import Simulator
 

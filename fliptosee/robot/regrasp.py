@@ -1,6 +1,6 @@
 """Sequential exploratory regrasps: observe, propose, filter by feasibility, choose, execute, merge.
 
-One step (:func:`exploration_step`):
+One step (:meth:`Explorer.step`):
   1. the cumulative cloud (map frame M, fixed to the object) is brought into W with
      the current registration ``X_MW``;
   2. the station's ``placement_prior`` system ranks support normals on the *latest* view
@@ -16,13 +16,15 @@ One step (:func:`exploration_step`):
      the finger pads and the object, released ``release_clearance`` above the table and
      left to settle;
   5. a new cloud is captured, registered by ICP seeded with the planned motion, and
-     merged.  A failed execution is reported and the next proposal is tried.
+     merged.  A failed execution is reported; the loop goes home, observes again and
+     plans afresh (the object may have moved), never retrying a normal that failed.
 Ground truth (simulator poses) is used only for reporting: settled-where-predicted
 and coverage of the true surface.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -112,7 +114,7 @@ def make_planner(cloud_W: np.ndarray, views_W: list[DepthView], camera_W: np.nda
 class ProposalReport:
     normal_C: np.ndarray
     score: float
-    status: str          # "feasible", "infeasible: <reason>", "visited", "not checked"
+    status: str          # "feasible", "infeasible: <reason>", "visited", "failed this step"
     visibility: float = 0.0
     method: str = ""     # who proposed it (RankedNormal.method)
 
@@ -227,54 +229,66 @@ class Explorer:
 
     # ---------------------------------------------------------------- one step
     def step(self, index: int) -> StepReport:
-        import time
-
+        """One regrasp: plan on the current estimate, execute the feasible proposal that
+        reveals the most.  A failed execution may have moved the object, so the loop goes
+        home, observes again and plans afresh on the new estimate, up to ``max_tries``
+        executions; a normal whose execution failed (in M) is not tried again this step."""
         report = StepReport(index)
         report.coverage, report.n_points = self.coverage_now, len(self.cloud_M)   # until a new view
-        cloud_W = transform(np.linalg.inv(self.X_MW), self.cloud_M)
-        views_W = self.views_W()
-        proposals = self.proposals
-        t0 = time.perf_counter()
-        planner, visibility = make_planner(cloud_W, views_W, self.X_WK[:3, 3], self.config, self.rng,
-                                           self.parts.arm_q(self.context))
-        grasps = planner.grasps
-        verdicts: list[Feasibility | None] = []
-        for p in proposals:
-            n_M = self.X_MW[:3, :3] @ np.asarray(p.normal_C)
-            if any(angle_between(n_M, v) <= EPS_RAD for v in self.visited_M):
-                report.proposals.append(ProposalReport(p.normal_C, p.score, "visited", method=p.method))
-                verdicts.append(None)
-                continue
-            f = planner.check(p, visibility) if grasps else Feasibility(p, False, "no antipodal grasp")
-            verdicts.append(f)
-            report.proposals.append(ProposalReport(
-                p.normal_C, p.score, "feasible" if f.feasible else f"infeasible: {f.reason}",
-                f.plan.visibility if f.feasible else 0.0, p.method))
-        report.plan_seconds = time.perf_counter() - t0
-        order = sorted((i for i, f in enumerate(verdicts) if f is not None and f.feasible),
-                       key=lambda i: -verdicts[i].plan.visibility)
-        if not order:
-            report.executed = "no feasible proposal"
-            return report
-        for tries, i in enumerate(order[: self.max_tries]):
+        failed_M: list[np.ndarray] = []
+        for _ in range(self.max_tries):
+            planner, verdicts = self._plan(report, failed_M)
+            order = sorted((i for i, f in enumerate(verdicts) if f is not None and f.feasible),
+                           key=lambda i: -verdicts[i].plan.visibility)
+            if not order:
+                report.executed = (report.executed + "; " if report.executed else "") + "no feasible proposal"
+                return report
+            i = order[0]
             f = verdicts[i]
             X_WO_before = self.parts.object_pose(self.context).GetAsMatrix4()
             outcome = self.execute(planner, f.plan)
             report.executed = (report.executed + "; " if report.executed else "") + f"#{i + 1}: {outcome}"
-            if outcome != "ok":
-                self.go_home(planner)
-                self.observe(report, self.X_MW)   # the object may have been disturbed
-                continue
-            report.chosen = i
-            X_WO_after = self.parts.object_pose(self.context).GetAsMatrix4()
-            n_pred_O = X_WO_before[:3, :3].T @ np.asarray(f.proposal.normal_C)
-            n_now_O = X_WO_after[:3, :3].T @ GRAVITY_W
-            err = float(angle_between(n_pred_O, n_now_O))
-            report.settle_error_deg = float(np.rad2deg(err))
-            report.settled_as_predicted = bool(err <= EPS_RAD)
-            self.observe(report, self.X_MW @ np.linalg.inv(f.plan.X_rel))
-            return report
+            if outcome == "ok":
+                report.chosen = i
+                X_WO_after = self.parts.object_pose(self.context).GetAsMatrix4()
+                n_pred_O = X_WO_before[:3, :3].T @ np.asarray(f.proposal.normal_C)
+                n_now_O = X_WO_after[:3, :3].T @ GRAVITY_W
+                err = float(angle_between(n_pred_O, n_now_O))
+                report.settle_error_deg = float(np.rad2deg(err))
+                report.settled_as_predicted = bool(err <= EPS_RAD)
+                self.observe(report, self.X_MW @ np.linalg.inv(f.plan.X_rel))
+                return report
+            failed_M.append(self.X_MW[:3, :3] @ np.asarray(f.proposal.normal_C))
+            self.go_home(planner)
+            self.observe(report, self.X_MW)   # the object may have been disturbed: re-plan on what is seen
         return report
+
+    def _plan(self, report: StepReport, failed_M: list[np.ndarray]) -> tuple[RegraspPlanner, list]:
+        """Planner on the current estimate and a verdict per current proposal (None: skipped).
+
+        Fills ``report.proposals`` afresh (the last plan's are the ones reported) and adds to
+        ``report.plan_seconds``."""
+        t0 = time.perf_counter()
+        cloud_W = transform(np.linalg.inv(self.X_MW), self.cloud_M)
+        planner, visibility = make_planner(cloud_W, self.views_W(), self.X_WK[:3, 3], self.config, self.rng,
+                                           self.parts.arm_q(self.context))
+        report.proposals = []
+        verdicts: list[Feasibility | None] = []
+        for p in self.proposals:
+            n_M = self.X_MW[:3, :3] @ np.asarray(p.normal_C)
+            skip = ("visited" if any(angle_between(n_M, v) <= EPS_RAD for v in self.visited_M) else
+                    "failed this step" if any(angle_between(n_M, v) <= EPS_RAD for v in failed_M) else None)
+            if skip:
+                report.proposals.append(ProposalReport(p.normal_C, p.score, skip, method=p.method))
+                verdicts.append(None)
+                continue
+            f = planner.check(p, visibility) if planner.grasps else Feasibility(p, False, "no antipodal grasp")
+            verdicts.append(f)
+            report.proposals.append(ProposalReport(
+                p.normal_C, p.score, "feasible" if f.feasible else f"infeasible: {f.reason}",
+                f.plan.visibility if f.feasible else 0.0, p.method))
+        report.plan_seconds += time.perf_counter() - t0
+        return planner, verdicts
 
     # ---------------------------------------------------------------- execution
     def follow(self, trajectory) -> None:
