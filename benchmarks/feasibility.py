@@ -35,7 +35,7 @@ def main() -> None:
     from fliptosee.robot.perception import DepthView
     from fliptosee.robot.prior_system import make_proposer
     from fliptosee.robot.regrasp import make_planner
-    from fliptosee.robot.station import Q_HOME, camera_pose_W, make_station
+    from fliptosee.robot.station import camera_pose_W, make_station
 
     station = StationConfig(object=args.object)
     diagram = make_station(station)
@@ -56,7 +56,7 @@ def main() -> None:
     for r in range(args.repeats):
         rng = np.random.default_rng(np.random.SeedSequence([0, 1]))
         t0 = time.perf_counter()
-        planner, visibility = make_planner(cloud, views, X_WK[:3, 3], config, rng, Q_HOME)
+        planner, visibility = make_planner(cloud, views, X_WK[:3, 3], config, rng)
         t1 = time.perf_counter()
         verdicts = [planner.check(p, visibility) for p in proposals]
         t2 = time.perf_counter()

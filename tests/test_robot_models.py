@@ -103,3 +103,17 @@ def test_rg6_fingers_are_coupled_in_the_sap_station():
     # 1 mm: PD tracking of a 100 mm opening with the coupler enforced by SAP (compliant constraint).
     assert q_left == pytest.approx(0.05, abs=1e-3)
     assert q_right == pytest.approx(q_left, abs=1e-4)
+
+
+def test_station_grip_force_is_the_finger_actuator_effort_limit_and_a_bad_crop_box_is_refused():
+    from fliptosee.robot.config import StationConfig
+    from fliptosee.robot.station import StationParts, make_station
+
+    for force in (25.0, 120.0):
+        parts = StationParts.of(make_station(StationConfig(object="l_small", grip_force=force)))
+        limits = [parts.plant.get_joint_actuator(i).effort_limit()
+                  for i in parts.plant.GetJointActuatorIndices(parts.gripper)]
+        assert limits == [force]                      # one motor; the right finger is coupled
+    with pytest.raises(ValueError, match="crop_min_W must be below crop_max_W"):
+        StationConfig(crop_min_W=(1.0, 1.0, 1.0))
+

@@ -77,6 +77,19 @@ def test_unknown_method_and_missing_weights_are_clear_errors():
             make_proposer("vmf")
 
 
+def test_a_ranking_the_weights_cannot_give_is_an_error_before_the_demo_starts(tiny_checkpoint, tmp_path):
+    from fliptosee.models.train import load_checkpoint, save_checkpoint
+
+    ck = load_checkpoint(tiny_checkpoint)
+    del ck["robustness_heads"]
+    bare = tmp_path / "no_heads.pt"
+    save_checkpoint(bare, ck)
+    for ranking in ("joint", "robustness"):
+        with pytest.raises(ValueError, match=f"ranking '{ranking}' needs a robustness head"):
+            make_proposer("vmf", ranking=ranking, weights=str(bare))
+    assert len(make_proposer("vmf", k=3, ranking="density", weights=str(bare))(_box_cloud())) == 3
+
+
 def test_voxel_option_downsamples_the_input_as_the_capture_does():
     from fliptosee.robot.perception import voxel_down
 
@@ -170,6 +183,20 @@ def test_a_failed_execution_replans_on_the_new_view_and_never_retries_that_norma
     status = {tuple(p.normal_C): p.status for p in report.proposals}
     assert status[tuple(first)] == "failed this step"   # same object, same pose: the same normal
     assert list(status.values()).count("failed this step") == 1
+
+
+def test_a_first_capture_that_sees_no_object_is_an_error_naming_the_crop_box():
+    from pydrake.systems.analysis import Simulator
+
+    from fliptosee.robot.config import PlannerConfig, StationConfig
+    from fliptosee.robot.regrasp import MERGE_VOXEL, Explorer, StepReport
+    from fliptosee.robot.station import make_station
+
+    config = StationConfig(object="l_small", crop_min_W=(0.3, 0.2, 0.004), crop_max_W=(1.0, 0.4, 0.4))
+    diagram = make_station(config, prior=PlacementPriorSystem("chsa", k=5, voxel=MERGE_VOXEL))
+    explorer = Explorer(diagram, Simulator(diagram), PlannerConfig(), np.random.default_rng(0))
+    with pytest.raises(ValueError, match=r"first capture saw 0 object points .* crop box \(0.3, 0.2, 0.004\)"):
+        explorer.observe(StepReport(0), np.eye(4))
 
 
 def test_explorer_refuses_a_station_without_a_prior():

@@ -70,7 +70,8 @@ class StationConfig:
         pad_friction: finger-pad friction.  contact_stiffness: point-contact stiffness (N/m).
         contact_dissipation: Hunt-Crossley dissipation (s/m).
         arm_kp, arm_kd: joint PD gains of the arm (N m/rad, N m s/rad).
-        grip_force: RG6 gripping force (N, data sheet range 25-120).
+        grip_force: RG6 gripping force (N, data sheet range 25-120): the finger actuator's
+            effort limit, at which its PD force saturates when closing on an object.
         crop_min_W, crop_max_W: the box that segments the object's points from the scene.
         seed: the station's seed (start pose noise is not used; kept for the config contract).
     """
@@ -103,6 +104,9 @@ class StationConfig:
         _vector(self, "object_xy", 2)
         _vector(self, "crop_min_W", 3)
         _vector(self, "crop_max_W", 3)
+        if not all(a < b for a, b in zip(self.crop_min_W, self.crop_max_W)):
+            raise ValueError(f"StationConfig.crop_min_W must be below crop_max_W on every axis, "
+                             f"got {self.crop_min_W!r} and {self.crop_max_W!r}")
         if self.start_face < 0:
             raise ValueError(f"StationConfig.start_face must be >= 0, got {self.start_face}")
         if self.time_step > 0.005:
@@ -204,6 +208,8 @@ class DemoConfig:
         if self.regrasps < 0:
             raise ValueError(f"DemoConfig.regrasps must be >= 0, got {self.regrasps}")
         _positive(self, "k", "max_tries", "settle_time")
+        if self.method == "vmf" and self.k > 20:
+            raise ValueError(f"DemoConfig.k must be <= 20 with method vmf (the prior proposes at most 20), got {self.k}")
         if self.registration not in ("estimate", "simulator"):
             raise ValueError(f"DemoConfig.registration must be estimate|simulator, got {self.registration!r}")
         if self.ranking not in ("density", "robustness", "joint"):

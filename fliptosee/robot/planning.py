@@ -322,11 +322,9 @@ class Feasibility:
 class RegraspPlanner:
     """Checks ranked proposals against one step's planning scene; caches pick-side work per grasp."""
 
-    def __init__(self, scene: PlanningScene, cloud_W: np.ndarray, grasps: list[Grasp], rng: np.random.Generator,
-                 q_start: np.ndarray = Q_HOME):
+    def __init__(self, scene: PlanningScene, cloud_W: np.ndarray, grasps: list[Grasp], rng: np.random.Generator):
         self.scene, self.cloud_W, self.grasps, self.rng = scene, np.asarray(cloud_W, float), grasps, rng
         self.config = scene.config
-        self.q_start = np.asarray(q_start, float)
         self._pick: dict[int, tuple | None] = {}
 
     def _pick_side(self, gi: int):

@@ -61,7 +61,8 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
     function of its input alone (no state outside the Context of a system that wraps it).
 
     Raises:
-        ValueError: unknown method.  FileNotFoundError: ``vmf`` whose weights file is missing
+        ValueError: unknown method, or a ranking that needs the robustness head ``vmf``'s
+            weights lack.  FileNotFoundError: ``vmf`` whose weights file is missing
             (``weights=None`` means the committed ``fliptosee/weights/vmf_blocks.pt``).
     """
     from fliptosee.baselines.geometric import GEOMETRIC_METHODS
@@ -81,12 +82,14 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
                 f"in the config, or `fliptosee demo --weights MODEL.pt`; train one with `fliptosee train "
                 f"--config configs/train_vmf.yaml`) or use a geometric method (`--method chsa`)")
         prior = PlacementPrior.load(path)
-        use_ranking = ranking if prior.robustness is not None else "density"
+        if ranking != "density" and prior.robustness is None:
+            raise ValueError(f"method vmf: ranking {ranking!r} needs a robustness head and {path} has none "
+                             f"(use ranking density)")
 
         def propose_vmf(points_C: np.ndarray) -> list[RankedNormal]:
             return [RankedNormal(np.asarray(p.normal_C, float), float(p.score), r, "vmf", float(p.density),
                                  p.robustness)
-                    for r, p in enumerate(prior.propose(points_C, k=k, ranking=use_ranking, seed=seed,
+                    for r, p in enumerate(prior.propose(points_C, k=k, ranking=ranking, seed=seed,
                                                                 hull=hull))]
 
         return propose_vmf

@@ -92,7 +92,7 @@ class VisibilityObjective:
 
 
 def make_planner(cloud_W: np.ndarray, views_W: list[DepthView], camera_W: np.ndarray, config,
-                 rng: np.random.Generator, q_start: np.ndarray = Q_HOME) -> tuple[RegraspPlanner, VisibilityObjective]:
+                 rng: np.random.Generator) -> tuple[RegraspPlanner, VisibilityObjective]:
     """Everything one step plans with: grasps on the cumulative cloud, the two planning
     plants, the planner and the visibility objective.
 
@@ -106,7 +106,7 @@ def make_planner(cloud_W: np.ndarray, views_W: list[DepthView], camera_W: np.nda
     obstacles = np.concatenate([cloud_W, hull_points[~carved(hull_points, views_W)]])
     grasps = antipodal_grasps(cloud_W, normals_W, rng, obstacles, max_grasps=config.max_grasps,
                               approach_cone_deg=config.approach_cone_deg)
-    planner = RegraspPlanner(PlanningScene.build(cloud_W, config), cloud_W, grasps, rng, q_start)
+    planner = RegraspPlanner(PlanningScene.build(cloud_W, config), cloud_W, grasps, rng)
     return planner, VisibilityObjective(cloud_W, views_W, camera_W, rng)
 
 
@@ -190,7 +190,13 @@ class Explorer:
         """Capture, register (ICP from the guess; the first view defines M), merge, evaluate."""
         cloud_W, depth = self.capture()
         if len(cloud_W) < 32:
+            if len(self.cloud_M) == 0:
+                station = self.diagram.station_config
+                raise ValueError(f"the first capture saw {len(cloud_W)} object points (< 32): is the object "
+                                 f"at {station.object_xy} inside the crop box {station.crop_min_W} .. "
+                                 f"{station.crop_max_W} and the camera's view?")
             report.executed += " | capture saw < 32 points"
+            self.proposals = []   # none on a view that saw nothing (the last ones were for another pose)
             return
         if len(self.cloud_M) == 0:
             X_MW = np.eye(4)
@@ -270,8 +276,7 @@ class Explorer:
         ``report.plan_seconds``."""
         t0 = time.perf_counter()
         cloud_W = transform(np.linalg.inv(self.X_MW), self.cloud_M)
-        planner, visibility = make_planner(cloud_W, self.views_W(), self.X_WK[:3, 3], self.config, self.rng,
-                                           self.parts.arm_q(self.context))
+        planner, visibility = make_planner(cloud_W, self.views_W(), self.X_WK[:3, 3], self.config, self.rng)
         report.proposals = []
         verdicts: list[Feasibility | None] = []
         for p in self.proposals:

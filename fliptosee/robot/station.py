@@ -401,6 +401,7 @@ def make_station(config: StationConfig, meshcat=None, prior: LeafSystem | None =
         actuator = plant.get_joint_actuator(index)
         # Closing onto an object drives the target through it; the effort limit caps the force.
         actuator.set_controller_gains(PdControllerGains(p=5000.0, d=60.0))
+        actuator.set_effort_limit(config.grip_force)
     for name, q in zip(ARM_JOINTS, Q_HOME):
         plant.GetJointByName(name, arm).set_default_angle(q)
     for name in ("left_finger_joint", "right_finger_joint"):
