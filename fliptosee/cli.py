@@ -55,7 +55,10 @@ def read_cloud(path: str):
         raise ValueError(f"{p}: unsupported cloud format {p.suffix!r} (use .ply, .pcd, .xyz or .npy)")
     import open3d as o3d
 
-    return np.asarray(o3d.io.read_point_cloud(str(p)).points)
+    points = np.asarray(o3d.io.read_point_cloud(str(p)).points)
+    if len(points) == 0:
+        raise ValueError(f"{p}: open3d read no points from it (empty, or not a valid {p.suffix[1:].upper()} file)")
+    return points
 
 
 def _predict(args: argparse.Namespace) -> int:
@@ -88,9 +91,14 @@ def _evaluate(args: argparse.Namespace) -> int:
     from fliptosee.eval.config import EvalConfig, with_user_inputs
     from fliptosee.eval.runner import run
 
-    config = with_user_inputs(load_config(EvalConfig, args.config, args.set), tuple(args.checkpoint), args.name,
-                              tuple(args.ranking), tuple(args.robustness), args.table, args.split, args.mesh_dir,
-                              args.hull)
+    given = {"--name": args.name, "--ranking": args.ranking, "--robustness": args.robustness}
+    if not args.checkpoint and any(v is not None for v in given.values()):
+        flags = ", ".join(f for f, v in given.items() if v is not None)
+        raise ValueError(f"{flags} describe(s) --checkpoint: give --checkpoint too")
+    config = with_user_inputs(load_config(EvalConfig, args.config, args.set), tuple(args.checkpoint),
+                              args.name or "user", tuple(args.ranking or ["density"]),
+                              tuple(args.robustness or ["candidate_aligned"]), args.table, args.split,
+                              args.mesh_dir, args.hull)
     out = run(config, progress=not args.quiet, executor=args.executor, address=args.address)
     print(f"{out['objects']} objects, {out['views']} views, {out['drops']} drops simulated, "
           f"verification cache hit rate {out['hit_rate']:.1%}, {out['seconds']:.1f} s")
@@ -181,11 +189,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="config overrides, e.g. --set max_objects=3 workers=1")
     ev.add_argument("--checkpoint", nargs="*", default=[], metavar="MODEL.pt",
                     help="add a learned method from these checkpoints (one per seed)")
-    ev.add_argument("--name", default="user", help="method name of --checkpoint (default: user)")
-    ev.add_argument("--ranking", nargs="*", default=["density"], choices=["density", "robustness", "joint"],
+    ev.add_argument("--name", default=None, help="method name of --checkpoint (default: user)")
+    ev.add_argument("--ranking", nargs="+", default=None, choices=["density", "robustness", "joint"],
                     help="rankings of --checkpoint (default: density)")
-    ev.add_argument("--robustness", nargs="*", default=["candidate_aligned"],
-                    choices=["candidate_aligned", "mode_supervised"], help="robustness heads of --checkpoint")
+    ev.add_argument("--robustness", nargs="+", default=None, choices=["candidate_aligned", "mode_supervised"],
+                    help="robustness heads of --checkpoint (default: candidate_aligned)")
     ev.add_argument("--hull", action="store_true",
                     help="also evaluate --checkpoint with the observed hull check (as <name>_hull)")
     ev.add_argument("--table", default=None, help="evaluate this ground-truth table directory instead ...")

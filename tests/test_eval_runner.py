@@ -105,6 +105,13 @@ def test_eval_config_validates_and_expands_variants():
         EvalConfig(sets=sets, methods=[{"name": "flip"}], ks=[3, 1])
     with pytest.raises(ValueError, match="duplicate"):
         EvalConfig(sets=sets, methods=[{"name": "flip"}, {"name": "flip"}])
+    flip = [{"name": "flip"}]
+    for bad, match in (({"ks": 5}, "ks must be a list"), ({"workers": "two"}, "workers must be an integer"),
+                       ({"seed": 1.5}, "seed must be an integer"), ({"name": "table1"}, "not be table1"),
+                       ({"name": "../x"}, "name must match"),
+                       ({"stop_at_first_success": "false"}, "stop_at_first_success must be true or false")):
+        with pytest.raises(ValueError, match=match):
+            EvalConfig(sets=sets, methods=flip, **bad)
     with pytest.raises(ValueError, match="unknown field"):
         EvalConfig(sets=[{"name": "id", "table": "t", "split": "s", "spilt": 1}], methods=[{"name": "flip"}])
     with pytest.raises(ValueError, match="together"):
@@ -257,3 +264,7 @@ def test_cli_evaluate_bad_inputs(tmp_path):
     bad = evaluate("--config", "configs/eval_tiny.yaml", "--checkpoint", "fliptosee/weights/mlp_blocks.pt",
                    "--name", "mine", "--hull")                       # caught before any work starts
     assert bad.returncode == 2 and "mlp regressor" in bad.stderr
+    bad = evaluate("--config", "configs/eval_tiny.yaml", "--ranking", "joint", "--name", "mine")
+    assert bad.returncode == 2 and "--name, --ranking describe(s) --checkpoint" in bad.stderr
+    bad = evaluate("--config", "configs/eval_tiny.yaml", "--set", "ks=5")
+    assert bad.returncode == 2 and "EvalConfig.ks must be a list" in bad.stderr

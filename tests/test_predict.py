@@ -83,7 +83,7 @@ def test_prepare_cloud_drops_nan_and_resamples():
 def test_cli_predict_json_and_plot(checkpoint, cloud, tmp_path):
     path = tmp_path / "cloud.npy"
     np.save(path, cloud)
-    png = tmp_path / "pred.png"
+    png = tmp_path / "plots" / "pred.png"            # a folder that does not exist yet
     out = subprocess.run([sys.executable, "-m", "fliptosee.cli", "predict", str(path), "--weights", str(checkpoint),
                           "--json", "--k", "3", "--plot", str(png)], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
@@ -99,6 +99,11 @@ def test_cli_predict_json_and_plot(checkpoint, cloud, tmp_path):
     bad = subprocess.run([sys.executable, "-m", "fliptosee.cli", "predict", str(tmp_path / "none.ply"),
                           "--weights", str(checkpoint)], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "not found" in bad.stderr
+    junk = tmp_path / "junk.ply"
+    junk.write_text("not a point cloud\n")
+    bad = subprocess.run([sys.executable, "-m", "fliptosee.cli", "predict", str(junk), "--weights", str(checkpoint)],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "junk.ply: open3d read no points" in bad.stderr
 
 
 @pytest.mark.parametrize("phi", [0.7, np.pi / 2, 2.5, np.pi])

@@ -181,6 +181,11 @@ class EvalConfig:
     def __post_init__(self):
         object.__setattr__(self, "sets", tuple(_as(EvalSet, s) for s in self.sets))
         object.__setattr__(self, "methods", tuple(_as(MethodSpec, m) for m in self.methods))
+        if not isinstance(self.name, str) or not _NAME.match(self.name) or self.name in ("table1", "table2"):
+            raise ValueError(f"EvalConfig.name must match {_NAME.pattern} and not be table1 or table2 "
+                             f"(the tables' own files), got {self.name!r}")
+        if not isinstance(self.ks, (list, tuple)):
+            raise ValueError(f"EvalConfig.ks must be a list of k, e.g. [1, 2, 3, 4, 5], got {self.ks!r}")
         object.__setattr__(self, "ks", tuple(self.ks))
         if not self.sets:
             raise ValueError("EvalConfig.sets is empty: give at least one {name, table, split}")
@@ -190,17 +195,18 @@ class EvalConfig:
             dup = sorted({n for n in names if names.count(n) > 1})
             if dup:
                 raise ValueError(f"EvalConfig.{what}: duplicate names {dup}")
-        if not self.ks or any(isinstance(k, bool) or int(k) != k or k < 1 for k in self.ks) \
+        if not self.ks or any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in self.ks) \
                 or list(self.ks) != sorted(set(self.ks)):
             raise ValueError(f"EvalConfig.ks must be increasing positive integers, got {self.ks}")
         if max(self.ks) > 20:
             raise ValueError(f"EvalConfig.ks: max k is 20 (PlacementPrior's limit), got {max(self.ks)}")
-        for f in ("workers", "threads", "n_points", "max_targets"):
-            if int(getattr(self, f)) != getattr(self, f) or getattr(self, f) < 1:
-                raise ValueError(f"EvalConfig.{f} must be an integer >= 1, got {getattr(self, f)!r}")
-        for f in ("max_objects", "seed"):
-            if int(getattr(self, f)) != getattr(self, f) or getattr(self, f) < 0:
-                raise ValueError(f"EvalConfig.{f} must be an integer >= 0, got {getattr(self, f)!r}")
+        for fields, low in ((("workers", "threads", "n_points", "max_targets"), 1), (("max_objects", "seed"), 0)):
+            for f in fields:
+                v = getattr(self, f)
+                if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                    raise ValueError(f"EvalConfig.{f} must be an integer >= {low}, got {v!r}")
+        if not isinstance(self.stop_at_first_success, bool):
+            raise ValueError(f"EvalConfig.stop_at_first_success must be true or false, got {self.stop_at_first_success!r}")
         if not self.results_dir:
             raise ValueError("EvalConfig.results_dir must be a directory, got ''")
 

@@ -50,5 +50,6 @@ def plot_prediction(points_C: np.ndarray, proposals: list, mixture: dict | None,
     ax2.set_box_aspect((1, 1, 1))
     fig.tight_layout()
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     return path

@@ -21,6 +21,7 @@ checkpoints (seeds).  Subset runs (``max_objects``) are flagged.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -243,7 +244,7 @@ def _save_figure(fig, path: str | Path) -> Path:
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")   # two runs may share a results folder
     fig.savefig(tmp, dpi=110)
     tmp.replace(path)
     return path
