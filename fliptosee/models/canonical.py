@@ -3,7 +3,7 @@
 Gravity fixes z, so the only free symmetry of the task is a yaw about z: turning
 the object by phi must turn every support normal by phi.  PointNet++ is not
 equivariant, and learning equivariance from yaw augmentation alone is what held
-the first CPU runs back (see BUILD-NOTES, "Training on CPU").  Instead the
+the first CPU runs back (see BUILD-NOTES, "Why the first CPU runs plateaued").  Instead the
 network sees the cloud in a frame K that turns with the cloud:
 
     theta = 0.5 atan2(2 S_xy, S_xx - S_yy)         principal axis of the xy scatter
