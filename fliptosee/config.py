@@ -199,12 +199,22 @@ def from_dict(cls, data: dict):
             value = tuple(value)
         elif hint is dict and isinstance(value, dict):
             value = {int(k): int(v) for k, v in value.items()}
-        elif hint is float and isinstance(value, (str, int)) and not isinstance(value, bool):
+        elif hint is float:
             # YAML 1.1 reads "2e-4" (no dot) as a string.
             try:
+                if isinstance(value, bool):
+                    raise ValueError
                 value = float(value)
-            except ValueError:
+            except (TypeError, ValueError):
                 raise ValueError(f"{cls.__name__}.{key} must be a number, got {value!r}") from None
+        elif hint is int and (isinstance(value, bool) or not isinstance(value, int)):
+            raise ValueError(f"{cls.__name__}.{key} must be an integer, got {value!r}")
+        elif hint is bool and not isinstance(value, bool):
+            raise ValueError(f"{cls.__name__}.{key} must be true or false, got {value!r}")
+        elif hint is str and isinstance(value, (int, float)) and not isinstance(value, bool):
+            value = str(value)   # e.g. --set name=2024
+        elif hint is str and not isinstance(value, str):
+            raise ValueError(f"{cls.__name__}.{key} must be a string, got {value!r}")
         kwargs[key] = value
     return cls(**kwargs)
 
@@ -325,6 +335,11 @@ class TrainConfig:
                           "batch_size", "lr", "plateau_patience", "early_stop_patience", "max_epochs",
                           "head_epochs", "head_lr", "head_patience", "eps_deg", "top_k", "threads", "workers")
         check_bf16(self.bf16, "TrainConfig.bf16")
+        if self.batch_size < 2:
+            raise ValueError(f"TrainConfig.batch_size must be >= 2 (BatchNorm needs two samples), got {self.batch_size}")
+        if self.method in ("vmf", "gmm") and self.top_k > self.n_components:
+            raise ValueError(f"TrainConfig.top_k ({self.top_k}) must be <= n_components ({self.n_components}): "
+                             f"the candidates are component means")
         if len(self.npoint) != 2 or len(self.nsample) != 2 or max(self.npoint) > self.n_points:
             raise ValueError(f"TrainConfig.npoint {self.npoint} and nsample {self.nsample} need two entries "
                              f"each, with npoint <= n_points ({self.n_points})")

@@ -83,6 +83,9 @@ def test_empty_and_bad_shape():
     assert m.normals.shape == (0, 3) and len(m.counts) == 0 and len(m.labels) == 0
     with pytest.raises(ValueError, match=r"\(S, 3\)"):
         cluster_normals(np.zeros((4, 2)), EPS)
+    for bad in ([0.0, 0.0, np.nan], [0.0, 0.0, 0.0], [0.0, 0.0, 2.0]):
+        with pytest.raises(ValueError, match="row 1 is"):
+            cluster_normals(np.array([[1.0, 0.0, 0.0], bad]), EPS)
 
 
 def test_match_normals():

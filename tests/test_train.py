@@ -41,13 +41,57 @@ def test_resume_continues_where_it_stopped(tmp_path):
     assert second["log"][0] == first["log"][0] and second["step"] > first["step"]
 
 
-def test_bad_train_config_names_the_field():
+def test_resume_refuses_another_setup_and_a_stopped_run_trains_no_further(tmp_path):
+    import pytest
+
+    base = ["configs/train_tiny.yaml"]
+    over = [f"out_dir={tmp_path}/runs", f"cache_dir={tmp_path}/cache", "robustness_heads=false",
+            "time_budget_min=0.0001", "max_epochs=6"]   # the budget is spent after one epoch
+    run(load_config(TrainConfig, *base, over), progress=False)
+    first = load_checkpoint(tmp_path / "runs/tiny_vmf/last.pt")
+    assert first["epoch"] == 0 and first["table_digest"]
+    run(load_config(TrainConfig, *base, over), progress=False)   # the same command again
+    again = load_checkpoint(tmp_path / "runs/tiny_vmf/last.pt")
+    assert again["epoch"] == 0 and again["log"] == first["log"]
+    with pytest.raises(ValueError, match=r"cannot resume .*last.pt with a different batch_size: 8 -> 4"):
+        run(load_config(TrainConfig, *base, over + ["batch_size=4", "time_budget_min=0"]), progress=False)
+    run(load_config(TrainConfig, *base, over + ["time_budget_min=0", "max_epochs=2"]), progress=False)
+    assert load_checkpoint(tmp_path / "runs/tiny_vmf/last.pt")["epoch"] == 1   # a changed budget continues it
+
+
+def test_a_non_finite_loss_stops_training_with_its_epoch_and_step(tmp_path, monkeypatch):
+    import pytest
+
+    from fliptosee.models.prior import PlacementPriorNet
+
+    monkeypatch.setattr(PlacementPriorNet, "nll",
+                        lambda self, out, targets, mask: next(iter(out.values())).sum() * float("nan"))
+    cfg = load_config(TrainConfig, "configs/train_tiny.yaml", [f"out_dir={tmp_path}/runs", f"cache_dir={tmp_path}/c"])
+    with pytest.raises(FloatingPointError, match="non-finite training loss .* at epoch 0, step 0"):
+        run(cfg, progress=False)
+
+
+def test_bad_train_config_names_the_field(tmp_path):
     import pytest
 
     with pytest.raises(ValueError, match="method"):
         TrainConfig(method="flow")
     with pytest.raises(ValueError, match="npoint"):
         TrainConfig(n_points=256)
+    for bad, match in (("batch_size=16.5", "batch_size must be an integer"),
+                       ("batch_size='16'", "batch_size must be an integer"),
+                       ("robustness_heads='false'", "robustness_heads must be true or false"),
+                       ("lr=fast", "lr must be a number"), ("batch_size=1", "batch_size must be >= 2"),
+                       ("top_k=20", r"top_k \(20\) must be <= n_components \(14\)")):
+        with pytest.raises(ValueError, match=match):
+            load_config(TrainConfig, "configs/train_tiny.yaml", [bad])
+    assert load_config(TrainConfig, "configs/train_tiny.yaml", ["name=2024"]).name == "2024"
+    # A bad model setting fails before any view is rendered.
+    cfg = load_config(TrainConfig, "configs/train_tiny.yaml", [f"out_dir={tmp_path}/runs",
+                                                              f"cache_dir={tmp_path}/cache", "kappa_max=5"])
+    with pytest.raises(ValueError, match="kappa_init < kappa_max"):
+        run(cfg, progress=False)
+    assert not (tmp_path / "cache").exists()
     with pytest.raises(FileNotFoundError, match="checkpoint not found"):
         load_checkpoint("nope.pt")
 

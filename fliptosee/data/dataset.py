@@ -12,7 +12,8 @@ point along gravity, expressed in the frame of the points.
 
 Randomness.  Every item draws from its own generator, so an item depends only
 on (seed, object, placement, view) in eval mode and on (seed, epoch, index)
-in train mode, never on worker count, order or the other splits selected:
+in train mode, never on worker count or order (in train mode ``index`` counts
+the items of the selected splits, so it moves with that selection):
 
 - eval: ``SeedSequence([seed, object_index, placement, view])`` seeds the
   downsampling; the views are the fixed ``views.EVAL_VIEWS``.
@@ -78,9 +79,10 @@ class PlacementDataset(Dataset):
     Only objects with ``record.kept`` are used (this drops filtered-out YCB
     objects), and placements without alternatives (T = 0) are skipped.  If an
     object has T > ``max_targets`` alternatives, the ``max_targets`` most
-    frequent target modes (by drop frequency) are kept; the default 14 is above
-    the largest T of the 7-10 voxel polycubes in ``data/tiny`` (95th
-    percentile 11, max 11).
+    frequent target modes (by drop frequency) are kept.  The default 14 is the
+    paper's M and the 95th percentile of T over the placements of ``data/blocks``
+    (max 22: 33 of its 1 260 objects lose their rarest alternatives); kept YCB
+    objects have at most 7, ``data/tiny`` at most 11.
 
     Item (dict; torch's default collate stacks it):
         points: float32 (N, 3) in the item frame (C in eval mode, A in train mode).

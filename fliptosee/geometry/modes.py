@@ -42,6 +42,10 @@ def cluster_normals(normals: np.ndarray, eps_rad: float) -> Modes:
         raise ValueError(f"normals must be (S, 3), got shape {normals.shape}")
     if len(normals) == 0:
         return Modes(np.zeros((0, 3)), np.zeros(0, dtype=int), np.zeros(0, dtype=int))
+    norms = np.linalg.norm(normals, axis=1)
+    if not np.all(np.abs(norms - 1.0) < 1e-6):   # also catches NaN and inf rows
+        bad = int(np.flatnonzero(~(np.abs(norms - 1.0) < 1e-6))[0])
+        raise ValueError(f"normals must be finite unit vectors; row {bad} is {normals[bad]} (norm {norms[bad]})")
     near = normals @ normals.T >= np.cos(eps_rad)
     labels = np.full(len(normals), -1)
     reps, counts = [], []

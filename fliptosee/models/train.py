@@ -24,6 +24,7 @@ import csv
 import hashlib
 import json
 import math
+import os
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -138,7 +139,7 @@ def cache_indices(net: nn.Module, points: np.ndarray, chunk: int = 256, progress
     out = tuple(np.concatenate(p) for p in parts)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.stem}.tmp.npz")
+        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")   # runs sharing a cache may race
         np.savez(tmp, **dict(zip(("c1", "n1", "c2", "n2"), out)))
         tmp.replace(path)
     return out
@@ -244,9 +245,35 @@ def cosine_lr(cfg: TrainConfig, start_lr: float, epoch: int, i: int, steps_per_e
     return peak * 0.5 * (1 + math.cos(math.pi * done))
 
 
+# What a resumed run may change: the run's place, its machine settings, the schedule from here on,
+# when to stop and the heads.  Anything else (data, model, optimiser, sampling) must be the checkpoint's.
+RESUMABLE_CHANGES = frozenset({
+    "name", "out_dir", "cache_dir", "threads", "workers", "compile", "bf16", "max_epochs", "cosine_from_epoch",
+    "cosine_restarts", "restart_lr", "time_budget_min", "early_stop_patience", "plateau_patience",
+    "robustness_heads", "head_epochs", "head_lr", "head_patience", "top_k"})
+
+
+def _check_resume(ck: dict, cfg: TrainConfig, table_digest: str | None, path: Path) -> None:
+    """Refuse to resume ``path`` under another table or a config that trains something else."""
+    if table_digest and ck.get("table_digest") and ck["table_digest"] != table_digest:
+        raise ValueError(f"{path} was trained on table {ck['table_digest']}, not {table_digest}: "
+                         f"the data changed; use another run name (or delete the run) to start afresh")
+    now = to_dict(cfg)
+    changed = sorted(k for k in set(now) | set(ck["train_config"])
+                     if k not in RESUMABLE_CHANGES and now.get(k) != ck["train_config"].get(k))
+    if changed:
+        diff = ", ".join(f"{k}: {ck['train_config'].get(k)!r} -> {now.get(k)!r}" for k in changed)
+        raise ValueError(f"cannot resume {path} with a different {diff}; use another run name "
+                         f"(or delete the run) to start afresh")
+
+
 def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCache, run_dir: Path,
-                progress: bool = True) -> dict:
-    """Train ``net`` (resuming from ``run_dir/last.pt`` if present); returns the best val metrics."""
+                progress: bool = True, table_digest: str | None = None) -> dict:
+    """Train ``net`` (resuming from ``run_dir/last.pt`` if present); returns the best val metrics.
+
+    A resumed run must train the same thing (:data:`RESUMABLE_CHANGES` lists what may differ)
+    on the same table (``table_digest``, recorded in every checkpoint); a run that has
+    already stopped (early stopping, time budget, ``max_epochs``) trains no further epoch."""
     eps = math.radians(cfg.eps_deg)
     auto = cfg.bf16 == "auto"
     cfg = replace(cfg, bf16=resolve_bf16(cfg.bf16))   # the checkpoints (and so the model card) record what ran
@@ -261,6 +288,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
     last = run_dir / "last.pt"
     if last.is_file():
         ck = load_checkpoint(last)
+        _check_resume(ck, cfg, table_digest, last)
         net.load_state_dict(ck["state_dict"])
         opt.load_state_dict(ck["optimizer"])
         plateau.load_state_dict(ck["plateau"])
@@ -279,6 +307,9 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
     elapsed0 = rows[-1]["time_s"] if rows else 0.0
     bar = tqdm(range(start_epoch, cfg.max_epochs), desc=f"train {cfg.name}", unit="ep", disable=not progress)
     for epoch in bar:
+        elapsed = elapsed0 + time.perf_counter() - t0
+        if since_best >= cfg.early_stop_patience or (cfg.time_budget_min and elapsed > 60 * cfg.time_budget_min):
+            break   # checked before the epoch, so resuming a run that has stopped trains nothing more
         net.train()
         pick = _pick_views(views_of, np_rng)
         total, count = 0.0, 0
@@ -298,6 +329,9 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
             mask = torch.from_numpy(train.target_mask[idx])
             out = forward(net, encoder, points, take_indices(train_idx, s), cfg.bf16)
             loss = net.nll(out, targets, mask)
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"{cfg.name}: non-finite training loss ({loss.item()}) at epoch {epoch}, "
+                                         f"step {step}; lower lr or check the data")
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -317,14 +351,12 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
         payload = {"model_args": model_args(cfg), "train_config": to_dict(cfg), "state_dict": net.state_dict(),
                    "optimizer": opt.state_dict(), "plateau": plateau.state_dict(), "rng": _rng_state(np_rng, gen),
                    "epoch": epoch, "step": step, "best": best, "since_best": since_best, "log": rows,
-                   "decay_lr": decay_lr}
+                   "decay_lr": decay_lr, "table_digest": table_digest}
         save_checkpoint(last, payload)
         if improved:
             save_checkpoint(run_dir / "best.pt", payload)
         bar.set_postfix(loss=f"{rows[-1]['train_loss']:.3f}", val=f"{metrics['loss']:.3f}",
                         s1=f"{metrics['success1']:.3f}")
-        if since_best >= cfg.early_stop_patience or (cfg.time_budget_min and elapsed > 60 * cfg.time_budget_min):
-            break
     with open(run_dir / "log.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
@@ -425,6 +457,9 @@ def train_robustness_head(cfg: TrainConfig, net: PlacementPriorNet, train: ViewC
         for idx in _batches(len(pick), cfg.batch_size, np_rng):
             h, c, labels, m = batch(train, features[0], pick[idx])
             loss = robustness_bce(head(h, c), labels, m)
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"{cfg.name}: non-finite {targets_kind} head loss ({loss.item()}); "
+                                         f"lower head_lr or check the prior's features")
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -473,9 +508,10 @@ def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> 
     table = GroundTruthTable.load(cfg.data)
     run_dir = Path(cfg.out_dir) / cfg.name
     run_dir.mkdir(parents=True, exist_ok=True)
+    args = model_args(cfg)   # a bad model setting fails here, before the caches are rendered
     caches = view_caches(cfg, table, progress)
-    net = build_net(model_args(cfg))
-    train_prior(cfg, net, caches["train"], caches["val"], run_dir, progress)
+    net = build_net(args)
+    train_prior(cfg, net, caches["train"], caches["val"], run_dir, progress, table.header["config_digest"])
     ck = load_checkpoint(run_dir / "best.pt")
     net.load_state_dict(ck["state_dict"])
     # The card's val metrics: float32 (as at inference) on every val cloud.
