@@ -73,7 +73,7 @@ def probe(priors: dict[str, PlacementPrior], cache: ViewCache, rows: np.ndarray,
                 hits.setdefault(f"{ranking} ({kind})", []).append(nearest_angle_deg(n, T, M)[:, 0] <= 10.0)
         for kind, prior in priors.items():   # the observed hull check on top of each ranking
             ranking = "density" if kind == "density" else "joint"
-            props = prior.propose_batch(list(cache.points_C[idx]), 5, ranking, hull=True)
+            props = prior.propose_batch(list(cache.points_C[idx]), 5, ranking, hull=True, keep_order=True)
             n = torch.tensor(np.array([[p[0].normal_C] for p in props]), dtype=T.dtype)
             hits.setdefault(f"{ranking}{'' if kind == 'density' else f' ({kind})'} + hull check", []).append(
                 nearest_angle_deg(n, T, M)[:, 0] <= 10.0)

@@ -112,11 +112,21 @@ def hull_candidates(faces: list, normals_C: np.ndarray, k: int, tol_rad: float =
     return ranked[pick_distinct(ranked, k, avoid, tol_rad, tol_rad)].reshape(-1, 3)
 
 
-def prepare_cloud(points: np.ndarray, n_points: int, seed: int = 0) -> np.ndarray:
-    """Validate, clean, resample and normalise one cloud.
+def prepare_cloud(points: np.ndarray, n_points: int, seed: int = 0, keep_order: bool = False) -> np.ndarray:
+    """Validate, clean, resample and normalise one cloud, in a seeded random order.
+
+    The order matters: the encoder's ball query takes the *first* neighbours by index
+    and its FPS starts at index 0, and the training clouds come in random order.  A
+    raster-ordered cloud (a depth camera's) fed as is biases both; on dense rendered
+    val views the Success@1 proxy fell from 0.86 to 0.75 (``benchmarks/point_order.py``).
+    So the points are put in a random order drawn from ``seed`` (a permutation of the
+    input order: turning the cloud about z keeps the proposals exactly equivariant).
 
     Args:
-        points: (N, 3) array-like.  n_points: output size.  seed: resampling seed.
+        points: (N, 3) array-like.  n_points: output size.  seed: resampling and order seed.
+        keep_order: keep the input order (after the subsampling) instead, for clouds
+            already sampled as the training views are (FPS, random order), e.g. the
+            evaluation's views.
     Returns:
         (n_points, 3) float32, zero mean, max radius 1.
     Raises:
@@ -131,10 +141,12 @@ def prepare_cloud(points: np.ndarray, n_points: int, seed: int = 0) -> np.ndarra
                          f"(of {len(points)}; NaN/inf rows are dropped)")
     rng = np.random.default_rng(seed)
     if len(finite) >= n_points:
-        idx = rng.choice(len(finite), n_points, replace=False)
+        idx = rng.choice(len(finite), n_points, replace=False)          # in random order
+        idx = np.sort(idx) if keep_order else idx
     else:  # keep every point once, then repeat random ones
         idx = np.concatenate([np.arange(len(finite)), rng.choice(len(finite), n_points - len(finite))])
-    cloud = finite[np.sort(idx)]
+        idx = idx if keep_order else rng.permutation(idx)
+    cloud = finite[idx]
     cloud = cloud - cloud.mean(axis=0)
     radius = np.linalg.norm(cloud, axis=1).max()
     if radius < 1e-12:
@@ -188,10 +200,11 @@ class PlacementPrior:
 
     @torch.no_grad()
     def propose_batch(self, clouds: Sequence[np.ndarray], k: int = 5, ranking: str = "joint",
-                      seed: int = 0, hull: bool = False) -> list[list[Proposal]]:
+                      seed: int = 0, hull: bool = False, keep_order: bool = False) -> list[list[Proposal]]:
         """Ranked proposals for each of several clouds (each (N_i, 3), any N_i).
 
         Args:
+            seed, keep_order: see :func:`prepare_cloud`.
             hull: the observed hull check (an extension of the paper; see BUILD-NOTES).
                 The candidates are the prior's k plus up to k stable faces of the visible
                 hull that they miss (:func:`hull_candidates`); every candidate is scored
@@ -210,7 +223,7 @@ class PlacementPrior:
         if hull and isinstance(self.net, RegressionNet):
             raise ValueError(f"the hull check scores candidates by the prior's density; "
                              f"a {self.net.method} regressor has none")
-        batch = torch.from_numpy(np.stack([prepare_cloud(c, self.n_points, seed) for c in clouds]))
+        batch = torch.from_numpy(np.stack([prepare_cloud(c, self.n_points, seed, keep_order) for c in clouds]))
         out = self._forward(batch)
         p = self.net.propose(out, k=k, ranking=ranking)
         if hull:
@@ -245,9 +258,9 @@ class PlacementPrior:
         return result
 
     def propose(self, points_C: np.ndarray, k: int = 5, ranking: str = "joint", seed: int = 0,
-                hull: bool = False) -> list[Proposal]:
-        """Ranked proposals for one cloud (N, 3) with +z against gravity (``hull``: see :meth:`propose_batch`)."""
-        return self.propose_batch([points_C], k, ranking, seed, hull)[0]
+                hull: bool = False, keep_order: bool = False) -> list[Proposal]:
+        """Ranked proposals for one cloud (N, 3) with +z against gravity (the options: see :meth:`propose_batch`)."""
+        return self.propose_batch([points_C], k, ranking, seed, hull, keep_order)[0]
 
     def mixture(self, points_C: np.ndarray, seed: int = 0) -> dict[str, np.ndarray] | None:
         """The mixture parameters for one cloud (None for regressors), e.g. for plotting."""

@@ -24,7 +24,7 @@ def test_predict_with_the_shipped_weights_finds_true_modes():
     """No --weights: the committed vMF prior, on the example view (golden for these weights).
 
     Measured: ranks 1, 2 and 3 ((0, 0, +1), (+1, 0, 0), (0, -1, 0)) are true alternatives
-    (within 1.3 deg); ranks 4 and 5, (-1, 0, 0) and (0, +1, 0), are 44 deg from any: the hidden
+    (within 1.3 deg); ranks 4 and 5, (0, +1, 0) and (-1, 0, 0), are 44 deg from any: the hidden
     side of the block makes the opposite faces look alike from this camera.
     """
     out = subprocess.run([sys.executable, "-m", "fliptosee.cli", "predict", str(EXAMPLE_CLOUD), "--json"],

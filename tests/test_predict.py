@@ -80,6 +80,22 @@ def test_prepare_cloud_drops_nan_and_resamples():
     assert np.linalg.norm(out, axis=1).max() == pytest.approx(1.0, abs=1e-6)
 
 
+def test_prepare_cloud_puts_points_in_a_seeded_random_order():
+    """The encoder takes ball neighbours by index, and it was trained on clouds in random order:
+    a raster-ordered input must not reach it as is (unless the caller keeps its order)."""
+    rng = np.random.default_rng(0)
+    for n in (3000, 500):                        # subsampled, and padded with repeats
+        line = np.column_stack([np.linspace(0.0, 1.0, n), rng.normal(0, 0.01, (n, 2))])   # in x order
+        out = prepare_cloud(line, 1024, seed=3)
+        np.testing.assert_array_equal(out, prepare_cloud(line, 1024, seed=3))
+        assert not np.array_equal(out, prepare_cloud(line, 1024, seed=4))
+        assert abs(np.corrcoef(np.arange(1024), out[:, 0])[0, 1]) < 0.2          # no trace of the input order
+        kept = prepare_cloud(line, 1024, seed=3, keep_order=True)
+        head = kept[:min(n, 1024), 0]
+        assert np.all(np.diff(head) > 0)                                       # the input order
+        np.testing.assert_array_equal(np.sort(out, axis=0), np.sort(kept, axis=0))   # the same points
+
+
 def test_cli_predict_json_and_plot(checkpoint, cloud, tmp_path):
     path = tmp_path / "cloud.npy"
     np.save(path, cloud)

@@ -189,8 +189,9 @@ def _propose(config: EvalConfig, variant: Variant, checkpoint: str | None, draws
                                                    variant.method.name))[0], dtype=float).reshape(-1, 3)
                 for d in draws]
     prior = _prior(checkpoint, variant.head)
+    # The views are sampled as the training views are (FPS, random order): used in their order.
     batch = prior.propose_batch([d.observation.points_C for d in draws], k, variant.ranking, seed=config.seed,
-                                hull=variant.method.hull)
+                                hull=variant.method.hull, keep_order=True)
     return [np.array([p.normal_C for p in props], dtype=float).reshape(-1, 3) for props in batch]
 
 

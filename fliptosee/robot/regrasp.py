@@ -253,7 +253,9 @@ class Explorer:
             f = verdicts[i]
             X_WO_before = self.parts.object_pose(self.context).GetAsMatrix4()
             outcome = self.execute(planner, f.plan)
-            report.executed = (report.executed + "; " if report.executed else "") + f"#{i + 1}: {outcome}"
+            n = np.asarray(f.proposal.normal_C)   # named too: a re-plan numbers its proposals afresh
+            report.executed = ((report.executed + "; " if report.executed else "")
+                               + f"#{i + 1} ({n[0]:+.2f}, {n[1]:+.2f}, {n[2]:+.2f}): {outcome}")
             if outcome == "ok":
                 report.chosen = i
                 X_WO_after = self.parts.object_pose(self.context).GetAsMatrix4()
