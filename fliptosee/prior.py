@@ -220,6 +220,9 @@ class PlacementPrior:
                              f"(use ranking='density')")
         if not 1 <= k <= 20:
             raise ValueError(f"k must be in [1, 20], got {k}")
+        if not isinstance(self.net, RegressionNet) and k > self.net.config.n_components:
+            raise ValueError(f"k must be <= the prior's {self.net.config.n_components} mixture components "
+                             f"(its candidates are their means), got {k}")
         if hull and isinstance(self.net, RegressionNet):
             raise ValueError(f"the hull check scores candidates by the prior's density; "
                              f"a {self.net.method} regressor has none")

@@ -32,7 +32,11 @@ def test_cli_train_writes_a_complete_checkpoint(tmp_path):
 def test_resume_continues_where_it_stopped(tmp_path):
     base = ["configs/train_tiny.yaml"]
     over = [f"out_dir={tmp_path}/runs", f"cache_dir={tmp_path}/cache", "head_epochs=1", "method=gmm"]
+    import torch
+
+    caller_rng = torch.random.get_rng_state()
     run(load_config(TrainConfig, *base, over + ["max_epochs=1"]), progress=False)
+    assert torch.equal(torch.random.get_rng_state(), caller_rng)   # the run seeds itself, not the caller
     first = load_checkpoint(tmp_path / "runs/tiny_vmf/last.pt")
     run(load_config(TrainConfig, *base, over + ["max_epochs=2"]), progress=False)
     second = load_checkpoint(tmp_path / "runs/tiny_vmf/last.pt")

@@ -503,29 +503,30 @@ def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> 
     Args:
         command: the command line that asked for it, recorded in the model card.
     """
-    torch.set_num_threads(cfg.threads)
-    torch.manual_seed(cfg.seed)
-    table = GroundTruthTable.load(cfg.data)
-    run_dir = Path(cfg.out_dir) / cfg.name
-    run_dir.mkdir(parents=True, exist_ok=True)
-    args = model_args(cfg)   # a bad model setting fails here, before the caches are rendered
-    caches = view_caches(cfg, table, progress)
-    net = build_net(args)
-    train_prior(cfg, net, caches["train"], caches["val"], run_dir, progress, table.header["config_digest"])
-    ck = load_checkpoint(run_dir / "best.pt")
-    net.load_state_dict(ck["state_dict"])
-    # The card's val metrics: float32 (as at inference) on every val cloud.
-    val_idx = cache_indices(net, caches["val"].points_C, root=cfg.cache_dir)   # reused by prior_features
-    val = {**evaluate(net, caches["val"], math.radians(cfg.eps_deg), indices=val_idx), "epoch": ck["best"]["epoch"]}
-    final = {"model_args": ck["model_args"], "train_config": ck["train_config"], "state_dict": ck["state_dict"],
-             "table_digest": table.header["config_digest"], "val": val, "robustness_heads": {},
-             "command": command}
-    if cfg.method not in REGRESSORS and cfg.robustness_heads:
-        features = head_features(cfg, net, caches, progress)
-        for kind in ROBUSTNESS_TARGETS:
-            head, metrics = train_robustness_head(cfg, net, caches["train"], caches["val"], kind, features,
-                                                  progress)
-            final["robustness_heads"][kind] = {"state_dict": head.state_dict(), "val": metrics}
-    save_checkpoint(run_dir / "model.pt", final)
-    write_model_card(run_dir / "model.json", final)
-    return run_dir / "model.pt"
+    with torch.random.fork_rng(devices=[]):   # seeds the run, then gives the caller its global RNG back
+        torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        table = GroundTruthTable.load(cfg.data)
+        run_dir = Path(cfg.out_dir) / cfg.name
+        run_dir.mkdir(parents=True, exist_ok=True)
+        args = model_args(cfg)   # a bad model setting fails here, before the caches are rendered
+        caches = view_caches(cfg, table, progress)
+        net = build_net(args)
+        train_prior(cfg, net, caches["train"], caches["val"], run_dir, progress, table.header["config_digest"])
+        ck = load_checkpoint(run_dir / "best.pt")
+        net.load_state_dict(ck["state_dict"])
+        # The card's val metrics: float32 (as at inference) on every val cloud.
+        val_idx = cache_indices(net, caches["val"].points_C, root=cfg.cache_dir)   # reused by prior_features
+        val = {**evaluate(net, caches["val"], math.radians(cfg.eps_deg), indices=val_idx), "epoch": ck["best"]["epoch"]}
+        final = {"model_args": ck["model_args"], "train_config": ck["train_config"], "state_dict": ck["state_dict"],
+                 "table_digest": table.header["config_digest"], "val": val, "robustness_heads": {},
+                 "command": command}
+        if cfg.method not in REGRESSORS and cfg.robustness_heads:
+            features = head_features(cfg, net, caches, progress)
+            for kind in ROBUSTNESS_TARGETS:
+                head, metrics = train_robustness_head(cfg, net, caches["train"], caches["val"], kind, features,
+                                                      progress)
+                final["robustness_heads"][kind] = {"state_dict": head.state_dict(), "val": metrics}
+        save_checkpoint(run_dir / "model.pt", final)
+        write_model_card(run_dir / "model.json", final)
+        return run_dir / "model.pt"
