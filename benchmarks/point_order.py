@@ -1,6 +1,6 @@
 """How much the prior's top-1 depends on the order and sampling of the input points.
 
-    .venv/bin/python benchmarks/point_order.py [--objects 120] [--split val] [--weights W]
+    .venv/bin/python benchmarks/point_order.py [--objects 180] [--split val] [--weights W]
 
 The encoder's ball query takes the first neighbours by index and its FPS starts at index 0,
 and the training clouds come farthest-point sampled in random order.  This renders two eval
@@ -13,7 +13,11 @@ the Success@1 proxy (within 10 deg of a true alternative) for:
 - every ray hit through ``prepare_cloud``: the default (a random subset in a seeded random
   order) and ``keep_order=True`` (the random subset in ray order).
 
-Also reported: how often a re-ordered copy keeps the top-1 within 1 deg.  Accuracy, not speed.
+Also reported: how often a re-ordered copy keeps the top-1 within 1 deg, and the top-1 of
+the joint score averaged over 2, 4 and 8 random orders of the FPS cloud (each order's
+top 5 pooled, every pooled normal scored under every order by
+``PlacementPriorNet.score_normals``; a test-time average the package does not do yet).
+Accuracy, not speed.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", default="data/blocks")
     parser.add_argument("--split", default="val")
-    parser.add_argument("--objects", type=int, default=120, help="first n objects of the split")
+    parser.add_argument("--objects", type=int, default=180, help="first n objects of the split")
     parser.add_argument("--weights", default=None, help="checkpoint (default: the committed vMF prior)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
@@ -45,8 +49,15 @@ def main() -> None:
     prior = PlacementPrior.load(args.weights)
     rng = np.random.default_rng(args.seed)
 
-    def top1(cloud: np.ndarray, **kw) -> np.ndarray:
-        return prior.propose(cloud, k=1, ranking="joint", **kw)[0].normal_C
+    def top1(cloud: np.ndarray, **kw) -> np.ndarray:   # the best of the 5 candidates, reranked jointly
+        return prior.propose(cloud, k=5, ranking="joint", **kw)[0].normal_C
+
+    def averaged_top1(clouds: list[np.ndarray]) -> np.ndarray:
+        with torch.no_grad():
+            out = prior._forward(torch.from_numpy(np.stack(clouds).astype(np.float32)))
+            pooled = prior.net.propose(out, k=5, ranking="joint")["normals"].reshape(1, -1, 3)
+            scores = prior.net.score_normals(out, pooled.expand(len(clouds), -1, -1).contiguous(), "joint")
+            return pooled[0, int(scores["scores"].mean(0).argmax())].numpy()
 
     hits: dict[str, list[bool]] = {}
     kept, hit_counts = [], []
@@ -61,12 +72,15 @@ def main() -> None:
             hit_counts.append(len(rays))
             fps = normalise(downsample(rays, prior.n_points, np.random.default_rng([args.seed, oi, view])))[0]
             orders = [fps[np.random.default_rng([args.seed, oi, view, s]).permutation(len(fps))] for s in (1, 2, 3)]
+            more = [fps[np.random.default_rng([args.seed, oi, view, s]).permutation(len(fps))] for s in range(4, 8)]
             normals = {
                 "FPS, random order (as trained)": top1(fps, keep_order=True),
                 **{f"FPS, another random order ({s})": top1(o, keep_order=True) for s, o in enumerate(orders, 1)},
                 "FPS, sorted (raster-like order)": top1(fps[np.lexsort(fps.T[::-1])], keep_order=True),
                 "all hits, prepare_cloud default": top1(rays),
                 "all hits, keep_order=True (ray order)": top1(rays, keep_order=True),
+                **{f"FPS, joint averaged over {m} orders": averaged_top1([fps, *orders, *more][:m])
+                   for m in (2, 4, 8)},
             }
             for name, n in normals.items():
                 hits.setdefault(name, []).append(bool(np.any(placement.targets_C @ n >= np.cos(EPS_RAD))))

@@ -118,7 +118,7 @@ def prepare_cloud(points: np.ndarray, n_points: int, seed: int = 0, keep_order: 
     The order matters: the encoder's ball query takes the *first* neighbours by index
     and its FPS starts at index 0, and the training clouds come in random order.  A
     raster-ordered cloud (a depth camera's) fed as is biases both; on dense rendered
-    val views the Success@1 proxy fell from 0.86 to 0.75 (``benchmarks/point_order.py``).
+    val views the Success@1 proxy fell from 0.89 to 0.72 (``benchmarks/point_order.py``).
     So the points are put in a random order drawn from ``seed`` (a permutation of the
     input order: turning the cloud about z keeps the proposals exactly equivariant).
 
