@@ -94,7 +94,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     given = {"--name": args.name, "--ranking": args.ranking, "--robustness": args.robustness}
     if not args.checkpoint and any(v is not None for v in given.values()):
         flags = ", ".join(f for f, v in given.items() if v is not None)
-        raise ValueError(f"{flags} describe(s) --checkpoint: give --checkpoint too")
+        raise ValueError(f"{flags}: options of --checkpoint, which is not given")
     config = with_user_inputs(load_config(EvalConfig, args.config, args.set), tuple(args.checkpoint),
                               args.name or "user", tuple(args.ranking or ["density"]),
                               tuple(args.robustness or ["candidate_aligned"]), args.table, args.split,

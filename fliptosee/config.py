@@ -337,9 +337,9 @@ class TrainConfig:
         check_bf16(self.bf16, "TrainConfig.bf16")
         if self.batch_size < 2:
             raise ValueError(f"TrainConfig.batch_size must be >= 2 (BatchNorm needs two samples), got {self.batch_size}")
-        if self.method in ("vmf", "gmm") and self.top_k > self.n_components:
-            raise ValueError(f"TrainConfig.top_k ({self.top_k}) must be <= n_components ({self.n_components}): "
-                             f"the candidates are component means")
+        if self.method in ("vmf", "gmm") and self.robustness_heads and self.top_k > self.n_components:
+            raise ValueError(f"TrainConfig.top_k ({self.top_k}) must be <= n_components ({self.n_components}) "
+                             f"for the robustness heads: their candidates are component means")
         if len(self.npoint) != 2 or len(self.nsample) != 2 or max(self.npoint) > self.n_points:
             raise ValueError(f"TrainConfig.npoint {self.npoint} and nsample {self.nsample} need two entries "
                              f"each, with npoint <= n_points ({self.n_points})")

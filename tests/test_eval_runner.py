@@ -265,6 +265,6 @@ def test_cli_evaluate_bad_inputs(tmp_path):
                    "--name", "mine", "--hull")                       # caught before any work starts
     assert bad.returncode == 2 and "mlp regressor" in bad.stderr
     bad = evaluate("--config", "configs/eval_tiny.yaml", "--ranking", "joint", "--name", "mine")
-    assert bad.returncode == 2 and "--name, --ranking describe(s) --checkpoint" in bad.stderr
+    assert bad.returncode == 2 and "--name, --ranking: options of --checkpoint, which is not given" in bad.stderr
     bad = evaluate("--config", "configs/eval_tiny.yaml", "--set", "ks=5")
     assert bad.returncode == 2 and "EvalConfig.ks must be a list" in bad.stderr
