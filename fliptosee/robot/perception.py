@@ -167,11 +167,10 @@ def register_view(source_W: np.ndarray, target_M: np.ndarray, X_MW_guess: np.nda
     icp_cost = consistency_cost(icp.X_MW, source_W, target_M, views_M, view_W, tree=tree)
     if icp_cost < best_cost:
         return icp, icp_cost
-    # ICP's fitness and RMSE (open3d's definitions, at its last gate, 2 mm) of the pose kept.
-    d = tree.query(source_W @ best[:3, :3].T + best[:3, 3], distance_upper_bound=0.002)[0]
-    inliers = d[np.isfinite(d)]
-    rmse = float(np.sqrt(np.mean(inliers ** 2))) if len(inliers) else 0.0
-    return Registration(best, len(inliers) / len(source_W), rmse), best_cost
+    fit = o3d.pipelines.registration.evaluate_registration(   # of the pose kept, at ICP's last gate
+        o3d.geometry.PointCloud(o3d.utility.Vector3dVector(source_W)),
+        o3d.geometry.PointCloud(o3d.utility.Vector3dVector(target_M)), 0.002, best)
+    return Registration(best, float(fit.fitness), float(fit.inlier_rmse)), best_cost
 
 
 def surface_samples(mesh, n: int, seed: int = 0) -> np.ndarray:
