@@ -9,7 +9,10 @@ JavaScript; no network is needed to open it).
 
 from __future__ import annotations
 
+import contextlib
+import os
 import shutil
+import signal
 import subprocess
 import tempfile
 from pathlib import Path
@@ -71,14 +74,21 @@ def screenshot_html(html: str | Path, png: str | Path, size: tuple[int, int] = (
     png.unlink(missing_ok=True)
     if exe is None:
         return None
-    with tempfile.TemporaryDirectory() as profile:
+    # Chromium's helper processes (crashpad, zygote) can outlive the browser and still be writing
+    # the profile when it is removed: run it in its own session and end the whole group after it.
+    with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
+        proc = subprocess.Popen([exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                                 f"--user-data-dir={profile}", "--virtual-time-budget=5000", f"--screenshot={png}",
+                                 f"--window-size={size[0]},{size[1]}", Path(html).resolve().as_uri()],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         try:
-            subprocess.run([exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                            f"--user-data-dir={profile}", "--virtual-time-budget=5000", f"--screenshot={png}",
-                            f"--window-size={size[0]},{size[1]}", Path(html).resolve().as_uri()],
-                           capture_output=True, timeout=timeout, check=False)
+            proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
-            return None
+            png.unlink(missing_ok=True)   # a screenshot cut off mid-write is not one
+        finally:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
     return png if png.is_file() else None
 
 
