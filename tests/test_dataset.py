@@ -174,3 +174,19 @@ def test_train_jitter_keeps_targets_on_the_points_rotation(table):
     assert 0.005 < residual.std() < 0.02  # the jitter is there, at about sigma
     item = ds[3]
     np.testing.assert_array_equal(item["points"].numpy(), d.points_A.astype(np.float32))
+
+
+# ---------------------------------------------------------------- view-cache names
+def test_view_cache_name_changes_with_every_setting_and_render_constant(table, monkeypatch):
+    from fliptosee.data import cache
+
+    base = cache.cache_path(table, ["train"], 4, 1024, 0)
+    others = [cache.cache_path(table, ["val"], 4, 1024, 0), cache.cache_path(table, ["train"], 2, 1024, 0),
+              cache.cache_path(table, ["train"], None, 1024, 0), cache.cache_path(table, ["train"], 4, 512, 0),
+              cache.cache_path(table, ["train"], 4, 1024, 1)]
+    for key in views.RENDER_SETTINGS:
+        monkeypatch.setitem(cache.RENDER_SETTINGS, key, "changed")
+        others.append(cache.cache_path(table, ["train"], 4, 1024, 0))
+        monkeypatch.undo()
+    assert cache.cache_path(table, ["train"], 4, 1024, 0) == base      # the name is a pure function of the settings
+    assert len({base, *others}) == len(others) + 1

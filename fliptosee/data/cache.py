@@ -9,7 +9,8 @@ the same seed :class:`~fliptosee.data.dataset.PlacementDataset` uses in eval
 mode, so an eval cache holds exactly the eval dataset's clouds.
 
 The cache is a plain ``.npz`` outside git (``cache/`` by default), named by
-the table digest and every setting that changes its content.
+the table digest, every setting that changes its content and the renderer's
+constants (:data:`~fliptosee.data.views.RENDER_SETTINGS`).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from tqdm import tqdm
 
 from fliptosee.data.dataset import PlacementDataset
 from fliptosee.data.table import GroundTruthTable, build_object
-from fliptosee.data.views import EVAL_VIEWS, N_VIEWS, observe
+from fliptosee.data.views import EVAL_VIEWS, N_VIEWS, RENDER_SETTINGS, observe
 
 
 @dataclass(frozen=True)
@@ -74,7 +75,7 @@ def _render_object(raw: dict, config: dict, ycb_dir, jobs: list[tuple[int, int, 
 
 def cache_path(table: GroundTruthTable, splits, n_views: int | None, n_points: int, seed: int,
                root: str | Path = "cache") -> Path:
-    key = f"{table.header['config_digest']}|{sorted(splits)}|{n_views}|{n_points}|{seed}"
+    key = f"{table.header['config_digest']}|{sorted(splits)}|{n_views}|{n_points}|{seed}|{sorted(RENDER_SETTINGS.items())}"
     name = f"{table.header['dataset']}-{'-'.join(sorted(splits))}-{n_views or 'eval'}v-" \
            f"{hashlib.sha256(key.encode()).hexdigest()[:10]}.npz"
     return Path(root) / name

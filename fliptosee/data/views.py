@@ -37,6 +37,9 @@ CAMERA_RADIUS = 0.5  # m, camera distance from the object's centre of mass
 RESOLUTION = 128     # pixels per side; see module docstring for the field of view
 MIN_HITS = 64        # fewer ray hits than this cannot describe a view: raise
 _FOV_MARGIN = 1.02   # widen the tangent cone slightly so silhouette pixels are not clipped
+# Every constant above that shapes a default observation: view caches are keyed by it.
+RENDER_SETTINGS = {"n_views": N_VIEWS, "camera_radius": CAMERA_RADIUS, "resolution": RESOLUTION,
+                   "min_hits": MIN_HITS, "fov_margin": _FOV_MARGIN, "method": "fps"}
 
 
 def camera_positions(n: int = N_VIEWS, radius: float = CAMERA_RADIUS) -> np.ndarray:
@@ -213,7 +216,7 @@ def normalise(points_W: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
 
 def observe(obj: RigidObject, R_WO: np.ndarray, view_index: int, n_points: int = 1024,
             rng: np.random.Generator | None = None, *, resolution: int = RESOLUTION,
-            min_hits: int = MIN_HITS, method: str = "fps") -> Observation:
+            min_hits: int = MIN_HITS, method: str = RENDER_SETTINGS["method"]) -> Observation:
     """Render lattice view ``view_index`` of the object resting with ``R_WO``, sample and normalise.
 
     Args:
