@@ -163,6 +163,7 @@ class PlacementPrior:
         self.robustness = robustness
         self.bf16 = resolve_bf16(bf16)
         self.n_points = int(checkpoint["train_config"]["n_points"])
+        self.top_k = int(checkpoint["train_config"]["top_k"])   # the candidates the robustness heads were trained on
 
     @classmethod
     def load(cls, path: str | Path | None = None, robustness: str | None = "candidate_aligned",
@@ -204,6 +205,9 @@ class PlacementPrior:
         """Ranked proposals for each of several clouds (each (N_i, 3), any N_i).
 
         Args:
+            k: proposals per cloud.  A mixture prior reranks its max(k, top_k) density
+                candidates (top_k: those its robustness heads were trained on, 5) and
+                returns the first k, so the top-1 of every ranking is the top-1 of k = 5.
             seed, keep_order: see :func:`prepare_cloud`.
             hull: the observed hull check (an extension of the paper; see BUILD-NOTES).
                 The candidates are the prior's k plus up to k stable faces of the visible
@@ -228,7 +232,10 @@ class PlacementPrior:
                              f"a {self.net.method} regressor has none")
         batch = torch.from_numpy(np.stack([prepare_cloud(c, self.n_points, seed, keep_order) for c in clouds]))
         out = self._forward(batch)
-        p = self.net.propose(out, k=k, ranking=ranking)
+        if isinstance(self.net, RegressionNet):
+            p = self.net.propose(out, k=k, ranking=ranking)
+        else:   # rerank the heads' K candidates, then cut to k: k = 1 is then the reranked top-1
+            p = self.net.propose(out, k=k, ranking=ranking, candidates=max(k, self.top_k))
         if hull:
             return self._hull_check(batch, out, p["normals"], k, ranking)
         p = {name: v.numpy() for name, v in p.items()}

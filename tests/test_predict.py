@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 
 from fliptosee.prior import MIN_POINTS, PlacementPrior, prepare_cloud
 
@@ -37,6 +38,21 @@ def test_propose_returns_ranked_unit_normals(checkpoint, cloud):
     for p in joint:
         # joint = density + log q, within float32 rounding
         assert p.score == pytest.approx(p.density + np.log(p.robustness), abs=1e-4)
+
+
+def test_fewer_proposals_are_a_prefix_of_the_reranked_five(checkpoint, cloud):
+    """k < top_k still reranks the heads' 5 candidates: k = 1 is the joint top-1, not the density one."""
+    prior = PlacementPrior.load(checkpoint)
+    assert prior.top_k == 5
+    for ranking in ("density", "robustness", "joint"):
+        five = [p.normal_C for p in prior.propose(cloud, k=5, ranking=ranking)]
+        for k in (1, 2, 4):
+            np.testing.assert_array_equal([p.normal_C for p in prior.propose(cloud, k=k, ranking=ranking)], five[:k])
+    density = [p.normal_C for p in prior.propose(cloud, k=5, ranking="density")]
+    robust = [p.normal_C for p in prior.propose(cloud, k=5, ranking="robustness")]
+    assert not np.array_equal(density, robust)   # the rerank moves something on this cloud
+    with pytest.raises(ValueError, match="candidates=2"):
+        prior.net.propose(prior._forward(torch.zeros(1, prior.n_points, 3).uniform_()), k=3, candidates=2)
 
 
 def test_invariant_to_offset_and_unit(checkpoint, cloud):

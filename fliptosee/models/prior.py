@@ -111,13 +111,17 @@ class PlacementPriorNet(nn.Module):
         params["means"] = to_C(out["means"], out["R_CK"])
         return params
 
-    def propose(self, out: dict[str, Tensor], k: int = 5, ranking: str = "density") -> dict[str, Tensor]:
+    def propose(self, out: dict[str, Tensor], k: int = 5, ranking: str = "density",
+                candidates: int | None = None) -> dict[str, Tensor]:
         """Top-k candidate support normals of every sample, reranked.
 
-        As in the paper: the k component means with the highest density score
-        (log pi + log C3(kappa) + kappa for the vMF) are the candidates; they are then
-        ordered by density, by robustness (log q of the robustness head) or jointly
-        (density + log q), see :func:`fliptosee.models.robustness.rank`.
+        As in the paper: the ``candidates`` (default k) component means with the highest
+        density score (log pi + log C3(kappa) + kappa for the vMF) are the candidates; they
+        are ordered by density, by robustness (log q of the robustness head) or jointly
+        (density + log q), see :func:`fliptosee.models.robustness.rank`, and the first k
+        are returned.  With candidates = k, a reranking only reorders the density top-k
+        (k = 1 is always the density top-1); :class:`~fliptosee.prior.PlacementPrior`
+        reranks the K candidates the heads were trained on and cuts to k.
 
         Returns:
             normals: (B, k, 3) unit, in C (the robustness head reads them in K).  scores: (B, k) descending ranking scores.
@@ -126,14 +130,18 @@ class PlacementPriorNet(nn.Module):
         """
         if ranking not in RANKINGS:
             raise ValueError(f"ranking must be one of {RANKINGS}, got {ranking!r}")
+        candidates = k if candidates is None else candidates
+        if not 1 <= k <= candidates:
+            raise ValueError(f"k must be in [1, candidates={candidates}], got {k}")
         means_K, density = self.head.scores(out)
-        normals_K, dens, comp = top_k_candidates(means_K, density, k)
+        normals_K, dens, comp = top_k_candidates(means_K, density, candidates)
         log_q = self.robustness.log_q(out["h"], normals_K) if self.robustness is not None else None
         normals = to_C(normals_K, out["R_CK"])
         score, order = rank(dens, log_q, ranking)
+        order = order[:, :k]
 
         def take(x: Tensor) -> Tensor:
-            return x.gather(1, order) if x.dim() == 2 else x.gather(1, order.unsqueeze(-1).expand_as(x))
+            return x.gather(1, order) if x.dim() == 2 else x.gather(1, order.unsqueeze(-1).expand(-1, -1, x.shape[-1]))
 
         result = {"normals": take(normals), "scores": take(score), "density": take(dens), "component": take(comp)}
         if log_q is not None:
