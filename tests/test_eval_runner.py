@@ -268,3 +268,26 @@ def test_cli_evaluate_bad_inputs(tmp_path):
     assert bad.returncode == 2 and "--name, --ranking: options of --checkpoint, which is not given" in bad.stderr
     bad = evaluate("--config", "configs/eval_tiny.yaml", "--set", "ks=5")
     assert bad.returncode == 2 and "EvalConfig.ks must be a list" in bad.stderr
+
+
+def test_cli_evaluate_refuses_unreadable_checkpoints_and_ks_beyond_the_mixture(tmp_path, tiny_checkpoint):
+    """Both are caught before any object is evaluated (they failed inside every worker)."""
+    import torch
+
+    def evaluate(checkpoint):
+        return subprocess.run([sys.executable, "-m", "fliptosee.cli", "evaluate", "--config", "configs/eval_tiny.yaml",
+                               "--set", f"results_dir={tmp_path}/results", f"cache_dir={tmp_path}/cache",
+                               "--checkpoint", str(checkpoint)], check=False, capture_output=True, text=True,
+                              timeout=120)
+
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    bad = evaluate(junk)
+    assert bad.returncode == 2 and f"{junk} is not a readable checkpoint" in bad.stderr
+    ck = torch.load(tiny_checkpoint, weights_only=True)
+    ck["model_args"]["prior"]["n_components"] = 4      # as the M = 4 ablation prior, which has no heads
+    small = tmp_path / "m4.pt"
+    torch.save(ck, small)
+    bad = evaluate(small)
+    assert bad.returncode == 2 and "ks go up to 5" in bad.stderr and "only 4 mixture components" in bad.stderr
+    assert not (tmp_path / "results").exists()

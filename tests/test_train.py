@@ -63,6 +63,25 @@ def test_resume_refuses_another_setup_and_a_stopped_run_trains_no_further(tmp_pa
     assert load_checkpoint(tmp_path / "runs/tiny_vmf/last.pt")["epoch"] == 1   # a changed budget continues it
 
 
+def test_resume_may_change_top_k_except_for_lsg_whose_hypotheses_it_counts():
+    import dataclasses
+
+    import pytest
+
+    from fliptosee.config import to_dict
+    from fliptosee.models.train import _check_resume
+
+    for method in ("vmf", "lsg"):
+        cfg = load_config(TrainConfig, "configs/train_tiny.yaml", [f"method={method}"])
+        ck = {"train_config": to_dict(cfg)}
+        _check_resume(ck, dataclasses.replace(cfg, max_epochs=cfg.max_epochs + 1), None, "last.pt")
+        if method == "vmf":
+            _check_resume(ck, dataclasses.replace(cfg, top_k=3), None, "last.pt")
+        else:
+            with pytest.raises(ValueError, match="cannot resume last.pt with a different top_k: 5 -> 3"):
+                _check_resume(ck, dataclasses.replace(cfg, top_k=3), None, "last.pt")
+
+
 def test_a_non_finite_loss_stops_training_with_its_epoch_and_step(tmp_path, monkeypatch):
     import pytest
 
@@ -234,3 +253,28 @@ def test_bf16_setting_resolves_against_the_cpu(monkeypatch):
     with pytest.raises(ValueError, match="TrainConfig.bf16 must be true, false or auto"):
         load_config(TrainConfig, "configs/train_tiny.yaml", ["bf16=fast"])
     assert load_config(TrainConfig, "configs/train_vmf.yaml").bf16 == "auto"
+
+
+def test_robustness_head_training_keeps_the_global_rng_and_names_a_never_finite_val_bce(tmp_path, monkeypatch):
+    import pytest
+    import torch
+
+    from fliptosee.data.table import GroundTruthTable
+    from fliptosee.models import train
+
+    cfg = load_config(TrainConfig, "configs/train_tiny.yaml", [f"cache_dir={tmp_path}/cache", "head_epochs=2"])
+    caches = train.view_caches(cfg, GroundTruthTable.load(cfg.data), progress=False)
+    net = build_net(train.model_args(cfg)).eval()
+    features = train.head_features(cfg, net, caches, progress=False)
+    state = torch.random.get_rng_state()
+    heads = [train.train_robustness_head(cfg, net, caches["train"], caches["val"], "candidate_aligned", features,
+                                         progress=False)[0] for _ in range(2)]
+    assert torch.equal(torch.random.get_rng_state(), state)
+    for a, b in zip(heads[0].state_dict().values(), heads[1].state_dict().values()):
+        assert torch.equal(a, b)                      # seeded by cfg.seed alone
+    real = train.robustness_bce
+    monkeypatch.setattr(train, "robustness_bce",     # finite in training, NaN on validation (under no_grad)
+                        lambda *a: real(*a) if torch.is_grad_enabled() else real(*a) * float("nan"))
+    with pytest.raises(FloatingPointError, match="validation BCE was never finite in 2 epochs"):
+        train.train_robustness_head(cfg, net, caches["train"], caches["val"], "candidate_aligned", features,
+                                    progress=False)

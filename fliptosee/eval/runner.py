@@ -89,8 +89,8 @@ def check_inputs(config: EvalConfig) -> dict[str, GroundTruthTable]:
         the loaded table of each set, by set name.
     Raises:
         FileNotFoundError: a missing table, mesh folder or checkpoint.
-        ValueError: an unknown split, a ranking the checkpoint cannot do, or the hull
-            check on a regressor.
+        ValueError: an unknown split, a ranking the checkpoint cannot do, ks beyond a
+            mixture's component count, or the hull check on a regressor.
     """
     tables = {}
     for s in config.sets:
@@ -106,20 +106,26 @@ def check_inputs(config: EvalConfig) -> dict[str, GroundTruthTable]:
         for path in m.checkpoints:
             if not Path(path).is_file():
                 raise FileNotFoundError(f"method {m.name!r}: checkpoint not found: {path}")
-        if m.learned and (m.rankings != ("density",) or m.hull):
-            from fliptosee.models.regression import REGRESSORS
-            from fliptosee.models.train import load_checkpoint
+        if not m.learned:
+            continue
+        from fliptosee.models.regression import REGRESSORS
+        from fliptosee.models.train import load_checkpoint
 
-            for path in m.checkpoints:
-                ck = load_checkpoint(path)
-                if m.hull and ck["model_args"]["method"] in REGRESSORS:
-                    raise ValueError(f"method {m.name!r}: the hull check scores candidates by a mixture "
-                                     f"prior's density; {path} is a {ck['model_args']['method']} regressor")
-                heads = ck.get("robustness_heads", {})
-                missing = [h for h in m.heads if h not in heads] if m.rankings != ("density",) else []
-                if missing:
-                    raise ValueError(f"method {m.name!r}: {path} has robustness heads {sorted(heads)}; "
-                                     f"rankings {list(m.rankings)} need {missing} (use rankings: [density])")
+        for path in m.checkpoints:
+            ck = load_checkpoint(path)
+            method = ck["model_args"]["method"]
+            if m.hull and method in REGRESSORS:
+                raise ValueError(f"method {m.name!r}: the hull check scores candidates by a mixture "
+                                 f"prior's density; {path} is a {method} regressor")
+            if method not in REGRESSORS and config.k_max > ck["model_args"]["prior"]["n_components"]:
+                raise ValueError(f"method {m.name!r}: ks go up to {config.k_max}, but {path} has only "
+                                 f"{ck['model_args']['prior']['n_components']} mixture components "
+                                 f"(its candidates are their means)")
+            heads = ck.get("robustness_heads", {})
+            missing = [h for h in m.heads if h not in heads] if m.rankings != ("density",) else []
+            if missing:
+                raise ValueError(f"method {m.name!r}: {path} has robustness heads {sorted(heads)}; "
+                                 f"rankings {list(m.rankings)} need {missing} (use rankings: [density])")
     return tables
 
 

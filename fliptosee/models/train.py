@@ -209,11 +209,22 @@ def save_checkpoint(path: Path, payload: dict) -> None:
 
 
 def load_checkpoint(path: str | Path) -> dict:
-    """Load a checkpoint safely (``weights_only=True``); raises FileNotFoundError with the path."""
+    """Load a checkpoint safely (``weights_only=True``).
+
+    Raises:
+        FileNotFoundError: no such file.  ValueError: a file torch cannot load that way
+            (not a checkpoint, truncated, or one holding arbitrary pickled objects).
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
-    return torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:   # torch raises pickle, zip and runtime errors alike for a bad file
+        raise ValueError(f"{path} is not a readable checkpoint ({type(e).__name__}: {e})") from e
+    if not isinstance(ck, dict) or "model_args" not in ck:
+        raise ValueError(f"{path} is not a fliptosee checkpoint (no model_args)")
+    return ck
 
 
 def _plot_curve(rows: list[dict], path: Path) -> None:
@@ -250,7 +261,7 @@ def cosine_lr(cfg: TrainConfig, start_lr: float, epoch: int, i: int, steps_per_e
 RESUMABLE_CHANGES = frozenset({
     "name", "out_dir", "cache_dir", "threads", "workers", "compile", "bf16", "max_epochs", "cosine_from_epoch",
     "cosine_restarts", "restart_lr", "time_budget_min", "early_stop_patience", "plateau_patience",
-    "robustness_heads", "head_epochs", "head_lr", "head_patience", "top_k"})
+    "robustness_heads", "head_epochs", "head_lr", "head_patience", "top_k"})   # top_k: not for LSG (below)
 
 
 def _check_resume(ck: dict, cfg: TrainConfig, table_digest: str | None, path: Path) -> None:
@@ -259,8 +270,10 @@ def _check_resume(ck: dict, cfg: TrainConfig, table_digest: str | None, path: Pa
         raise ValueError(f"{path} was trained on table {ck['table_digest']}, not {table_digest}: "
                          f"the data changed; use another run name (or delete the run) to start afresh")
     now = to_dict(cfg)
+    # An LSG's top_k is its number of hypotheses, a shape of the network.
+    resumable = RESUMABLE_CHANGES - {"top_k"} if cfg.method in REGRESSORS else RESUMABLE_CHANGES
     changed = sorted(k for k in set(now) | set(ck["train_config"])
-                     if k not in RESUMABLE_CHANGES and now.get(k) != ck["train_config"].get(k))
+                     if k not in resumable and now.get(k) != ck["train_config"].get(k))
     if changed:
         diff = ", ".join(f"{k}: {ck['train_config'].get(k)!r} -> {now.get(k)!r}" for k in changed)
         raise ValueError(f"cannot resume {path} with a different {diff}; use another run name "
@@ -427,8 +440,9 @@ def train_robustness_head(cfg: TrainConfig, net: PlacementPriorNet, train: ViewC
     if targets_kind not in ROBUSTNESS_TARGETS:
         raise ValueError(f"targets_kind must be one of {ROBUSTNESS_TARGETS}, got {targets_kind!r}")
     eps = math.radians(cfg.eps_deg)
-    torch.manual_seed(cfg.seed)
-    head = RobustnessHead(net.config.encoder.feature_dim, net.config.robustness_hidden)
+    with torch.random.fork_rng():   # seeded init; the caller's global RNG is left as it was
+        torch.manual_seed(cfg.seed)
+        head = RobustnessHead(net.config.encoder.feature_dim, net.config.robustness_hidden)
     opt = torch.optim.Adam(head.parameters(), lr=cfg.head_lr)
     np_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2]))
 
@@ -470,6 +484,9 @@ def train_robustness_head(cfg: TrainConfig, net: PlacementPriorNet, train: ViewC
             since += 1
             if since >= cfg.head_patience:
                 break
+    if best_state is None:
+        raise FloatingPointError(f"{cfg.name}: the {targets_kind} head's validation BCE was never finite "
+                                 f"in {cfg.head_epochs} epochs; check the prior's features")
     head.load_state_dict(best_state)
     return head, {"val_bce": best}
 
