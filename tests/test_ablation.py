@@ -10,7 +10,9 @@ from fliptosee.models.train import load_checkpoint, save_checkpoint
 
 
 def test_train_sweep_trains_each_variant_once(tmp_path):
-    common = [f"out_dir={tmp_path}/runs", f"cache_dir={tmp_path}/cache", "max_epochs=1", "robustness_heads=false"]
+    # bf16=auto as the full-scale base: the checkpoint records what it resolved to, and still matches.
+    common = [f"out_dir={tmp_path}/runs", f"cache_dir={tmp_path}/cache", "max_epochs=1", "robustness_heads=false",
+              "bf16=auto"]
     variants = {"m4": ["n_components=4"], "m8": ["n_components=8"]}
     rows = train_sweep("configs/train_tiny.yaml", variants, common, progress=False)
     assert [r["variant"] for r in rows] == ["m4", "m8"]

@@ -14,6 +14,7 @@ vMF density on S² use different measures); the Success@1 proxy compares any two
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -41,6 +42,7 @@ def train_sweep(base: str | Path, variants: Mapping[str, Sequence[str]], common:
         ``val_loss`` (every val cloud, float32), ``best_epoch``, ``epochs`` (run),
         ``train_minutes`` (prior training wall time), ``checkpoint``.
     """
+    from fliptosee.models.precision import resolve_bf16
     from fliptosee.models.train import load_checkpoint, run
 
     rows = []
@@ -49,7 +51,8 @@ def train_sweep(base: str | Path, variants: Mapping[str, Sequence[str]], common:
         bar.set_postfix_str(name)
         cfg = load_config(TrainConfig, base, [*common, *overrides, f"name={name}"])
         final = Path(cfg.out_dir) / name / "model.pt"
-        if not (final.is_file() and from_dict(TrainConfig, load_checkpoint(final)["train_config"]) == cfg):
+        trained_as = dataclasses.replace(cfg, bf16=resolve_bf16(cfg.bf16))   # a checkpoint records what "auto" became
+        if not (final.is_file() and from_dict(TrainConfig, load_checkpoint(final)["train_config"]) == trained_as):
             final = run(cfg, progress=False)   # one bar per run is enough in a notebook
         ck = load_checkpoint(final)
         log = load_checkpoint(final.with_name("last.pt"))["log"]
@@ -70,7 +73,8 @@ def drop_count_recall(config: DatasetConfig, n_objects: int, full: int = 1000, c
     Returns:
         One row per count: ``drops``, ``mode_recall`` (matched / all full modes, pooled over
         objects), ``weighted_recall`` (mean over objects of the matched modes' drop
-        frequency) and ``largest_missed`` (the most frequent full mode any count missed).
+        frequency) and ``largest_missed`` (the drop frequency of the most frequent full mode
+        that this count missed, on any object).
     """
     from fliptosee.data.generate import object_seed, object_specs
     from fliptosee.data.table import build_object
@@ -88,11 +92,13 @@ def drop_count_recall(config: DatasetConfig, n_objects: int, full: int = 1000, c
     for spec in tqdm(specs, desc="drops", unit="obj", disable=not progress):
         scene = make_drop_scene(build_object(spec, to_dict(config)), config.physics)
         drops = random_drops_seeded(scene, full, object_seed(config, spec["id"]), config.clearance, config.settle)
-        normals = np.array([d.n_O for d in drops if d.settled])
-        modes = cluster_normals(normals, eps)
+        def settled_normals(first):
+            return np.array([d.n_O for d in drops[:first] if d.settled])
+
+        modes = cluster_normals(settled_normals(full), eps)
         freq = modes.counts / modes.counts.sum()
         for c in counts:
-            hit = match_normals(modes.normals, cluster_normals(normals[:c], eps).normals, eps) >= 0
+            hit = match_normals(modes.normals, cluster_normals(settled_normals(c), eps).normals, eps) >= 0
             stats[c].append((len(hit), hit.sum(), freq[hit].sum(), freq[~hit].max(initial=0.0)))
     rows = []
     for c in counts:
