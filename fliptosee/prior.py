@@ -224,6 +224,8 @@ class PlacementPrior:
                              f"(use ranking='density')")
         if not 1 <= k <= 20:
             raise ValueError(f"k must be in [1, 20], got {k}")
+        if len(clouds) == 0:
+            raise ValueError("propose_batch needs at least one cloud, got none")
         if not isinstance(self.net, RegressionNet) and k > self.net.config.n_components:
             raise ValueError(f"k must be <= the prior's {self.net.config.n_components} mixture components "
                              f"(its candidates are their means), got {k}")

@@ -84,6 +84,8 @@ def test_bad_inputs_fail_clearly(checkpoint):
         prior.propose(np.random.default_rng(0).normal(size=(100, 3)), ranking="best")
     with pytest.raises(ValueError, match="k must be <= the prior's 14 mixture components"):
         prior.propose(np.random.default_rng(0).normal(size=(100, 3)), k=15)
+    with pytest.raises(ValueError, match="at least one cloud"):
+        prior.propose_batch([])
     with pytest.raises(FileNotFoundError, match="checkpoint not found"):
         PlacementPrior.load("missing.pt")
 

@@ -40,8 +40,9 @@ What is different from the classic implementation
   before grouping:  W [p_j - c; f_j] + b = (W_p p_j + W_f f_j + b) - W_p c.  That is
   N rows instead of S*K (512 vs 8192 in SA2); only rounding differs.
 
-Frames.  ``points`` is (B, N, 3) in the observation frame C (+z up, zero mean,
-unit scale); the encoder is not rotation invariant, it sees C as is.
+Frames.  ``points`` is (B, N, 3), zero mean and unit scale, +z up; the encoder is not
+rotation invariant and encodes whatever frame it is given.  The prior gives it the
+canonical yaw frame K of :mod:`fliptosee.models.canonical`, not C.
 """
 
 from __future__ import annotations

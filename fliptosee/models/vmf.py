@@ -2,8 +2,9 @@
 
     p(n | mu, kappa) = C3(kappa) exp(kappa mu.n),   C3(kappa) = kappa / (4 pi sinh kappa)
 
-Stable for kappa in [1e-6, 150] (the range the MDN head produces) in float32 and
-float64, with finite gradients everywhere in that range.
+Stable for kappa in [1e-6, 150] in float32 and float64 (the MDN head keeps kappa in
+[kappa_min, kappa_max], by default [1e-3, 150]), with finite gradients everywhere in
+that range (the closed form below has no overflow, so larger kappa stays finite too).
 """
 
 from __future__ import annotations
