@@ -1,5 +1,7 @@
 """The station's models: they parse offline, the UR10e matches its DH table, the RG6 its stroke."""
 
+import xml.etree.ElementTree as ET
+
 import numpy as np
 import pytest
 
@@ -18,7 +20,27 @@ from fliptosee.robot.models import (
     UR10E_MASSES,
     UR10E_URL,
     add_models_package,
+    models_dir,
     ur10e_dh_fk,
+)
+
+# The UR10e DH table as Universal Robots publish it ("DH parameters for calculations of
+# kinematics and dynamics"), typed in here rather than imported, so that the URDF, the
+# package's UR10E_DH and its FK twin are each checked against the source, not against each
+# other.  Rows (d_i, a_i, alpha_i) in metres and radians.
+PUBLISHED_UR10E_DH = (
+    (0.1807, 0.0, np.pi / 2),
+    (0.0, -0.6127, 0.0),
+    (0.0, -0.57155, 0.0),
+    (0.17415, 0.0, np.pi / 2),
+    (0.11985, 0.0, -np.pi / 2),
+    (0.11655, 0.0, 0.0),
+)
+# Non-zero configurations that move every joint, so each a_i and d_i shows on its own.
+NONZERO_Q = (
+    np.array([0.3, -1.2, 1.0, -0.7, 1.5, 2.0]),
+    np.array([0.0, -np.pi / 2, np.pi / 2, 0.4, np.pi / 2, -0.3]),
+    np.array([-2.1, 0.5, -2.0, 1.2, -0.8, -2.5]),
 )
 
 
@@ -52,26 +74,103 @@ def test_ur10e_link_masses_and_joint_limits_match_the_data_sheet():
         assert joint.position_upper_limits()[0] == pytest.approx(limit, abs=1e-6)
 
 
-def test_ur10e_forward_kinematics_matches_an_independent_dh_model():
+def _published_dh_fk(q: np.ndarray, table=PUBLISHED_UR10E_DH) -> np.ndarray:
+    """X_B6 (4, 4) from a DH table, each link composed as Rz(q_i) Tz(d_i) Tx(a_i) Rx(alpha_i).
+
+    Built from elementary transforms, not the package's closed-form link matrix.
+    """
+    def rot(axis: int, angle: float) -> np.ndarray:
+        c, s = np.cos(angle), np.sin(angle)
+        i, j = [k for k in range(3) if k != axis]
+        X = np.eye(4)
+        X[i, i], X[i, j], X[j, i], X[j, j] = c, -s, s, c
+        return X
+
+    def trans(axis: int, distance: float) -> np.ndarray:
+        X = np.eye(4)
+        X[axis, 3] = distance
+        return X
+
+    X = np.eye(4)
+    for theta, (d, a, alpha) in zip(q, table):
+        X = X @ rot(2, theta) @ trans(2, d) @ trans(0, a) @ rot(0, alpha)
+    return X
+
+
+def _drake_X_B6(configurations):
     plant, (arm,) = _plant(UR10E_URL)
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base_link", arm))
     plant.Finalize()
     context = plant.CreateDefaultContext()
-    rng = np.random.default_rng(5)
-    configurations = [np.zeros(6), np.array([0.3, -1.2, 1.0, -0.7, 1.5, 2.0])] + \
-        [rng.uniform(-np.pi, np.pi, 6) for _ in range(8)]
     for q in configurations:
         plant.SetPositions(context, arm, q)
-        X = plant.CalcRelativeTransform(context, plant.world_frame(), plant.GetFrameByName("tool0", arm))
+        yield plant.CalcRelativeTransform(context, plant.world_frame(),
+                                          plant.GetFrameByName("tool0", arm)).GetAsMatrix4()
+
+
+def test_package_dh_table_is_the_published_one():
+    np.testing.assert_array_equal(UR10E_DH, np.array(PUBLISHED_UR10E_DH))
+
+
+def test_ur10e_urdf_joint_origins_are_the_published_dh_rows():
+    """Joint 1 sits at the base; joint i+1 (the flange after joint 6) at xyz (a_i, 0, d_i),
+    rpy (alpha_i, 0, 0) in link i."""
+    robot = ET.parse(models_dir() / "ur10e.urdf").getroot()
+    joints = {joint.get("name"): joint for joint in robot.findall("joint")}   # not <transmission>'s
+    chain = [joints[name] for name in (*ARM_JOINTS, "flange_joint")]
+    for parent, child in zip(chain, chain[1:]):                  # a serial chain, in DH order
+        assert child.find("parent").get("link") == parent.find("child").get("link")
+
+    def origin(joint):
+        element = joint.find("origin")
+        return (np.array(element.get("xyz", "0 0 0").split(), float),
+                np.array(element.get("rpy", "0 0 0").split(), float))
+
+    for joint in chain[:6]:
+        assert joint.get("type") == "revolute"
+        np.testing.assert_array_equal(np.array(joint.find("axis").get("xyz").split(), float), [0, 0, 1])
+    xyz, rpy = origin(chain[0])
+    np.testing.assert_array_equal(np.r_[xyz, rpy], np.zeros(6))
+    for joint, (d, a, alpha) in zip(chain[1:], PUBLISHED_UR10E_DH):
+        xyz, rpy = origin(joint)
+        np.testing.assert_allclose(xyz, [a, 0.0, d], atol=1e-12, err_msg=joint.get("name"))
+        # 1e-9: the URDF writes pi/2 as 1.570796327.
+        np.testing.assert_allclose(rpy, [alpha, 0.0, 0.0], atol=1e-9, err_msg=joint.get("name"))
+
+
+def test_ur10e_forward_kinematics_matches_the_published_dh_table():
+    for q, X_B6 in zip(NONZERO_Q, _drake_X_B6(NONZERO_Q)):
+        # 1e-9: the URDF's 10-digit pi/2 over a ~1.3 m reach (~1e-10 m).
+        np.testing.assert_allclose(X_B6, _published_dh_fk(q), atol=1e-9)
+
+
+def test_the_fk_check_tells_swapped_dh_lengths_apart():
+    table = [list(row) for row in PUBLISHED_UR10E_DH]
+    swaps = {"a2/a3": ((1, 1), (2, 1)), "d4/d6": ((3, 0), (5, 0)), "d4/d5": ((3, 0), (4, 0))}
+    for name, ((i, k), (j, l)) in swaps.items():
+        swapped = [row[:] for row in table]
+        swapped[i][k], swapped[j][l] = table[j][l], table[i][k]
+        gap = max(np.abs(_published_dh_fk(q, swapped)[:3, 3] - _published_dh_fk(q)[:3, 3]).max()
+                  for q in NONZERO_Q)
+        assert gap > 0.01, name                                   # > 1 cm, far above the 1e-9 tolerance
+
+
+def test_package_dh_fk_twin_matches_drake():
+    rng = np.random.default_rng(5)
+    configurations = [np.zeros(6), *NONZERO_Q] + [rng.uniform(-np.pi, np.pi, 6) for _ in range(8)]
+    for q, X_B6 in zip(configurations, _drake_X_B6(configurations)):
         # 1e-9: both are exact products of the same rotations and translations (float round-off only).
-        np.testing.assert_allclose(X.GetAsMatrix4(), ur10e_dh_fk(q), atol=1e-9)
+        np.testing.assert_allclose(X_B6, ur10e_dh_fk(q), atol=1e-9)
 
 
 def test_ur10e_flange_at_zero_angles_is_the_closed_form_dh_position():
-    (d1, _, _), (_, a2, _), (_, a3, _), (d4, _, _), (d5, _, _), (d6, _, _) = UR10E_DH
     # All joints at zero: the arm lies along -x; d4 and d6 point along -y, d5 down.
-    np.testing.assert_allclose(ur10e_dh_fk(np.zeros(6))[:3, 3], [a2 + a3, -(d4 + d6), d1 - d5], atol=1e-12)
-    np.testing.assert_allclose(ur10e_dh_fk(np.zeros(6))[:3, 3], [-1.18425, -0.2907, 0.06085], atol=1e-12)
+    # (Sums only: the tests above pin each length on its own.)
+    d1, a2, a3, d4, d5, d6 = 0.1807, -0.6127, -0.57155, 0.17415, 0.11985, 0.11655
+    p_B6 = [a2 + a3, -(d4 + d6), d1 - d5]
+    np.testing.assert_allclose(p_B6, [-1.18425, -0.2907, 0.06085], atol=1e-12)
+    np.testing.assert_allclose(_published_dh_fk(np.zeros(6))[:3, 3], p_B6, atol=1e-12)
+    np.testing.assert_allclose(ur10e_dh_fk(np.zeros(6))[:3, 3], p_B6, atol=1e-12)
 
 
 def test_rg6_stroke_is_160_mm_and_the_right_finger_mimics_the_left():
