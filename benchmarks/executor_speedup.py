@@ -7,7 +7,7 @@ a drift in machine load hits every configuration alike; the medians are printed.
 
     .venv/bin/python benchmarks/executor_speedup.py --repeats 3
 
-Needs Ray for the Ray rows (pip install .[ray]); without it they are skipped.
+Needs Ray for the Ray rows (pip install -e '.[ray]'); without it they are skipped.
 """
 
 from __future__ import annotations

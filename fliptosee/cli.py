@@ -133,7 +133,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 def _executor_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--executor", choices=["local", "ray"], default="local",
-                        help="run the objects in a local process pool (default) or as Ray tasks (pip install .[ray])")
+                        help="run the objects in a local process pool (default) or as Ray tasks (pip install -e '.[ray]')")
     parser.add_argument("--address", default=None,
                         help="with --executor ray: join this cluster (auto: the one `ray start` made); "
                              "default: a local Ray instance with num_cpus=workers")

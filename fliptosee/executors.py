@@ -14,7 +14,7 @@ Ray's default 3) before giving up on it; a local pool whose worker dies is broke
 and fails its remaining units, as :mod:`concurrent.futures` does.  Ctrl-C (or
 closing the generator) cancels what has not finished.
 
-Ray is optional (``pip install .[ray]``) and imported only by the Ray executor.
+Ray is optional (``pip install -e '.[ray]'``) and imported only by the Ray executor.
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ def map_unordered(fn: Callable[[Any], Any], items: Iterable[Any], workers: int, 
         cpus_per_unit: Ray only: CPUs reserved per task (e.g. torch threads per unit).
     Raises:
         ValueError: an unknown executor, or ``address`` with the local executor.
-        ImportError: Ray requested but not installed (names ``pip install .[ray]``).
+        ImportError: Ray requested but not installed (names ``pip install -e '.[ray]'``).
         Exception: the first unit's error, after every other unit has finished.
     """
     if executor not in EXECUTORS:
@@ -134,7 +134,7 @@ def _import_ray():
     try:
         import ray
     except ImportError as exc:
-        raise ImportError("executor 'ray' needs Ray: pip install '.[ray]'") from exc
+        raise ImportError("executor 'ray' needs Ray: pip install -e '.[ray]'") from exc
     return ray
 
 

@@ -1,6 +1,6 @@
 """The executors: failure semantics of map_unordered, and dataset generation on local Ray —
 byte-identical to the local executor, and complete and identical after a worker is killed
-and the run repeated.  The Ray tests skip when Ray is not installed (pip install .[ray])."""
+and the run repeated.  The Ray tests skip when Ray is not installed (pip install -e '.[ray]')."""
 
 from __future__ import annotations
 
@@ -59,7 +59,7 @@ def test_bad_arguments_and_missing_ray(monkeypatch):
     with pytest.raises(ValueError, match="needs executor='ray'"):
         list(map_unordered(_half, [1], workers=1, address="auto"))
     monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
-    with pytest.raises(ImportError, match=r"pip install '\.\[ray\]'"):
+    with pytest.raises(ImportError, match=r"pip install -e '\.\[ray\]'"):
         list(map_unordered(_half, [1], workers=1, executor="ray"))
 
 
