@@ -28,7 +28,9 @@ class PhysicsConfig:
         friction: Coulomb friction between object and table (static = dynamic).
         sphere_radius: radius (m) of the contact spheres at hull vertices.
         point_stiffness: point-contact stiffness (N/m) of each sphere.
-        dissipation: Hunt-Crossley dissipation (s/m).
+        dissipation: Hunt-Crossley dissipation (s/m), used by ``lagged`` and ``similar``
+            only: SAP ignores it and damps contact by the relaxation time, left at
+            SceneGraph's default of 0.1 s (the committed tables' physics; see BUILD-NOTES).
         max_contact_points: hull vertices kept as contact spheres (see
             ``RigidObject.contact_points_O``); the analytic faces use the same points.
     """

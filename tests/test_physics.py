@@ -87,6 +87,20 @@ def test_cuboid_long_faces_more_frequent(cuboid):
     assert record["disagreements"] == {"modes_without_face": [], "faces_without_mode": []}
 
 
+def test_sap_contact_damping_is_scene_graphs_relaxation_time(cuboid_scene):
+    """SAP ignores Hunt-Crossley dissipation: its damping is the relaxation time, which the
+    scene leaves at SceneGraph's default. Pin that default (0.1 s), as BUILD-NOTES records it."""
+    from pydrake.geometry import SceneGraph
+
+    scene_graph = next(s for s in cuboid_scene.diagram.GetSystems() if isinstance(s, SceneGraph))
+    inspector = scene_graph.get_query_output_port().Eval(
+        scene_graph.GetMyContextFromRoot(cuboid_scene.simulator.get_context())).inspector()
+    assert cuboid_scene.config.contact_approximation == "sap"
+    for gid in inspector.GetAllGeometryIds():
+        props = inspector.GetProximityProperties(gid)
+        assert props.GetProperty("material", "relaxation_time") == 0.1, inspector.GetName(gid)
+
+
 def test_drops_are_replayable(cuboid_scene):
     crit = SettleCriteria()
     a = random_drops_seeded(cuboid_scene, 3, 99, 0.01, crit)
