@@ -69,6 +69,12 @@ def test_unit_cube_ground_truth(cube):
     assert record["mass"] == pytest.approx(1000.0 * EDGE**3, abs=1e-6)  # 6-decimal rounding
 
 
+def test_ground_truth_of_drops_that_never_settle_is_an_error(cube):
+    config = small_config(n_drops=2, settle=SettleCriteria(max_time=0.3, hold_time=0.2))   # still falling at 0.3 s
+    with pytest.raises(RuntimeError, match="cube: none of its 2 drops settled within max_time=0.3 s"):
+        object_ground_truth(cube, config, object_seed=123)
+
+
 def test_cuboid_long_faces_more_frequent(cuboid):
     config = small_config(n_drops=60, tilts_deg=(5.0, 10.0), n_tilt_dirs=2)
     record, _ = object_ground_truth(cuboid, config, object_seed=7)

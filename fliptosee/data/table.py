@@ -13,11 +13,13 @@ File ``<out_dir>/ground_truth.json`` (schema ``fliptosee.ground_truth/1``)::
                    "count": int, "frequency": float, # share of settled drops
                    "robustness": float,             # share of 16 tilt trials that return
                    "analytic_face": int,            # index into analytic_faces, -1: none
-                   "support_area_fraction": float | null}, ...],   # sorted by count
+                   "support_area_fraction": float | null}, ...],   # sorted by count; the matched
+                                                    # analytic face's area / all contact-hull faces' area
         "analytic_faces": [{"normal_O", "probability", "margin", "area", "mode"}, ...],
         "disagreements": {"modes_without_face": [...], "faces_without_mode": [...]},
         "ycb_filter": {"keep": bool, "major_modes": [...], "coverage": float,  # ycb only
-                       "support_area_fraction": [...]}   # per mode, support polygon / hull area
+                       "support_area_fraction": [...]}   # per mode, its support polygon / the
+                                                    # full mesh hull's area (not the field above)
        }, ...]}
 
 Frame O of a polycube: voxel lattice times the edge length, shifted to the

@@ -29,12 +29,17 @@ def object_ground_truth(obj: RigidObject, config: DatasetConfig, object_seed: in
     Returns:
         (record, wall_time_s).  ``record`` is the JSON-able per-object table entry
         (deterministic for a given seed); wall time is kept apart so tables are byte-identical.
+    Raises:
+        RuntimeError: no drop settled (the frequencies are shares of the settled drops).
     """
     start = time.perf_counter()
     eps = np.deg2rad(config.eps_deg)
     scene = make_drop_scene(obj, config.physics)
     drops = random_drops_seeded(scene, config.n_drops, object_seed, config.clearance, config.settle)
     settled = [d for d in drops if d.settled]
+    if not settled:
+        raise RuntimeError(f"{obj.name}: none of its {len(drops)} drops settled within "
+                           f"max_time={config.settle.max_time} s ({config.settle}); it has no ground truth")
     modes = cluster_normals(np.array([d.n_O for d in settled]).reshape(-1, 3), eps)
     n_settled = len(settled)
 
@@ -61,7 +66,7 @@ def object_ground_truth(obj: RigidObject, config: DatasetConfig, object_seed: in
     record = {
         "mass": _r(obj.mass),
         "drops": {"n": len(drops), "settled": n_settled,
-                  "mean_settle_time": _r(np.mean([d.time for d in settled])) if settled else None},
+                  "mean_settle_time": _r(np.mean([d.time for d in settled]))},
         "modes": mode_records,
         "analytic_faces": [{"normal_O": _r(f.normal_O), "probability": _r(f.probability),
                             "margin": _r(f.margin), "area": _r(f.area), "mode": int(m)}
