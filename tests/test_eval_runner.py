@@ -179,13 +179,17 @@ def test_box_flip_and_bbf_succeed_at_rank_one(box_table, tmp_path):
     # +z matches exactly one of the 5 alternatives of every placement, whatever k.
     np.testing.assert_allclose(flip["recall"]["mean"], 0.2, atol=MEAN_ATOL)
     assert flip["per_checkpoint"][0]["verifications"] == 24
-    # +z is the same drop from all 4 views of a placement: 6 drops, the other 18 checks hit.
     bbf = json.loads((tmp_path / "results" / "box__bbf.json").read_text())
     # Every BBF face of a box view is a box face, every face is stable: rank 1 always succeeds.
     assert bbf["success"]["mean"][0] == pytest.approx(1.0, abs=MEAN_ATOL)
     assert bbf["checks"]["mean"][-1] == pytest.approx(1.0, abs=MEAN_ATOL)
     # BBF's 5 proposals are the 5 non-support faces when the oriented box of the view is the box.
-    assert 0.2 <= bbf["recall"]["mean"][-1] <= 1.0
+    # Golden (seeded, deterministic): on most views the oriented box of the view is the box, so
+    # BBF's 5 proposals are the 5 non-support faces; on a few a face is off by more than 10 deg.
+    np.testing.assert_allclose(bbf["recall"]["mean"], np.array([11, 22, 33, 44, 56]) / 60, atol=MEAN_ATOL)
+    # 6 flip drops (one per placement, shared by its 4 views) + 12 new BBF rank-1 drops (BBF stops
+    # at its first success); the other 30 of the 48 checks are cache hits.
+    assert (out["drops"], out["cache_misses"], out["cache_hits"]) == (18, 18, 30)
     # A rerun is all cache hits, simulates nothing and writes the same numbers.
     again = run(cfg, progress=False)
     assert again["drops"] == 0 and again["hit_rate"] == 1.0
