@@ -32,7 +32,7 @@ def main() -> None:
     from pydrake.systems.analysis import Simulator
 
     from fliptosee.robot.config import PlannerConfig, StationConfig
-    from fliptosee.robot.perception import DepthView
+    from fliptosee.robot.perception import DepthView, estimate_normals
     from fliptosee.robot.prior_system import make_proposer
     from fliptosee.robot.regrasp import make_planner
     from fliptosee.robot.station import camera_pose_W, make_station
@@ -56,7 +56,8 @@ def main() -> None:
     for r in range(args.repeats):
         rng = np.random.default_rng(np.random.SeedSequence([0, 1]))
         t0 = time.perf_counter()
-        planner, visibility = make_planner(cloud, views, X_WK[:3, 3], config, rng)
+        planner, visibility = make_planner(cloud, estimate_normals(cloud, X_WK[:3, 3]), views, X_WK[:3, 3],
+                                           config, rng)
         t1 = time.perf_counter()
         verdicts = [planner.check(p, visibility) for p in proposals]
         t2 = time.perf_counter()

@@ -44,10 +44,43 @@ def test_tiny_demo_runs_on_a_vmf_checkpoint_through_the_station_port(tmp_path, v
     # A one-epoch prior proposes whatever it proposes; what matters is that the loop ran on it.
     assert step.proposals and {p.method for p in step.proposals} == {"vmf"}
     assert all(np.linalg.norm(p.normal_C) == pytest.approx(1.0, abs=1e-5) for p in step.proposals)
-    assert step.executed and step.coverage >= first.coverage
+    if step.chosen is not None:   # a regrasp ran to the end: it was feasible and the next view was merged
+        assert step.proposals[step.chosen].status == "feasible"
+        assert step.executed.endswith(": ok") and step.n_points > first.n_points
+        assert step.coverage >= first.coverage
+    else:                         # or the step names why nothing ran, consistently with the verdicts
+        feasible = [p for p in step.proposals if p.status == "feasible"]
+        failures = ("grasp missed", "object dropped while carried", "no path from the current pose")
+        assert (step.executed == "no feasible proposal" and not feasible) or any(
+            f in step.executed for f in failures), step.executed
+        assert step.coverage >= first.coverage     # a failed try re-observes: never less than seen
 
 
-def test_one_regrasp_on_a_small_block_reveals_new_surface(tmp_path):
+def test_one_regrasp_on_a_small_block_reveals_new_surface(tmp_path, monkeypatch):
+    from fliptosee.robot import regrasp
+    from fliptosee.robot.planning import RegraspPlanner
+
+    # Record what the loop planned on and executed, to recompute the visibility of each plan.
+    plans, checks, executed = [], [], []
+
+    def make_planner(cloud_W, outward_W, views_W, camera_W, config, rng):
+        plans.append((cloud_W, views_W, camera_W))
+        checks.clear()                              # the report lists the last plan's proposals
+        return real_make_planner(cloud_W, outward_W, views_W, camera_W, config, rng)
+
+    def check(self, proposal, visibility=None):
+        verdict = real_check(self, proposal, visibility)
+        checks.append(verdict)
+        return verdict
+
+    def execute(self, planner, plan):
+        executed.append(plan)
+        return real_execute(self, planner, plan)
+
+    real_make_planner, real_check, real_execute = regrasp.make_planner, RegraspPlanner.check, regrasp.Explorer.execute
+    monkeypatch.setattr(regrasp, "make_planner", make_planner)
+    monkeypatch.setattr(RegraspPlanner, "check", check)
+    monkeypatch.setattr(regrasp.Explorer, "execute", execute)
     config = load_config(DemoConfig, TINY, [f"out_dir={tmp_path}"])
     result = run(config, progress=False)
     first, step = result.steps
@@ -55,8 +88,20 @@ def test_one_regrasp_on_a_small_block_reveals_new_surface(tmp_path):
     assert step.chosen is not None, step.executed
     chosen = step.proposals[step.chosen]
     assert chosen.status == "feasible"
-    # The visibility objective picked the feasible proposal with the most expected new area.
-    assert chosen.visibility == max(p.visibility for p in step.proposals if p.status == "feasible")
+    # The visibility objective picked the feasible proposal with the most expected new area.  Recomputed
+    # independently: a fresh objective on the same estimate (other hull samples, 4x as many) scores each
+    # feasible plan's motion; the executed plan must be the chosen proposal's and the best of them.
+    feasible = [f for f in checks if f.feasible]
+    assert [np.asarray(f.proposal.normal_C).tolist() for f in feasible] == \
+        [p.normal_C.tolist() for p in step.proposals if p.status == "feasible"]
+    assert executed[-1] is next(f.plan for f in feasible if np.array_equal(f.proposal.normal_C, chosen.normal_C))
+    objective = regrasp.VisibilityObjective(*plans[-1], np.random.default_rng(123), n_samples=12000)
+    recomputed = [objective(f.plan.X_rel) for f in feasible]
+    for f, value in zip(feasible, recomputed):
+        # 5 % + 1 cm^2: the sampling error of 3000 hull samples (1.3 % measured at 67 cm^2).
+        assert value == pytest.approx(f.plan.visibility, rel=0.05, abs=1e-4), (value, f.plan.visibility)
+    chosen_value = next(v for f, v in zip(feasible, recomputed) if f.plan is executed[-1])
+    assert chosen_value >= max(recomputed) - 1e-4, (chosen_value, recomputed)   # 1 cm^2: as above
     assert step.settled_as_predicted is True and step.settle_error_deg <= 10.0
     # One view covers about half of the block; flipping it must reveal a good deal more.
     assert step.coverage > first.coverage + 0.15

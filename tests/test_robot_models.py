@@ -216,3 +216,26 @@ def test_station_grip_force_is_the_finger_actuator_effort_limit_and_a_bad_crop_b
     with pytest.raises(ValueError, match="crop_min_W must be below crop_max_W"):
         StationConfig(crop_min_W=(1.0, 1.0, 1.0))
 
+
+
+def test_station_contact_is_damped_by_the_configured_relaxation_time():
+    """SAP reads the relaxation time, not Hunt-Crossley dissipation: the station sets it on the
+    object and the finger pads; the model files' geometry (table top, arm and gripper links)
+    keeps SceneGraph's default, 0.1 s."""
+    from pydrake.geometry import SceneGraph
+
+    from fliptosee.robot.config import StationConfig
+    from fliptosee.robot.station import make_station
+
+    diagram = make_station(StationConfig(object="l_small", contact_relaxation_time=0.05))
+    scene_graph = next(s for s in diagram.GetSystems() if isinstance(s, SceneGraph))
+    inspector = scene_graph.get_query_output_port().Eval(
+        scene_graph.GetMyContextFromRoot(diagram.CreateDefaultContext())).inspector()
+    times = {}
+    for g in inspector.GetAllGeometryIds():
+        if inspector.GetProximityProperties(g) is not None:
+            name = inspector.GetName(g)
+            ours = name.startswith("object::") or "_pad_" in name
+            times.setdefault(ours, set()).add(inspector.GetProximityProperties(g).GetProperty("material",
+                                                                                              "relaxation_time"))
+    assert times == {True: {0.05}, False: {0.1}}

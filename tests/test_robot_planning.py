@@ -83,3 +83,99 @@ def test_trajectory_between_two_ik_solutions_is_collision_free(scene):
     np.testing.assert_allclose(traj.value(traj.end_time()).ravel()[arm], q1, atol=1e-6)
     for t in np.linspace(traj.start_time(), traj.end_time(), 25):
         assert scene.free.collision_free(traj.value(t).ravel(), 0.004 - 1e-4)
+
+
+def test_a_flat_cloud_is_a_value_error_naming_the_cause_not_a_qhull_error():
+    """A view that saw one face only (here the top of the box, z = const) has no convex hull."""
+    from fliptosee.robot.config import PlannerConfig
+    from fliptosee.robot.regrasp import VisibilityObjective, make_planner
+
+    cloud = _box_cloud()
+    flat = cloud[np.isclose(cloud[:, 2], 0.04)]
+    normals = np.tile([0.0, 0.0, 1.0], (len(flat), 1))
+    camera = np.array([1.1, 0.26, 0.5])
+    with pytest.raises(ValueError, match="antipodal_grasps: .* flat or degenerate"):
+        antipodal_grasps(flat, normals, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="VisibilityObjective: .* flat or degenerate"):
+        VisibilityObjective(flat, [], camera, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="make_planner: .* flat or degenerate"):
+        make_planner(flat, normals, [], camera, PlannerConfig(), np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("grip_force", [25.0, 120.0])
+def test_the_fingers_squeeze_a_narrow_object_with_the_configured_grip_force(grip_force):
+    """A 16 mm wide L (16 mm voxels) held at home: the finger actuator pushes with
+    ``grip_force`` however narrow the object (the PD alone, aiming at closed, gave 5000 N/m x 8 mm
+    = 40 N), and each pad presses the object with half of it (the right finger is coupled)."""
+    from pydrake.math import RigidTransform
+    from pydrake.systems.analysis import Simulator
+
+    from fliptosee.robot.config import StationConfig
+    from fliptosee.robot.station import StationParts, make_station
+
+    edge = 0.016
+    diagram = make_station(StationConfig(object="l_small", voxel_edge=edge, density=2000.0, grip_force=grip_force))
+    parts = StationParts.of(diagram)
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    plant = parts.plant
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    X_WT = plant.EvalBodyPoseInWorld(plant_context, plant.GetBodyByName("base_link", parts.gripper)) \
+        @ RigidTransform([0.0, 0.0, TCP_OFFSET_G])
+    # The L's first voxel centred at the TCP (O is its voxel frame less the COM), one voxel across
+    # the fingers; the pads (1 mm proud of the fingers) start 0.2 mm from its faces.
+    com = edge * np.mean([[0.5, 0.5, 0.5], [1.5, 0.5, 0.5], [0.5, 0.5, 1.5]], axis=0)
+    plant.SetFreeBodyPose(plant_context, parts.object_body,
+                          X_WT @ RigidTransform(com - 0.5 * edge * np.ones(3)).inverse())
+    half = edge / 2 + 0.0012
+    plant.SetPositions(plant_context, parts.gripper, [half, half])
+    simulator.AdvanceTo(parts.gripper_command.close(context, 2 * half) + 0.3)
+
+    assert parts.opening(context) > edge - 0.004            # still holding it (pads 1 mm proud, soft contact)
+    u = plant.get_net_actuation_output_port(parts.gripper).Eval(plant_context)
+    assert u[0] == pytest.approx(-grip_force, rel=1e-3)     # closing is -q; saturated at the effort limit
+    y_T = X_WT.rotation().col(1)
+    squeeze = {"left_finger": 0.0, "right_finger": 0.0}    # force on the object along y_T, per finger
+    results = plant.get_contact_results_output_port().Eval(plant_context)
+    for i in range(results.num_point_pair_contacts()):
+        info = results.point_pair_contact_info(i)
+        a, b = plant.get_body(info.bodyA_index()).name(), plant.get_body(info.bodyB_index()).name()
+        if "object" in (a, b) and {a, b} & squeeze.keys():
+            sign = 1.0 if b == "object" else -1.0          # contact_force acts on body B
+            squeeze[a if b == "object" else b] += sign * float(info.contact_force() @ y_T)
+    # 2 %: the object's weight (0.2 N) and the SAP solve's tolerance.
+    assert -squeeze["left_finger"] == pytest.approx(grip_force / 2, rel=0.02)
+    assert squeeze["right_finger"] == pytest.approx(grip_force / 2, rel=0.02)
+
+
+def test_grip_force_outside_the_rg6_range_is_refused():
+    from fliptosee.robot.config import StationConfig
+
+    for force in (24.0, 121.0):
+        with pytest.raises(ValueError, match="StationConfig.grip_force must be within the RG6's 25-120 N"):
+            StationConfig(grip_force=force)
+
+
+def test_the_start_face_of_a_scan_is_merged_at_the_datasets_angle():
+    """Polycubes as configs/blocks.yaml (1 deg), YCB scans as configs/ycb.yaml (3 deg).  A scan-like
+    brick (a subdivided 10 x 6 x 4 cm box, 0.3 mm vertex noise): at 1 deg its big faces split into
+    slivers and the most probable face came out a 6 x 4 cm end; at 3 deg it is a 10 x 6 cm face."""
+    from types import SimpleNamespace
+
+    import trimesh
+
+    from fliptosee.config import DatasetConfig, load_config
+    from fliptosee.geometry.objects import rigid_object_from_mesh
+    from fliptosee.robot.config import StationConfig
+    from fliptosee.robot.station import DATASET_CONFIGS, face_merging, start_pose_W
+
+    ycb = load_config(DatasetConfig, DATASET_CONFIGS["ycb"])
+    assert face_merging(SimpleNamespace(name="061_foam_brick")) == (ycb.face_margin, ycb.coplanar_tol_deg) == (1e-3, 3.0)
+    assert face_merging(SimpleNamespace(name="l_block")) == (1e-3, 1.0)
+
+    mesh = trimesh.creation.box((0.10, 0.06, 0.04)).subdivide().subdivide().subdivide()
+    mesh.vertices += np.random.default_rng(0).normal(0.0, 3e-4, mesh.vertices.shape)
+    scan = rigid_object_from_mesh(mesh, 500.0, "900_scan_brick")
+    R_WO = start_pose_W(scan, StationConfig(object=scan.name)).rotation().matrix()
+    down_O = R_WO.T @ [0.0, 0.0, -1.0]
+    assert abs(down_O[2]) > np.cos(np.deg2rad(3.0)), down_O     # resting on a 10 x 6 cm face (3 deg: the noise)

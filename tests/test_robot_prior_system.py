@@ -249,3 +249,69 @@ def test_vmf_system_with_hull_check_matches_the_prior(tiny_checkpoint):
     want = PlacementPrior.load(tiny_checkpoint).propose(system.points(context), k=5, ranking="joint", hull=True)
     np.testing.assert_array_equal([p.normal_C for p in got], [p.normal_C for p in want])
     assert [p.score for p in got] == [p.score for p in want]
+
+
+@pytest.mark.parametrize("method", ["chsa", "rpf"])
+def test_geometric_proposer_sees_the_cloud_normalised_as_the_baselines_expect(method):
+    """The baselines' thresholds are in units of a normalised view (RPF: 2 % of the unit radius);
+    the station's clouds are metric.  On the raw 12 x 6 x 4 cm box, RPF's 0.02 m gate would swallow
+    the whole box into one plane."""
+    import zlib
+
+    from fliptosee.baselines.geometric import GEOMETRIC_METHODS
+    from fliptosee.data.views import normalise
+
+    cloud = _box_cloud()
+    got = make_proposer(method, k=5, seed=3)(cloud)
+    # The proposer's documented rng: seed and the bytes of the cloud it is given.
+    rng = np.random.default_rng(np.random.SeedSequence([3, zlib.crc32(np.ascontiguousarray(cloud).tobytes())]))
+    normals, scores = GEOMETRIC_METHODS[method](normalise(cloud)[0], 5, rng)
+    assert len(got) == len(normals) >= 4          # the box's side faces and its top
+    np.testing.assert_array_equal([p.normal_C for p in got], normals)
+    assert [p.score for p in got] == list(scores)
+
+
+def test_cumulative_cloud_normals_point_outward_where_an_earlier_view_saw_them(monkeypatch):
+    """The faces the first view saw face away from the camera after a half turn; the grasps of
+    the next step must still get their outward normals (the antipodal test rejects inward ones)."""
+    import trimesh
+    from pydrake.math import RigidTransform, RotationMatrix
+    from pydrake.systems.analysis import Simulator
+
+    from fliptosee.robot import regrasp
+    from fliptosee.robot.config import PlannerConfig, StationConfig
+    from fliptosee.robot.regrasp import MERGE_VOXEL, Explorer, StepReport
+    from fliptosee.robot.station import make_station
+
+    diagram = make_station(StationConfig(object="l_small"), prior=PlacementPriorSystem("chsa", k=5, voxel=MERGE_VOXEL))
+    explorer = Explorer(diagram, Simulator(diagram), PlannerConfig(), np.random.default_rng(0),
+                        use_simulator_pose=True)
+    explorer.observe(StepReport(0), np.eye(4))
+    parts, context = explorer.parts, explorer.context
+    X_WO0 = parts.object_pose(context)
+    half_turn = RotationMatrix.MakeZRotation(np.pi)   # about the vertical through the COM (O's origin)
+    X_WO = RigidTransform(half_turn @ X_WO0.rotation(), X_WO0.translation())
+    parts.plant.SetFreeBodyPose(parts.plant.GetMyMutableContextFromRoot(context), parts.object_body, X_WO)
+    explorer.observe(StepReport(1), X_WO0.GetAsMatrix4() @ X_WO.inverse().GetAsMatrix4())
+
+    class Seen(Exception):
+        pass
+
+    def spy(cloud_W, normals_W, *args, **kwargs):
+        raise Seen(cloud_W, normals_W)
+
+    monkeypatch.setattr(regrasp, "antipodal_grasps", spy)
+    with pytest.raises(Seen) as seen:
+        explorer._plan(StepReport(1), [])
+    cloud_W, normals_W = seen.value.args
+    assert len(cloud_W) == len(explorer.cloud_M)
+    # Truth: the normal of the nearest mesh triangle, in W.
+    X_OW = X_WO.inverse().GetAsMatrix4()
+    _, _, triangle = trimesh.proximity.closest_point(parts.obj.mesh_O, cloud_W @ X_OW[:3, :3].T + X_OW[:3, 3])
+    true_W = parts.obj.mesh_O.face_normals[triangle] @ X_WO.rotation().matrix().T
+    outward = np.einsum("ij,ij->i", normals_W, true_W) > 0
+    # Every estimate within 90 deg of the truth (edge blends of two faces stay outward) but for
+    # faces a view grazes at ~85 deg, whose strips of points give poor normals in a single view
+    # too (2.5 % of them here).  Oriented towards the current camera, the faces the first view
+    # saw came out inward: 69 % outward.
+    assert outward.mean() > 0.95, outward.mean()

@@ -68,12 +68,16 @@ class StationConfig:
         start_face: index of the starting stable face, by decreasing quasi-static probability.
         time_step: SAP step (s).  friction: object-table Coulomb friction.
         pad_friction: finger-pad friction.  contact_stiffness: point-contact stiffness (N/m).
-        contact_dissipation: Hunt-Crossley dissipation (s/m).
+        contact_relaxation_time: SAP's contact damping (s): the time constant of the linear
+            Kelvin-Voigt dissipation (SAP ignores Hunt-Crossley dissipation) of the object's
+            and the finger pads' geometry; 0.1 s is SceneGraph's default, which the drop
+            plant and the model files' geometry (table top, arm and gripper links) use.
         arm_kp, arm_kd: joint PD gains of the arm (N m/rad, N m s/rad).
         grip_force: RG6 gripping force (N, data sheet range 25-120): the finger actuator's
-            effort limit, at which its PD force saturates when closing on an object.
+            effort limit, at which its PD force saturates when closing on an object of any
+            width (the closing target lies beyond closed; ``station.GripperCommand``).  The
+            right finger is coupled to the actuated left one, so each pad presses with half.
         crop_min_W, crop_max_W: the box that segments the object's points from the scene.
-        seed: the station's seed (start pose noise is not used; kept for the config contract).
     """
 
     object: str = "l_block"
@@ -87,20 +91,22 @@ class StationConfig:
     friction: float = 0.5
     pad_friction: float = 1.0
     contact_stiffness: float = 5e4
-    contact_dissipation: float = 5.0
+    contact_relaxation_time: float = 0.1
     arm_kp: float = 4000.0
     arm_kd: float = 300.0
     grip_force: float = 60.0
     crop_min_W: tuple = (0.30, -0.40, 0.004)
     crop_max_W: tuple = (1.00, 0.40, 0.40)
     camera: CameraConfig = field(default_factory=CameraConfig)
-    seed: int = 0
 
     def __post_init__(self):
         if not isinstance(self.object, str) or not self.object:
             raise ValueError(f"StationConfig.object must be a non-empty name, got {self.object!r}")
         _positive(self, "voxel_edge", "density", "time_step", "friction", "pad_friction",
-                  "contact_stiffness", "contact_dissipation", "arm_kp", "arm_kd", "grip_force")
+                  "contact_stiffness", "contact_relaxation_time", "arm_kp", "arm_kd", "grip_force")
+        if not 25.0 <= self.grip_force <= 120.0:
+            raise ValueError(f"StationConfig.grip_force must be within the RG6's 25-120 N (data sheet), "
+                             f"got {self.grip_force!r}")
         _vector(self, "object_xy", 2)
         _vector(self, "crop_min_W", 3)
         _vector(self, "crop_max_W", 3)

@@ -25,12 +25,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import ConvexHull, cKDTree
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from fliptosee.robot.models import RG6_STROKE
 
 TCP_OFFSET_G = 0.215      # m, TCP along +z_G (pad centre)
-PAD_HALF_HEIGHT = 0.020   # m, pads span TCP +- this along z_G
 FINGER_CLEARANCE = 0.010  # m, open each finger this far beyond its contact before closing
 FRICTION_CONE_MU = 0.3    # conservative mu for the antipodal test (pads are given 1.0 in simulation)
 TABLE_CLEARANCE = 0.004   # m, every gripper box must stay this far above the table (z = 0)
@@ -96,6 +95,23 @@ def gripper_above_table(X_WT: np.ndarray, opening: float, clearance: float = TAB
     return bool(box_corners_W(X_WT, opening)[:, 2].min() >= clearance)
 
 
+def cloud_hull(cloud: np.ndarray, who: str) -> ConvexHull:
+    """The convex hull of a cloud (N, 3), or a ValueError naming ``who`` needed it.
+
+    Raises:
+        ValueError: fewer than 4 points, or a flat / degenerate cloud (all points on a
+            plane or a line, e.g. a view that saw one face only), which has no 3-D hull.
+    """
+    cloud = np.asarray(cloud, float)
+    if cloud.ndim != 2 or cloud.shape[1] != 3 or len(cloud) < 4:
+        raise ValueError(f"{who}: need an (N >= 4, 3) cloud for a convex hull, got shape {cloud.shape}")
+    try:
+        return ConvexHull(cloud)
+    except QhullError as err:
+        raise ValueError(f"{who}: the cloud of {len(cloud)} points is flat or degenerate (it spans no "
+                         f"volume), so it has no convex hull to plan on") from err
+
+
 def sample_hull_surface(hull: ConvexHull, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Area-uniform samples on a hull: points (n, 3), outward normals (n, 3), facet index (n,)."""
     tri = hull.points[hull.simplices]
@@ -142,7 +158,7 @@ def antipodal_grasps(cloud_W: np.ndarray, normals_W: np.ndarray, rng: np.random.
     convex hull (an unobserved back face), if that hull facet is inside the cone.
 
     Args:
-        cloud_W: (N, 3) object points in W (m), N >= 4 and not flat.
+        cloud_W: (N, 3) object points in W (m), N >= 4 and not flat (else ValueError).
         normals_W: (N, 3) their outward unit normals.
         rng: sampling generator.
         obstacles_W: (K, 3) points the gripper must not touch (default: the cloud plus the
@@ -158,7 +174,7 @@ def antipodal_grasps(cloud_W: np.ndarray, normals_W: np.ndarray, rng: np.random.
     if cloud_W.ndim != 2 or cloud_W.shape[1] != 3 or len(cloud_W) < 4 or normals_W.shape != cloud_W.shape:
         raise ValueError(f"antipodal_grasps: need an (N >= 4, 3) cloud and matching normals, "
                          f"got {cloud_W.shape} and {normals_W.shape}")
-    hull = ConvexHull(cloud_W)
+    hull = cloud_hull(cloud_W, "antipodal_grasps")
     tree = cKDTree(cloud_W)
     h_points, h_normals, _ = sample_hull_surface(hull, n_samples, rng)
     pick = rng.choice(len(cloud_W), size=min(n_samples, len(cloud_W)), replace=False)

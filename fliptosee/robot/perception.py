@@ -61,13 +61,34 @@ def carved(p_M: np.ndarray, views: list[DepthView], margin: float = 0.01) -> np.
     return free
 
 
-def estimate_normals(points: np.ndarray, towards: np.ndarray, radius: float = 0.01) -> np.ndarray:
-    """(N, 3) unit normals of a cloud (N, 3), each flipped to face the point ``towards`` (3,)."""
+def _pca_normals(points: np.ndarray, radius: float) -> np.ndarray:
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, float)))
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=30))
-    n = np.asarray(pcd.normals)
+    return np.asarray(pcd.normals)
+
+
+def estimate_normals(points: np.ndarray, towards: np.ndarray, radius: float = 0.01) -> np.ndarray:
+    """(N, 3) unit normals of a cloud (N, 3), each flipped to face the point ``towards`` (3,).
+
+    Right for a single view with ``towards`` its camera (every seen surface faces it); wrong
+    for a cumulative cloud, whose earlier views saw surfaces that may now face away: use
+    :func:`oriented_normals` with the normals carried from capture time instead.
+    """
+    n = _pca_normals(points, radius)
     flip = np.einsum("ij,ij->i", n, np.asarray(towards)[None] - points) < 0
     n[flip] *= -1
+    return n
+
+
+def oriented_normals(points: np.ndarray, reference: np.ndarray, radius: float = 0.01) -> np.ndarray:
+    """(N, 3) unit normals of a cloud (N, 3), each flipped to agree with ``reference`` (N, 3).
+
+    For a cumulative cloud: the directions are estimated on the merged points, the sign
+    comes from the per-view normals carried with them (each oriented towards the camera
+    that captured it, see :func:`voxel_down_oriented`).
+    """
+    n = _pca_normals(points, radius)
+    n[np.einsum("ij,ij->i", n, reference) < 0] *= -1
     return n
 
 
@@ -77,13 +98,26 @@ def voxel_down(points: np.ndarray, voxel: float) -> np.ndarray:
     return np.asarray(pcd.voxel_down_sample(voxel).points)
 
 
+def voxel_down_oriented(points: np.ndarray, normals: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`voxel_down` carrying normals: (M, 3) the same points, (M, 3) unit mean normals.
+
+    A voxel's normal is the renormalised mean of its points' unit normals (a voxel whose
+    normals cancel, e.g. on a wall thinner than ``voxel``, keeps a near-arbitrary one).
+    """
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, float)))
+    n = np.asarray(normals, float)
+    pcd.normals = o3d.utility.Vector3dVector(n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12))
+    down = pcd.voxel_down_sample(voxel)
+    mean = np.asarray(down.normals)
+    return np.asarray(down.points), mean / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-12)
+
+
 @dataclass(frozen=True)
 class Registration:
-    """Result of aligning a new cloud to the map: ``X_MW`` (4, 4), ICP fitness and RMSE (m)."""
+    """Result of aligning a new cloud to the map: ``X_MW`` (4, 4) and its ICP fitness."""
 
     X_MW: np.ndarray
     fitness: float
-    rmse: float
 
 
 def register(source_W: np.ndarray, target_M: np.ndarray, X_MW_guess: np.ndarray,
@@ -104,7 +138,7 @@ def register(source_W: np.ndarray, target_M: np.ndarray, X_MW_guess: np.ndarray,
             src, tgt, d, X, o3d.pipelines.registration.TransformationEstimationPointToPoint(),
             o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=8))
         X = np.asarray(result.transformation)
-    return Registration(X, float(result.fitness), float(result.inlier_rmse))
+    return Registration(X, float(result.fitness))
 
 
 def consistency_cost(X_MW: np.ndarray, source_W: np.ndarray, target_M: np.ndarray, views_M: list[DepthView],
@@ -170,7 +204,7 @@ def register_view(source_W: np.ndarray, target_M: np.ndarray, X_MW_guess: np.nda
     fit = o3d.pipelines.registration.evaluate_registration(   # of the pose kept, at ICP's last gate
         o3d.geometry.PointCloud(o3d.utility.Vector3dVector(source_W)),
         o3d.geometry.PointCloud(o3d.utility.Vector3dVector(target_M)), 0.002, best)
-    return Registration(best, float(fit.fitness), float(fit.inlier_rmse)), best_cost
+    return Registration(best, float(fit.fitness)), best_cost
 
 
 def surface_samples(mesh, n: int, seed: int = 0) -> np.ndarray:

@@ -46,7 +46,7 @@ from pydrake.trajectories import BsplineTrajectory, PiecewisePolynomial
 from fliptosee.geometry.rotations import GRAVITY_W, rot_z, rotation_aligning
 from fliptosee.robot.config import PlannerConfig
 from fliptosee.robot.grasps import TCP_OFFSET_G, Grasp, gripper_above_table
-from fliptosee.robot.models import ARM_JOINTS, TABLE_URL
+from fliptosee.robot.models import ARM_JOINTS, FINGER_JOINTS, TABLE_URL
 from fliptosee.robot.station import Q_HOME, Q_READY, add_robot, convex_from_points
 
 STAGES = ("pregrasp", "grasp", "lift", "preplace", "place")
@@ -64,7 +64,7 @@ class PlanningPlant:
     context: object          # the plant's context (owned by diagram_context)
     diagram_context: object
     anchor: FixedOffsetFrame
-    tcp: object
+    gripper_base: object     # the RG6 base frame G (the TCP is TCP_OFFSET_G along its +z)
     min_distance: MinimumDistanceLowerBoundConstraint
     finger_index: np.ndarray  # position indices of the two finger joints
     arm_index: np.ndarray
@@ -122,8 +122,7 @@ def _build_planning_plant(hull_points_W: np.ndarray, carry: bool, min_distance: 
     diagram_context = diagram.CreateDefaultContext()
     context = plant.GetMyMutableContextFromRoot(diagram_context)
     constraint = MinimumDistanceLowerBoundConstraint(plant, min_distance, context, None, 0.02)
-    fingers = np.array([plant.GetJointByName(n, gripper).position_start()
-                        for n in ("left_finger_joint", "right_finger_joint")])
+    fingers = np.array([plant.GetJointByName(n, gripper).position_start() for n in FINGER_JOINTS])
     arm_idx = np.array([plant.GetJointByName(n, arm).position_start() for n in ARM_JOINTS])
     return PlanningPlant(diagram, plant, context, diagram_context, anchor,
                          plant.GetFrameByName("base_link", gripper), constraint, fingers, arm_idx)
@@ -162,9 +161,9 @@ def solve_ik(pp: PlanningPlant, X_WT: np.ndarray, half_opening: float, q_seed: n
     for attempt in range(1 + starts):
         ik = InverseKinematics(plant, pp.context, with_joint_limits=True)
         q = ik.q()
-        ik.AddPositionConstraint(pp.tcp, np.zeros(3), plant.world_frame(),
+        ik.AddPositionConstraint(pp.gripper_base, np.zeros(3), plant.world_frame(),
                                  X_WG.translation() - POSITION_TOL, X_WG.translation() + POSITION_TOL)
-        ik.AddOrientationConstraint(pp.tcp, RotationMatrix(), plant.world_frame(), X_WG.rotation(),
+        ik.AddOrientationConstraint(pp.gripper_base, RotationMatrix(), plant.world_frame(), X_WG.rotation(),
                                     ORIENTATION_TOL)
         prog = ik.get_mutable_prog()
         for i in pp.finger_index:
@@ -354,7 +353,7 @@ class RegraspPlanner:
                     out = "IK failed at lift"
                 else:
                     s1 = plan_segment(free, q_pre, q_grasp, open_half, cfg)
-                    free.set_anchor(_far_away())   # the lifted object moves with the gripper
+                    free.set_anchor(far_away())   # the lifted object moves with the gripper
                     s2 = plan_segment(free, q_grasp, q_lift, closed_half, cfg) if s1 is not None else None
                     free.set_anchor(np.eye(4))
                     if s1 is None:
@@ -458,7 +457,9 @@ class RegraspPlanner:
         return plan_segment(free, q_now, plan.q["pregrasp"], plan.grasp.opening / 2, self.config)
 
 
-def _far_away() -> np.ndarray:
+def far_away() -> np.ndarray:
+    """(4, 4) an anchor 50 m below the table: parks a planning plant's object out of reach,
+    so that plant plans for the arm alone (a lift, a move home)."""
     X = np.eye(4)
     X[:3, 3] = [0.0, 0.0, -50.0]
     return X

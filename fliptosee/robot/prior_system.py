@@ -59,6 +59,10 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
 
     A geometric method draws its rng from ``seed`` and the cloud's bytes, so a proposal is a
     function of its input alone (no state outside the Context of a system that wraps it).
+    It sees the cloud normalised as the evaluation's views are (zero mean, unit max radius:
+    :func:`fliptosee.data.views.normalise`), since its thresholds are in those units (RPF's
+    2 % inlier distance, CHSA's margin); support normals are invariant to that, so the
+    proposals are for the metric cloud as given.
 
     Raises:
         ValueError: unknown method, or a ranking that needs the robustness head ``vmf``'s
@@ -95,12 +99,14 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
         return propose_vmf
     if method not in GEOMETRIC_METHODS:
         raise ValueError(f"unknown proposal method {method!r}: use vmf or one of {sorted(GEOMETRIC_METHODS)}")
+    from fliptosee.data.views import normalise
+
     fn = GEOMETRIC_METHODS[method]
 
     def propose_geometric(points_C: np.ndarray) -> list[RankedNormal]:
         points_C = np.ascontiguousarray(points_C, dtype=float)
         rng = np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(points_C.tobytes())]))
-        normals, scores = fn(points_C, k, rng)
+        normals, scores = fn(normalise(points_C)[0], k, rng)
         return [RankedNormal(np.asarray(n, float), float(s), r, method) for r, (n, s) in enumerate(zip(normals, scores))]
 
     return propose_geometric

@@ -8,7 +8,9 @@ One step (:meth:`Explorer.step`):
      diagram context right after each capture, on the segmented cloud in W (+z against
      gravity), voxel-downsampled exactly as the capture; proposals already visited
      (within 10 deg in M) are dropped;
-  3. antipodal grasps on the cumulative cloud; each proposal is checked by the
+  3. antipodal grasps on the cumulative cloud, whose normals are oriented as at capture
+     time (each view's towards its own camera, carried with the points into M: a surface
+     an earlier view saw may face away from the camera now); each proposal is checked by the
      :class:`RegraspPlanner`, whose placement samples are ranked by the visibility
      objective (:class:`VisibilityObjective`);
   4. the feasible proposal with the largest expected newly observed area is executed
@@ -28,26 +30,30 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import ConvexHull, cKDTree
+from scipy.spatial import cKDTree
 
 from fliptosee.geometry.modes import EPS_RAD
 from fliptosee.geometry.rotations import GRAVITY_W, angle_between
-from fliptosee.robot.grasps import antipodal_grasps, sample_hull_surface
+from fliptosee.robot.grasps import antipodal_grasps, cloud_hull, sample_hull_surface
 from fliptosee.robot.perception import (
     DepthView,
     carved,
     consistency_cost,
     coverage,
     estimate_normals,
+    oriented_normals,
     register_view,
     surface_samples,
     voxel_down,
+    voxel_down_oriented,
 )
 from fliptosee.robot.planning import (
     Feasibility,
     PlanningScene,
     RegraspPlanner,
     arm_trajectory,
+    far_away,
+    plan_segment,
 )
 from fliptosee.robot.station import Q_HOME, StationParts, camera_pose_W
 
@@ -71,11 +77,14 @@ class VisibilityObjective:
     Hull samples farther than 5 mm from every observed point, and not in carved free
     space, are *unobserved*; after the motion, those whose outward normal faces the
     camera and that are above the table count, each weighing hull area / samples.
+
+    Raises:
+        ValueError: a flat or degenerate cloud (no convex hull).
     """
 
     def __init__(self, cloud_W: np.ndarray, views_W: list[DepthView], camera_W: np.ndarray,
                  rng: np.random.Generator, n_samples: int = 3000):
-        hull = ConvexHull(cloud_W)
+        hull = cloud_hull(cloud_W, "VisibilityObjective")
         points, normals, _ = sample_hull_surface(hull, n_samples, rng)
         seen = cKDTree(cloud_W).query(points, distance_upper_bound=COVERAGE_TOL)[0] < np.inf
         free = carved(points, views_W)
@@ -91,18 +100,23 @@ class VisibilityObjective:
         return float(np.sum(facing & (p[:, 2] > 0.005)) * self.area_each)
 
 
-def make_planner(cloud_W: np.ndarray, views_W: list[DepthView], camera_W: np.ndarray, config,
-                 rng: np.random.Generator) -> tuple[RegraspPlanner, VisibilityObjective]:
+def make_planner(cloud_W: np.ndarray, outward_W: np.ndarray, views_W: list[DepthView], camera_W: np.ndarray,
+                 config, rng: np.random.Generator) -> tuple[RegraspPlanner, VisibilityObjective]:
     """Everything one step plans with: grasps on the cumulative cloud, the two planning
     plants, the planner and the visibility objective.
 
     Args:
         cloud_W: (N, 3) cumulative cloud at the object's current pose (m).
+        outward_W: (N, 3) its normals as captured (each view's oriented towards its camera),
+            at the current pose: they orient the normals estimated on the merged cloud.
         views_W: past depth views expressed at the current pose (for free-space carving).
         camera_W: (3,) camera position.  config: PlannerConfig.
+    Raises:
+        ValueError: a flat or degenerate cloud (no convex hull to grasp or plan on).
     """
-    normals_W = estimate_normals(cloud_W, camera_W)
-    hull_points, _, _ = sample_hull_surface(ConvexHull(cloud_W), 2000, rng)
+    hull = cloud_hull(cloud_W, "make_planner")
+    normals_W = oriented_normals(cloud_W, outward_W)
+    hull_points, _, _ = sample_hull_surface(hull, 2000, rng)
     obstacles = np.concatenate([cloud_W, hull_points[~carved(hull_points, views_W)]])
     grasps = antipodal_grasps(cloud_W, normals_W, rng, obstacles, max_grasps=config.max_grasps,
                               approach_cone_deg=config.approach_cone_deg)
@@ -169,6 +183,7 @@ class Explorer:
         self.X_WO0 = self.parts.object_pose(self.context).GetAsMatrix4()   # truth, for reports only
         self.X_MW = np.eye(4)           # estimated; M = W at the first observation
         self.cloud_M = np.zeros((0, 3))
+        self.normals_M = np.zeros((0, 3))   # per point, oriented towards the camera that saw it
         self.views: list[DepthView] = []
         self.visited_M: list[np.ndarray] = []
         self.latest_W = np.zeros((0, 3))
@@ -222,7 +237,11 @@ class Explorer:
         self.X_MW = X_MW
         self.latest_W = cloud_W
         self.proposals = self.propose()   # same context as the capture: the prior sees latest_W
-        self.cloud_M = voxel_down(np.concatenate([self.cloud_M, transform(X_MW, cloud_W)]), MERGE_VOXEL)
+        # Normals are oriented now, towards the camera that sees these points, and carried into M.
+        normals_M = estimate_normals(cloud_W, self.X_WK[:3, 3]) @ X_MW[:3, :3].T
+        self.cloud_M, self.normals_M = voxel_down_oriented(
+            np.concatenate([self.cloud_M, transform(X_MW, cloud_W)]),
+            np.concatenate([self.normals_M, normals_M]), MERGE_VOXEL)
         self.views.append(DepthView(depth, X_MW @ self.X_WK, self.fov_y))
         self.visited_M.append(X_MW[:3, :3] @ GRAVITY_W)
         cloud_O = transform(np.linalg.inv(self.X_WO0), self.cloud_M)
@@ -277,8 +296,10 @@ class Explorer:
         Fills ``report.proposals`` afresh (the last plan's are the ones reported) and adds to
         ``report.plan_seconds``."""
         t0 = time.perf_counter()
-        cloud_W = transform(np.linalg.inv(self.X_MW), self.cloud_M)
-        planner, visibility = make_planner(cloud_W, self.views_W(), self.X_WK[:3, 3], self.config, self.rng)
+        X_WM = np.linalg.inv(self.X_MW)
+        cloud_W = transform(X_WM, self.cloud_M)
+        planner, visibility = make_planner(cloud_W, self.normals_M @ X_WM[:3, :3].T, self.views_W(),
+                                           self.X_WK[:3, 3], self.config, self.rng)
         report.proposals = []
         verdicts: list[Feasibility | None] = []
         for p in self.proposals:
@@ -307,6 +328,11 @@ class Explorer:
         duration = self.parts.gripper_command.set_opening(self.context, opening, self.parts.opening(self.context))
         self.simulator.AdvanceTo(self.context.get_time() + duration + wait)
 
+    def squeeze(self, wait: float = 0.4) -> None:
+        """Close on the object with the station's grip force (``GripperCommand.close``)."""
+        duration = self.parts.gripper_command.close(self.context, self.parts.opening(self.context))
+        self.simulator.AdvanceTo(self.context.get_time() + duration + wait)
+
     def execute(self, planner: RegraspPlanner, plan) -> str:
         """Run one planned regrasp in the simulator; returns "ok" or what went wrong."""
         arm = planner.scene.free.arm_index
@@ -317,7 +343,7 @@ class Explorer:
         self.follow(arm_trajectory(approach, arm))
         for name, segment, _ in plan.segments:
             if name == "lift":
-                self.gripper(0.0, 0.4)   # close: the target goes through the object; force = effort limit
+                self.squeeze(0.4)   # the target goes through the object; force = effort limit
                 if self.parts.opening(self.context) < 0.004:
                     return "grasp missed (fingers closed on nothing)"
             self.follow(arm_trajectory(segment, arm))
@@ -337,9 +363,7 @@ class Explorer:
             return
         from pydrake.trajectories import PiecewisePolynomial
 
-        from fliptosee.robot.planning import plan_segment
-
-        planner.scene.free.set_anchor(_far())   # plan for the arm only
+        planner.scene.free.set_anchor(far_away())   # plan for the arm only
         seg = plan_segment(planner.scene.free, q, Q_HOME, max(self.parts.opening(self.context) / 2, 0.0), self.config)
         planner.scene.free.set_anchor(np.eye(4))
         if seg is not None:
@@ -348,9 +372,3 @@ class Explorer:
             T = max(1.0, np.abs(q - Q_HOME).max() / 0.5)
             self.follow(PiecewisePolynomial.CubicWithContinuousSecondDerivatives(
                 [0.0, T], np.column_stack([q, Q_HOME]), np.zeros(6), np.zeros(6)))
-
-
-def _far() -> np.ndarray:
-    X = np.eye(4)
-    X[:3, 3] = [0.0, 0.0, -50.0]
-    return X

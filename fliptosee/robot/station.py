@@ -70,6 +70,8 @@ from fliptosee.robot.config import CameraConfig, StationConfig
 from fliptosee.robot.models import (
     ARM_JOINTS,
     CAMERA_URL,
+    FINGER_JOINTS,
+    MODELS_DIR,
     RG6_URL,
     TABLE_URL,
     UR10E_URL,
@@ -86,7 +88,7 @@ EMBEDDED_BLOCKS = {
 }
 # Ready pose: TCP 0.30 m above the workspace centre (0.65, 0), pointing down, elbow up
 # (found by collision-free IK); the seed of every pick-side IK.  Home is the same posture
-# panned by -1.57 rad, out of the camera's view (TCP near (0.1, -0.65, 0.3)).
+# panned by -1.57 rad, out of the camera's view (TCP near (0.0, -0.65, 0.30) by the DH model).
 Q_READY = np.array([0.273, -1.504, -1.919, -1.295, 1.569, -1.282])
 Q_HOME = Q_READY + np.array([-1.57, 0.0, 0.0, 0.0, 0.0, 0.0])
 OBJECT_CONTACT_POINTS = 48     # hull-vertex spheres for table contact (drop plant keeps 96 for scans)
@@ -94,6 +96,13 @@ CONTACT_SPHERE_RADIUS = 1e-3   # m, as in fliptosee.sim.plant
 PAD_SPHERE_RADIUS = 0.004      # m; centres 3 mm inside the pad, so they stand 1 mm proud of it
 PAD_GRID_X = (-0.010, 0.0, 0.010)        # m, across the finger (x_G)
 PAD_GRID_Z = (0.045, 0.060, 0.075)  # m, along the finger from its joint frame (z_G 0.200-0.230)
+FINGER_KP, FINGER_KD = 5000.0, 60.0   # N/m, N s/m: the finger PD (SAP implicit), tracks the opening ramp
+# Closing targets this far (m) beyond the saturation point (see GripperCommand), so the PD force
+# stays above the effort limit down to a closed gripper: grip_force + 10 N at width 0.
+SQUEEZE_MARGIN = 0.002
+# The dataset config whose hull-face merging (coplanar_tol_deg, face_margin) the start face uses.
+DATASET_CONFIGS = {"blocks": MODELS_DIR.parent / "configs" / "blocks.yaml",
+                   "ycb": MODELS_DIR.parent / "configs" / "ycb.yaml"}
 
 
 def make_object(config: StationConfig) -> RigidObject:
@@ -157,9 +166,22 @@ def camera_pose_W(camera: CameraConfig) -> RigidTransform:
     return RigidTransform(RotationMatrix(np.column_stack([x, y, z])), p)
 
 
+def face_merging(obj: RigidObject) -> tuple[float, float]:
+    """(face_margin (m), coplanar_tol_deg) of the dataset ``obj`` belongs to, read from its config:
+    ``configs/blocks.yaml`` for the embedded polycubes, ``configs/ycb.yaml`` for YCB scans
+    (3 deg there: at 1 deg the flat faces of a scan split into slivers)."""
+    from fliptosee.config import DatasetConfig, load_config
+
+    dataset = load_config(DatasetConfig, DATASET_CONFIGS["blocks" if obj.name in EMBEDDED_BLOCKS else "ycb"])
+    return dataset.face_margin, dataset.coplanar_tol_deg
+
+
 def start_pose_W(obj: RigidObject, config: StationConfig) -> RigidTransform:
-    """X_WO resting on the ``start_face``-th most probable stable face, 1 mm above the table."""
-    faces = sorted((f for f in stable_faces(obj.contact_points_O(OBJECT_CONTACT_POINTS), 1e-3, 1.0)
+    """X_WO resting on the ``start_face``-th most probable stable face, 1 mm above the table.
+
+    Faces are merged as in the object's dataset (:func:`face_merging`)."""
+    margin, coplanar_tol_deg = face_merging(obj)
+    faces = sorted((f for f in stable_faces(obj.contact_points_O(OBJECT_CONTACT_POINTS), margin, coplanar_tol_deg)
                     if f.stable), key=lambda f: -f.probability)
     if config.start_face >= len(faces):
         raise ValueError(f"StationConfig.start_face {config.start_face} out of range: "
@@ -229,13 +251,16 @@ class GripperCommand(LeafSystem):
     """Desired left-finger state [q; v] (2,): q is half the opening (m), ramped at ``speed``.
 
     The abstract state holds (q_from, q_to, t_start); :meth:`set_opening` starts a ramp
-    to a new opening.  Closing on an object drives the target to 0, so the PD force
-    saturates at the actuator's effort limit: that is the grip force.
+    to a new opening, :meth:`close` a ramp to ``-squeeze_depth``, beyond closed (the joint
+    stops at 0).  With ``squeeze_depth >= effort_limit / kp`` the finger PD force
+    kp (q - q_to) exceeds the actuator's effort limit at every width q >= 0, so on an
+    object of any width within the stroke it saturates there: that is the grip force.
     """
 
-    def __init__(self, opening0: float, speed: float = 0.1):
+    def __init__(self, opening0: float, speed: float = 0.1, squeeze_depth: float = 0.0):
         super().__init__()
         self._speed = speed
+        self.squeeze_depth = squeeze_depth
         self._state = self.DeclareAbstractState(AbstractValue.Make((opening0 / 2, opening0 / 2, 0.0)))
         self.DeclareVectorOutputPort("desired_state", 2, self._calc)
 
@@ -253,6 +278,13 @@ class GripperCommand(LeafSystem):
         context.get_mutable_abstract_state(self._state).set_value(
             (current_opening / 2, opening / 2, context.get_time()))
         return abs(opening - current_opening) / 2 / self._speed
+
+    def close(self, root_context, current_opening: float) -> float:
+        """Squeeze with the grip force (ramp to ``-squeeze_depth``); returns the ramp duration (s)."""
+        context = self.GetMyMutableContextFromRoot(root_context)
+        context.get_mutable_abstract_state(self._state).set_value(
+            (current_opening / 2, -self.squeeze_depth, context.get_time()))
+        return (current_opening / 2 + self.squeeze_depth) / self._speed
 
 
 class ObjectCloudSegmenter(LeafSystem):
@@ -312,8 +344,9 @@ class StationParts:
 
 def _contact(config: StationConfig, friction: float) -> ProximityProperties:
     props = ProximityProperties()
-    AddContactMaterial(dissipation=config.contact_dissipation, point_stiffness=config.contact_stiffness,
-                       friction=CoulombFriction(friction, friction), properties=props)
+    AddContactMaterial(point_stiffness=config.contact_stiffness, friction=CoulombFriction(friction, friction),
+                       properties=props)
+    props.AddProperty("material", "relaxation_time", config.contact_relaxation_time)
     return props
 
 
@@ -399,17 +432,19 @@ def make_station(config: StationConfig, meshcat=None, prior: LeafSystem | None =
         plant.get_joint_actuator(index).set_controller_gains(PdControllerGains(p=config.arm_kp, d=config.arm_kd))
     for index in plant.GetJointActuatorIndices(gripper):
         actuator = plant.get_joint_actuator(index)
-        # Closing onto an object drives the target through it; the effort limit caps the force.
-        actuator.set_controller_gains(PdControllerGains(p=5000.0, d=60.0))
+        # Closing drives the target through the object (GripperCommand.close); the effort limit caps
+        # the force.  Through the coupler, each pad presses the object with half of it.
+        actuator.set_controller_gains(PdControllerGains(p=FINGER_KP, d=FINGER_KD))
         actuator.set_effort_limit(config.grip_force)
     for name, q in zip(ARM_JOINTS, Q_HOME):
         plant.GetJointByName(name, arm).set_default_angle(q)
-    for name in ("left_finger_joint", "right_finger_joint"):
+    for name in FINGER_JOINTS:
         plant.GetJointByName(name, gripper).set_default_translation(0.07)
     plant.SetDefaultFloatingBaseBodyPose(body, start_pose_W(obj, config))
 
     arm_command = builder.AddNamedSystem("arm_command", ArmTrajectorySource(Q_HOME))
-    gripper_command = builder.AddNamedSystem("gripper_command", GripperCommand(0.14))
+    gripper_command = builder.AddNamedSystem("gripper_command", GripperCommand(
+        0.14, squeeze_depth=config.grip_force / FINGER_KP + SQUEEZE_MARGIN))
     builder.Connect(arm_command.get_output_port(), plant.get_desired_state_input_port(arm))
     builder.Connect(gripper_command.get_output_port(), plant.get_desired_state_input_port(gripper))
 
