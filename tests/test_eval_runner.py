@@ -77,8 +77,15 @@ def test_verify_cache_hits_on_repeat_and_persists(tmp_path):
     again.flush()
     final = ObjectVerifyCache(tmp_path, "digest0", "b7_0003")
     assert final.get(0, up).success and not final.get(0, side).success and not final.get(1, up).success
-    # A different table digest is a different cache.
+    # A different table digest is a different cache, and so is another mesh under the same id.
     assert ObjectVerifyCache(tmp_path, "digest1", "b7_0003").get(0, up) is None
+    scan = ObjectVerifyCache(tmp_path, "digest0", "b7_0003", geometry="mesh0")
+    assert scan.path != final.path and scan.get(0, up) is None
+    scan.put(0, up, _outcome(False))
+    scan.flush()
+    assert not ObjectVerifyCache(tmp_path, "digest0", "b7_0003", geometry="mesh0").get(0, up).success
+    assert ObjectVerifyCache(tmp_path, "digest0", "b7_0003", geometry="mesh1").get(0, up) is None
+    assert final.get(0, up).success
     # No root: memory only.
     mem = ObjectVerifyCache(None, "digest0", "b7_0003")
     mem.put(0, up, _outcome(True))

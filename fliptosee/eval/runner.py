@@ -33,6 +33,7 @@ objects' drops.  Outputs (all written atomically): ``<results_dir>/
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import time
 import zlib
@@ -147,6 +148,13 @@ def select_objects(config: EvalConfig, table: GroundTruthTable, split: str) -> l
 _STATE: dict = {}
 
 
+def _mesh_digest(ycb_dir: str, object_id: str) -> str:
+    """The first 12 hex digits of the SHA-256 of a scan's mesh file (its verification cache key)."""
+    from fliptosee.geometry.ycb import MESH_FILENAME
+
+    return hashlib.sha256((Path(ycb_dir) / object_id / MESH_FILENAME).read_bytes()).hexdigest()[:12]
+
+
 def _init_worker(config: EvalConfig) -> None:
     import torch
 
@@ -219,7 +227,8 @@ def evaluate_object(set_index: int, object_index: int) -> dict:
     eps_rad = float(np.deg2rad(dcfg["eps_deg"]))
     criteria = from_dict(SettleCriteria, dcfg["settle"])
     physics = from_dict(PhysicsConfig, dcfg["physics"])
-    cache = ObjectVerifyCache(config.cache_dir or None, table.header["config_digest"], record.id)
+    cache = ObjectVerifyCache(config.cache_dir or None, table.header["config_digest"], record.id,
+                              _mesh_digest(ds.ycb_dir, record.id) if record.kind == "ycb" else None)
     R_WO = {e.placement: e.R_WO for e in ds.entries if e.object_index == object_index}
     scene = None
     drops = 0

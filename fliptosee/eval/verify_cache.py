@@ -16,14 +16,16 @@ key and never depends on which of two nearby proposals came first.  A 0.05 deg
 change of the drop orientation is far inside the 10 deg tolerance of the
 success test.
 
-Files.  ``<root>/<table digest>-v<VERSION>/<object id>.json``::
+Files.  ``<root>/<table digest>-v<VERSION>/<object id>[-<geometry>].json``::
 
     {"schema": "fliptosee.verify_cache/1", "table_digest": "...", "object": "b7_0003",
-     "entries": {"<placement>|<x>,<y>,<z>": [success, settled, reason, [nx, ny, nz]], ...}}
+     ["geometry": "...",] "entries": {"<placement>|<x>,<y>,<z>": [success, settled, reason, [nx, ny, nz]], ...}}
 
 The table digest is the hash of the dataset config (physics, settling, eps and
 clearance included), so a table generated with other settings gets a fresh
-cache.  Change :data:`VERSION` when the verification protocol itself changes.
+cache.  A polycube is fixed by its table entry; a scanned object is not (its mesh
+folder is an argument), so its cache also names the mesh file's digest
+(``geometry``): other meshes under the same ids get their own files.  Change :data:`VERSION` when the verification protocol itself changes.
 An object's file is written atomically (temporary file + rename), merged with
 what is on disk at that moment, so two runs that share an object lose nothing
 worse than a duplicate drop.  One evaluation worker owns one object at a time.
@@ -90,12 +92,13 @@ class ObjectVerifyCache:
         root: cache root directory (e.g. ``cache/verify``), or None for a
             memory-only cache (nothing read or written).
         table_digest: ``table.header["config_digest"]``.  object_id: the object's id.
+        geometry: a digest of the object's mesh where the table does not fix it (scans), or None.
     """
 
-    def __init__(self, root: str | Path | None, table_digest: str, object_id: str):
-        self.table_digest, self.object_id = table_digest, object_id
-        self.path = None if root is None else \
-            Path(root) / f"{table_digest}-v{VERSION}" / f"{_safe_name(object_id)}.json"
+    def __init__(self, root: str | Path | None, table_digest: str, object_id: str, geometry: str | None = None):
+        self.table_digest, self.object_id, self.geometry = table_digest, object_id, geometry
+        name = object_id if geometry is None else f"{object_id}-{geometry}"
+        self.path = None if root is None else Path(root) / f"{table_digest}-v{VERSION}" / f"{_safe_name(name)}.json"
         self.entries: dict[str, list] = self._read()
         self._dirty = False
         self.hits = 0
@@ -109,9 +112,9 @@ class ObjectVerifyCache:
         except json.JSONDecodeError:  # cannot happen with atomic writes; recompute rather than fail
             return {}
         if data.get("schema") != SCHEMA or data.get("table_digest") != self.table_digest \
-                or data.get("object") != self.object_id:
+                or data.get("object") != self.object_id or data.get("geometry") != self.geometry:
             raise ValueError(f"{self.path}: not a verification cache of object {self.object_id!r} "
-                             f"(table {self.table_digest}); delete it")
+                             f"(table {self.table_digest}, geometry {self.geometry}); delete it")
         return data["entries"]
 
     @staticmethod
@@ -140,6 +143,7 @@ class ObjectVerifyCache:
             return
         merged = {**self._read(), **self.entries}
         body = {"schema": SCHEMA, "table_digest": self.table_digest, "object": self.object_id,
+                **({} if self.geometry is None else {"geometry": self.geometry}),
                 "entries": dict(sorted(merged.items()))}
         write_atomic(self.path, json.dumps(body, separators=(",", ":")) + "\n")
         self.entries = merged
