@@ -49,7 +49,8 @@ fi
 if ! command -v chromium >/dev/null 2>&1 && ! command -v chromium-browser >/dev/null 2>&1; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     echo "setup.sh: installing chromium (headless screenshot test of the demo replay)"
-    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
+    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; } ||
+      echo "setup.sh: optional chromium could not be installed; the replay screenshot test will skip" >&2
   else
     echo "setup.sh: optional: install chromium (Debian: sudo apt-get install chromium) to run the replay screenshot test" >&2
   fi

@@ -166,7 +166,7 @@ def main() -> None:
         try:
             steps[v.name]()                                # warm-up (compiles, for the compiled variant)
         except Exception as e:  # noqa: BLE001 - report and go on
-            compile_note = f"{v.name} failed: {type(e).__name__}: {str(e).splitlines()[0][:200]}"
+            compile_note += f"{v.name} failed: {type(e).__name__}: {str(e).splitlines()[0][:200]}; "
             variants.remove(v)
             continue
         if v.call is not v.model:
@@ -203,8 +203,9 @@ def main() -> None:
           f"(training phase {t_train:.0f} s)")
     if compile_note:
         print(compile_note)
-    ref_train = statistics.median(variants[0].train_times) if not args.no_reference else None
-    ref_lat = statistics.median(variants[0].infer_times) if not args.no_reference else None
+    reference = next((v for v in variants if isinstance(v.model, PointNet2Reference)), None)   # None: off or failed
+    ref_train = statistics.median(reference.train_times) if reference else None
+    ref_lat = statistics.median(reference.infer_times) if reference else None
     print(f"{'variant':38s} {'step s':>8s} {'samples/s':>10s} {'vs ref':>7s} {'b1 ms':>8s} {'vs ref':>7s}")
     for v in variants:
         step = statistics.median(v.train_times)

@@ -47,17 +47,23 @@ def table_one(config: EvalConfig, geometric_only: bool) -> EvalConfig:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="configs/eval_blocks.yaml")
-    ap.add_argument("--max-objects", type=int, default=0, help="objects per set (0: all)")
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--max-objects", type=int, default=None, help="objects per set (0: all; default: the config's)")
+    ap.add_argument("--workers", type=int, default=None, help="default: the config's")
     ap.add_argument("--repeats", type=int, default=3, help="warm runs (median reported)")
     ap.add_argument("--geometric-only", action="store_true", help="drop learned methods (no weights needed)")
     ap.add_argument("--cache-dir", default=None, help="existing verification cache (default: a cold temporary one)")
-    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="config overrides (not cache_dir / results_dir: see --cache-dir; results go to a temp dir)")
     args = ap.parse_args()
+    for key in ("cache_dir", "results_dir"):
+        if any(s.split("=", 1)[0] == key for s in args.set):
+            raise SystemExit(f"eval_cost: --set {key}=... is not used here (the cache is --cache-dir, results a temp dir)")
+    overrides = list(args.set) + [f"{k}={v}" for k, v in (("max_objects", args.max_objects),
+                                                         ("workers", args.workers)) if v is not None]
     with tempfile.TemporaryDirectory(prefix="eval_cost_") as tmp:
-        config = load_config(EvalConfig, args.config, args.set)
-        config = dataclasses.replace(table_one(config, args.geometric_only), max_objects=args.max_objects,
-                                     workers=args.workers, cache_dir=args.cache_dir or str(Path(tmp) / "verify"),
+        config = load_config(EvalConfig, args.config, overrides)
+        config = dataclasses.replace(table_one(config, args.geometric_only),
+                                     cache_dir=args.cache_dir or str(Path(tmp) / "verify"),
                                      results_dir=str(Path(tmp) / "results"))
         print(f"config {args.config}: sets {[s.name for s in config.sets]}, "
               f"methods {[m.name for m in config.methods]}, max_objects {config.max_objects}, "
@@ -72,7 +78,7 @@ def main() -> None:
             print(f"{'warm' if i else first} run {i}: {out['wall']:.1f} s wall, "
                   f"{out['objects']} objects, "
                   f"{out['views']} views, {out['drops']} drops, hit rate {out['hit_rate']:.3f}, "
-                  f"per-object task time {out['object_seconds']:.1f} s")
+                  f"summed per-object task time {out['object_seconds']:.1f} s")
         cold, warm = runs[0], runs[1:]
         warm_wall = statistics.median(r["wall"] for r in warm) if warm else float("nan")
         per_drop = (f", {1e3 * cold['object_seconds'] / cold['drops']:.1f} ms task time per drop incl. proposing"

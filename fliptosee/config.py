@@ -258,12 +258,12 @@ class TrainConfig:
         method: ``vmf`` (the paper's vMF-MDN), ``gmm``, ``mlp`` or ``lsg``.
         width: encoder width multiplier (1.0 = PointNet++ SSG; 0.5 = lite).
         npoint, nsample: FPS centres and ball neighbours of the two sampled encoder layers.
-        fused_batchnorm: PyTorch's built-in BatchNorm (2.24x the reference in training, lite)
-            instead of the two-pass exact one (1.55x); see BUILD-NOTES.
-        compile: ``torch.compile`` the encoder for training steps (~25 s to compile).
+        fused_batchnorm: PyTorch's built-in BatchNorm (faster in training) instead of the
+            exact two-pass one of ``models/batchnorm.py``; see BUILD-NOTES "Prior and training".
+        compile: ``torch.compile`` the encoder for training steps (compiled once per run).
         bf16: run the encoder under bfloat16 autocast in training (the heads and losses stay
             float32): ``true``, ``false``, or ``auto``: bf16 where the CPU has native bf16
-            (AMX / AVX512-BF16: 1.5-1.8x faster), float32 elsewhere (emulated bf16 is ~9x
+            (AMX / AVX512-BF16, where it is faster), float32 elsewhere (emulated bf16 was 8.8x
             slower; :mod:`fliptosee.models.precision`).  A run records what it resolved to.
         n_points: points per cloud.
         n_components: mixture components M.  kappa_max: vMF concentration cap.
@@ -287,7 +287,8 @@ class TrainConfig:
         head_epochs, head_lr, head_patience: robustness-head training (prior frozen).
         eps_deg: tolerance of the val Success@1 proxy and candidate-aligned targets.
         val_clouds: validate each epoch on this many val clouds (a fixed seeded subset; 0: all).
-        top_k: candidates per cloud.  seed: the one seed of the run.
+        top_k: candidates per cloud (those the robustness heads are trained and rerank on);
+            for ``lsg`` the number of hypotheses, a shape of the network.  seed: the one seed of the run.
         threads: torch intra-op threads.  workers: render-cache processes.
         cache_dir: where rendered view caches live (outside git).
     """

@@ -5,13 +5,14 @@ one unit per (set, object)) call :func:`map_unordered` and get ``(item, result)`
 pairs in completion order.  Results never depend on the executor, the worker
 count or the order: each unit is seeded from its own id.
 
-Failure semantics are the same for both executors.  A unit that raises (or whose
-worker process dies) does not stop the others: every other unit still runs and
-is yielded, and the first error is raised after the last one.  A caller that
-writes each result as it arrives therefore loses only the failed units, and a
-rerun fills the gaps.  Ray also retries a unit whose worker died (``max_retries``,
-Ray's default 3) before giving up on it; a local pool whose worker dies is broken
-and fails its remaining units, as :mod:`concurrent.futures` does.  Ctrl-C (or
+Failure semantics.  A unit that raises does not stop the others: every other
+unit still runs and is yielded, and the first error is raised after the last
+one.  A caller that writes each result as it arrives therefore loses only the
+failed units, and a rerun fills the gaps.  A dying worker process (a segfault,
+an OOM kill) differs: Ray retries its unit (``max_retries``, Ray's default 3)
+and the other units go on; a local pool is then broken and fails every unit not
+yet finished, as :mod:`concurrent.futures` does (a rerun still skips the
+finished ones).  Ctrl-C (or
 closing the generator) cancels what has not finished.
 
 Ray is optional (``pip install -e '.[ray]'``) and imported only by the Ray executor.

@@ -10,7 +10,8 @@ from fliptosee.config import DatasetConfig, TrainConfig, load_config
 from fliptosee.eval.config import EvalConfig
 from fliptosee.robot.config import DemoConfig
 
-CONFIGS = sorted(Path("configs").glob("*.yaml"))
+CONFIGS = sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.yaml"))
+assert CONFIGS, "no configs/*.yaml beside tests/"
 
 
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])

@@ -287,3 +287,18 @@ def test_rigid_object_rebuilds_the_generated_mass(committed_table):
         # Same product of the same float64 numbers: only operation-order round-off.
         assert obj.mass == pytest.approx(len(o.voxels) * cfg["density"] * cfg["voxel_edge"] ** 3, rel=1e-12)
         assert round(obj.mass, 6) == o.raw["mass"]
+
+
+def test_cli_dataset_summary_counts_the_committed_tiny_table():
+    raw = json.loads((ROOT / "data/tiny/ground_truth.json").read_text())
+    objects = raw["objects"]
+    out = subprocess.run([sys.executable, "-m", "fliptosee.cli", "dataset", "summary", "data/tiny"],
+                         capture_output=True, text=True, timeout=120, check=True, cwd=ROOT).stdout
+    placements = sum(len(o["modes"]) for o in objects)
+    drops = sum(o["drops"]["n"] for o in objects)
+    unsettled = drops - sum(o["drops"]["settled"] for o in objects)
+    assert f"== tiny (data/tiny, digest {raw['config_digest']})" in out
+    assert f"objects {len(objects)}  " in out and f"placements {placements}\n" in out
+    assert f"drops {drops}, non-settling {unsettled} " in out
+    alternatives = np.mean([len(o["modes"]) - 1 for o in objects for _ in o["modes"]])
+    assert f"alternative modes per placement: mean {alternatives:.2f}," in out

@@ -82,7 +82,7 @@ def test_landing_probability_sums_matching_stable_faces():
     normals = np.array([[1.0, 0, 0], tilt, [0, 0, 1.0], [0, 0, -1.0], unit([1.0, 1.0, 0])])
     p = landing_probability(faces, normals, np.radians(10))
     np.testing.assert_allclose(p, [p_end, p_end, p_long, p_long, 0.0], atol=PROB_ATOL)
-    # The face the body rests on now (-z) never counts; a 20 deg radius spans no two faces (90 deg apart).
+    # The face the body rests on now (-z) never counts; a 10 deg radius spans no two faces (90 deg apart).
     p = landing_probability(faces, normals, np.radians(10), exclude_O=np.array([0, 0, -1.0]))
     np.testing.assert_allclose(p, [p_end, p_end, p_long, 0.0, 0.0], atol=PROB_ATOL)
     # A 46 deg radius reaches both faces beside the diagonal: their probabilities add.

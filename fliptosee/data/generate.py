@@ -4,8 +4,9 @@ The work unit is one object, run by :func:`fliptosee.executors.map_unordered`
 (a local process pool, or Ray tasks with ``executor="ray"``).  Each finished
 object is written atomically, by this process as its result arrives, to
 ``<out_dir>/shards/<id>.json`` together with the config digest; a rerun skips
-finished shards, so a killed run loses at most the objects in flight, and a
-failed object loses only itself.  Workers write nothing, so Ray workers on other
+finished shards, so a killed run loses at most the objects in flight, and an
+object that raises loses only itself (a worker that dies breaks a local pool:
+see :mod:`fliptosee.executors`).  Workers write nothing, so Ray workers on other
 machines need no shared file system (YCB meshes excepted).  When
 every shard is present they are merged, in a fixed order, into
 ``ground_truth.json``, which is byte-identical for the same config.

@@ -1,9 +1,9 @@
 """Where bfloat16 autocast pays: the CPU's native bf16 support, and a ``bf16`` setting resolved against it.
 
-On a CPU with AMX tiles or AVX512-BF16, the encoder's training step runs 1.5-1.8x faster
-under bf16 autocast than in float32.  On one without them (AVX2 only, e.g. AMD EPYC Zen 3),
-the bf16 matrix products are emulated and the same step was 8.8x *slower* than float32
-(``benchmarks/encoder_throughput.py``; BUILD-NOTES "Speed: training").  So the
+On a CPU with AMX tiles or AVX512-BF16, the encoder's training step runs faster under bf16
+autocast than in float32.  On one without them (AVX2 only, e.g. AMD EPYC Zen 3), the bf16
+matrix products are emulated and the same step was 8.8x *slower* than float32 (7.6 vs 67.2
+samples/s, ``benchmarks/encoder_throughput.py``; BUILD-NOTES "Speed: training").  So the
 committed training configs say ``bf16: auto``.
 """
 
