@@ -206,8 +206,9 @@ class PlacementPrior:
 
         Args:
             k: proposals per cloud.  A mixture prior reranks its max(k, top_k) density
-                candidates (top_k: those its robustness heads were trained on, 5) and
-                returns the first k, so the top-1 of every ranking is the top-1 of k = 5.
+                candidates (top_k: those its robustness heads were trained on, 5; at most
+                its M components) and returns the first k, so the top-1 of every ranking
+                is the top-1 of k = 5.
             seed, keep_order: see :func:`prepare_cloud`.
             hull: the observed hull check (an extension of the paper; see BUILD-NOTES).
                 The candidates are the prior's k plus up to k stable faces of the visible
@@ -237,7 +238,8 @@ class PlacementPrior:
         if isinstance(self.net, RegressionNet):
             p = self.net.propose(out, k=k, ranking=ranking)
         else:   # rerank the heads' K candidates, then cut to k: k = 1 is then the reranked top-1
-            p = self.net.propose(out, k=k, ranking=ranking, candidates=max(k, self.top_k))
+            candidates = min(max(k, self.top_k), self.net.config.n_components)   # an M < top_k prior has M
+            p = self.net.propose(out, k=k, ranking=ranking, candidates=candidates)
         if hull:
             return self._hull_check(batch, out, p["normals"], k, ranking)
         p = {name: v.numpy() for name, v in p.items()}

@@ -275,3 +275,20 @@ def test_hull_probability_of_a_box_view():
     flat = corners.copy()
     flat[:, 2] = 0.0
     assert hull_probability(flat, axes).tolist() == [0.0] * 6
+
+
+def test_a_prior_with_fewer_components_than_top_k_still_proposes(cloud):
+    """The M = 4 ablation prior (top_k 5, no heads): up to 4 proposals, its 4 means by density."""
+    from fliptosee.config import TrainConfig, load_config, to_dict
+    from fliptosee.models.train import build_net, model_args
+
+    cfg = load_config(TrainConfig, "configs/train_tiny.yaml", ["n_components=4", "robustness_heads=false"])
+    with torch.random.fork_rng():   # an untrained net, seeded without touching the global RNG
+        torch.manual_seed(0)
+        net = build_net(model_args(cfg))
+    prior = PlacementPrior(net, {"train_config": to_dict(cfg)}, None)
+    assert prior.top_k == 5 and prior.net.config.n_components == 4
+    four = prior.propose(cloud, k=4, ranking="density")
+    assert len(four) == 4
+    np.testing.assert_array_equal([p.normal_C for p in prior.propose(cloud, k=3, ranking="density")],
+                                  [p.normal_C for p in four[:3]])
