@@ -11,7 +11,8 @@ methods:
                                          fliptosee/weights/mlp_blocks_s2.pt]}
   - {name: lsg, label: LSG, checkpoints: [fliptosee/weights/lsg_blocks.pt, fliptosee/weights/lsg_blocks_s1.pt,
                                          fliptosee/weights/lsg_blocks_s2.pt]}
-  - {name: gmm, label: GMM-MDN, checkpoints: [fliptosee/weights/gmm_blocks.pt],
+  - {name: gmm, label: GMM-MDN, checkpoints: [fliptosee/weights/gmm_blocks.pt, fliptosee/weights/gmm_blocks_s1.pt,
+                                         fliptosee/weights/gmm_blocks_s2.pt],
      rankings: [density, robustness, joint], heads: [mode_supervised, candidate_aligned]}
   - {name: vmf, label: vMF-MDN, checkpoints: [fliptosee/weights/vmf_blocks.pt],
      rankings: [density, robustness, joint], heads: [mode_supervised, candidate_aligned]}
