@@ -148,7 +148,8 @@ def _frame(closing: np.ndarray, approach: np.ndarray, centre: np.ndarray) -> np.
 def antipodal_grasps(cloud_W: np.ndarray, normals_W: np.ndarray, rng: np.random.Generator,
                      obstacles_W: np.ndarray | None = None, max_grasps: int = 24, n_samples: int = 250,
                      approach_cone_deg: float = 60.0,
-                     tilts_deg: tuple = (0.0, 25.0, -25.0, 50.0, -50.0)) -> list[Grasp]:
+                     tilts_deg: tuple = (0.0, 25.0, -25.0, 50.0, -50.0),
+                     hull: ConvexHull | None = None) -> list[Grasp]:
     """Scored, table- and object-collision-free antipodal grasps, best first.
 
     Contacts: ``n_samples`` hull-surface samples plus ``n_samples`` observed points.  The
@@ -166,6 +167,7 @@ def antipodal_grasps(cloud_W: np.ndarray, normals_W: np.ndarray, rng: np.random.
         max_grasps: kept after de-duplication.
         approach_cone_deg: keep approaches within this angle of straight down.
         tilts_deg: approach rotations about the closing axis, from the most downward one.
+        hull: the cloud's convex hull, if the caller has built it (default: built here).
     Returns:
         Up to ``max_grasps`` grasps sorted by score (empty if none is found).
     """
@@ -174,7 +176,8 @@ def antipodal_grasps(cloud_W: np.ndarray, normals_W: np.ndarray, rng: np.random.
     if cloud_W.ndim != 2 or cloud_W.shape[1] != 3 or len(cloud_W) < 4 or normals_W.shape != cloud_W.shape:
         raise ValueError(f"antipodal_grasps: need an (N >= 4, 3) cloud and matching normals, "
                          f"got {cloud_W.shape} and {normals_W.shape}")
-    hull = cloud_hull(cloud_W, "antipodal_grasps")
+    if hull is None:
+        hull = cloud_hull(cloud_W, "antipodal_grasps")
     tree = cKDTree(cloud_W)
     h_points, h_normals, _ = sample_hull_surface(hull, n_samples, rng)
     pick = rng.choice(len(cloud_W), size=min(n_samples, len(cloud_W)), replace=False)

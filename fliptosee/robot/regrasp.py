@@ -30,7 +30,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, cKDTree
 
 from fliptosee.geometry.modes import EPS_RAD
 from fliptosee.geometry.rotations import GRAVITY_W, angle_between
@@ -78,13 +78,16 @@ class VisibilityObjective:
     space, are *unobserved*; after the motion, those whose outward normal faces the
     camera and that are above the table count, each weighing hull area / samples.
 
+    ``hull``: the cloud's convex hull, if the caller has built it (default: built here).
+
     Raises:
         ValueError: a flat or degenerate cloud (no convex hull).
     """
 
     def __init__(self, cloud_W: np.ndarray, views_W: list[DepthView], camera_W: np.ndarray,
-                 rng: np.random.Generator, n_samples: int = 3000):
-        hull = cloud_hull(cloud_W, "VisibilityObjective")
+                 rng: np.random.Generator, n_samples: int = 3000, hull: ConvexHull | None = None):
+        if hull is None:
+            hull = cloud_hull(cloud_W, "VisibilityObjective")
         points, normals, _ = sample_hull_surface(hull, n_samples, rng)
         seen = cKDTree(cloud_W).query(points, distance_upper_bound=COVERAGE_TOL)[0] < np.inf
         free = carved(points, views_W)
@@ -119,9 +122,9 @@ def make_planner(cloud_W: np.ndarray, outward_W: np.ndarray, views_W: list[Depth
     hull_points, _, _ = sample_hull_surface(hull, 2000, rng)
     obstacles = np.concatenate([cloud_W, hull_points[~carved(hull_points, views_W)]])
     grasps = antipodal_grasps(cloud_W, normals_W, rng, obstacles, max_grasps=config.max_grasps,
-                              approach_cone_deg=config.approach_cone_deg)
+                              approach_cone_deg=config.approach_cone_deg, hull=hull)
     planner = RegraspPlanner(PlanningScene.build(cloud_W, config), cloud_W, grasps, rng)
-    return planner, VisibilityObjective(cloud_W, views_W, camera_W, rng)
+    return planner, VisibilityObjective(cloud_W, views_W, camera_W, rng, hull=hull)
 
 
 @dataclass
