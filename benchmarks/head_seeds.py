@@ -62,7 +62,7 @@ def main() -> None:
             run = {"seed": seed, "targets": kind, "val_bce": round(metrics["val_bce"], 4)}
             with torch.no_grad():
                 for ranking in ("robustness", "joint"):
-                    hits = torch.cat([success_at_1(net, out, T, M, eps, ranking, cfg.top_k) for out, T, M in batches])
+                    hits = torch.cat([success_at_1(net, out, T, M, eps, ranking, candidates=cfg.top_k) for out, T, M in batches])
                     run[ranking] = round(float(hits.float().mean()), 4)
             print(json.dumps(run), flush=True)
             report["runs"].append(run)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from fliptosee.models.train import success_at_1
 from fliptosee.prior import MIN_POINTS, PlacementPrior, prepare_cloud
 
 
@@ -54,6 +55,21 @@ def test_fewer_proposals_are_a_prefix_of_the_reranked_five(checkpoint, cloud):
     with pytest.raises(ValueError, match="candidates=2"):
         prior.net.propose(prior._forward(torch.zeros(1, prior.n_points, 3).uniform_()), k=3, candidates=2)
 
+
+
+def test_val_proxy_scores_the_top_1_that_propose_returns(checkpoint, cloud):
+    """The training log's Success@1 proxy reranks the same top_k candidates as PlacementPrior."""
+    prior = PlacementPrior.load(checkpoint)
+    with torch.no_grad():
+        out = prior._forward(torch.from_numpy(prepare_cloud(cloud, prior.n_points, 0, False))[None])
+        for ranking in ("density", "robustness", "joint"):
+            top, *rest = prior.propose(cloud, k=5, ranking=ranking)
+            for target, hit in ((top.normal_C, True), (rest[0].normal_C, False)):
+                targets = torch.as_tensor(target, dtype=torch.float32)[None, None]
+                got = success_at_1(prior.net, out, targets, torch.ones(1, 1, dtype=torch.bool),
+                                   np.deg2rad(1.0), ranking, candidates=prior.top_k)
+                near = bool(np.degrees(np.arccos(np.clip(target @ top.normal_C, -1, 1))) < 1.0)
+                assert bool(got) is (hit or near)
 
 def test_invariant_to_offset_and_unit(checkpoint, cloud):
     prior = PlacementPrior.load(checkpoint)

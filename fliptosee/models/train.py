@@ -83,11 +83,15 @@ def yaw_batch(points: Tensor, targets: Tensor, gen: torch.Generator, jitter: flo
 
 
 def success_at_1(net: nn.Module, out: dict, targets: Tensor, mask: Tensor, eps_rad: float,
-                 ranking: str = "density", k: int = 1) -> Tensor:
+                 ranking: str = "density", candidates: int = 1) -> Tensor:
     """(B,) bool: the top-1 proposal lies within eps of a valid target (the val Success@1 proxy).
 
-    ``ranking`` other than density reranks the top ``k`` candidates (as :meth:`propose`)."""
-    top = net.propose(out, k=k, ranking=ranking)["normals"][:, 0]     # (B, 3)
+    ``ranking`` other than density reranks the top ``candidates`` by density, as
+    :class:`~fliptosee.prior.PlacementPrior` does with its ``top_k``."""
+    if ranking == "density":
+        top = net.propose(out, k=1)["normals"][:, 0]     # (B, 3)
+    else:
+        top = net.propose(out, k=1, ranking=ranking, candidates=candidates)["normals"][:, 0]
     cos = torch.einsum("bc,btc->bt", top, targets).masked_fill(~mask, -2.0)
     return cos.max(dim=1).values >= math.cos(eps_rad)
 
