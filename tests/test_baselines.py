@@ -108,6 +108,15 @@ def test_chsa_ranks_by_probability():
     assert np.all(np.diff(scores) <= PROB_ATOL)
 
 
+def test_bbf_on_a_flat_cloud_takes_its_principal_axes():
+    rng = np.random.default_rng(0)
+    flat = np.column_stack([rng.uniform(-2, 2, 200), rng.uniform(-1, 1, 200), np.zeros(200)])
+    normals, scores = geo.bbf(flat, k=5)
+    # the plane's upper face (area ~ 4 x 2; its lower one is the support, left out) first, the rim's area 0
+    np.testing.assert_allclose(normals[0], [0, 0, 1], atol=1e-9)
+    assert scores[0] == pytest.approx(8.0, rel=0.05) and len(scores) == 5 and np.all(scores[1:] < 1e-9)
+
+
 def test_chsa_flat_cloud_proposes_nothing():
     rng = np.random.default_rng(0)
     flat = np.column_stack([rng.uniform(size=(50, 2)), np.zeros(50)])

@@ -130,15 +130,14 @@ def _box_axes(points_C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Minimum-volume box (trimesh, deterministic) where the cloud has a 3-D hull;
     otherwise (flat or collinear clouds) the principal axes with their extents.
     """
-    try:
+    centred = points_C - points_C.mean(axis=0)
+    _, spread, axes = np.linalg.svd(centred, full_matrices=False)
+    if len(spread) == 3 and spread[2] > 1e-9 * spread[0]:
         to_box, extents = trimesh.bounds.oriented_bounds(points_C)
         return np.asarray(to_box)[:3, :3], np.asarray(extents, dtype=float)
-    except Exception:  # qhull fails on flat clouds
-        centred = points_C - points_C.mean(axis=0)
-        _, _, vt = np.linalg.svd(centred, full_matrices=False)
-        axes = np.eye(3) if vt.shape[0] < 3 else vt
-        proj = centred @ axes.T
-        return axes, proj.max(axis=0) - proj.min(axis=0)
+    axes = axes if len(spread) == 3 else np.eye(3)   # flat or collinear: no 3-D hull for trimesh
+    proj = centred @ axes.T
+    return axes, proj.max(axis=0) - proj.min(axis=0)
 
 
 def bbf(points_C: np.ndarray, k: int = 5, rng: np.random.Generator | None = None, *,
