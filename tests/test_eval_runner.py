@@ -18,6 +18,7 @@ from fliptosee.config import DatasetConfig, load_config, to_dict
 from fliptosee.data.table import SCHEMA, dumps_table, write_atomic
 from fliptosee.eval import metrics
 from fliptosee.eval.config import EvalConfig, MethodSpec, with_user_inputs
+from fliptosee.eval.report import _notes
 from fliptosee.eval.runner import run, variants
 from fliptosee.eval.verify_cache import DECIMALS, ObjectVerifyCache, quantise_normal
 from fliptosee.geometry.rotations import angle_between, unit
@@ -131,6 +132,16 @@ def test_eval_config_validates_and_expands_variants():
 def test_shipped_eval_configs_load(name):
     cfg = load_config(EvalConfig, f"configs/eval_{name}.yaml")
     assert cfg.sets and {"chsa", "bbf", "rpf", "flip", "random"} <= {m.name for m in cfg.methods}
+
+
+def test_report_notes_count_seeds_per_set_where_they_differ():
+    def doc(label, n, learned=True):
+        return {"label": label, "n_checkpoints": n, "learned": learned, "n_objects": 10, "n_objects_in_split": 10}
+
+    results = {("id", "gmm"): doc("GMM-MDN", 3), ("ood", "gmm"): doc("GMM-MDN", 3), ("ycb", "gmm"): doc("GMM-MDN", 1),
+               ("id", "vmf"): doc("vMF-MDN", 1), ("id", "chsa"): doc("CHSA", 1, learned=False)}
+    assert _notes(results, list(results)) == [
+        "- Learned methods: mean ± sample std over checkpoints (seeds): GMM-MDN 3 (id, ood), 1 (ycb), vMF-MDN 1."]
 
 
 def test_stopping_at_first_success_changes_no_metric():

@@ -103,9 +103,19 @@ def _notes(results: dict, keys) -> list[str]:
         if d is not None and d["n_objects"] < d["n_objects_in_split"]:
             subsets.setdefault(key[0], set()).add(f"{d['n_objects']} of {d['n_objects_in_split']}")
     notes = [f"{s}: {' / '.join(sorted(n))} objects" for s, n in sorted(subsets.items())]
-    seeds = sorted({(d["label"], d["n_checkpoints"]) for k, d in results.items() if k in keys and d["learned"]})
+    seeds: dict[str, dict[int, set]] = {}   # label -> checkpoint count -> sets
+    for key in keys:
+        d = results.get(key)
+        if d is not None and d["learned"]:
+            seeds.setdefault(d["label"], {}).setdefault(d["n_checkpoints"], set()).add(key[0])
+
+    def counts(by_n: dict[int, set]) -> str:   # "3", or "3 (id, ood), 1 (ycb)" where the sets differ
+        if len(by_n) == 1:
+            return str(next(iter(by_n)))
+        return ", ".join(f"{n} ({', '.join(sorted(sets))})" for n, sets in sorted(by_n.items(), reverse=True))
+
     lines = ["- Learned methods: mean ± sample std over checkpoints (seeds): "
-             + ", ".join(f"{label} {n}" for label, n in seeds) + "."] if seeds else []
+             + ", ".join(f"{label} {counts(by_n)}" for label, by_n in sorted(seeds.items())) + "."] if seeds else []
     if notes:
         lines.append("- **Subset runs, not comparable with the paper:** " + "; ".join(notes) + ".")
     return lines
