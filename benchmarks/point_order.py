@@ -1,10 +1,10 @@
 """How much the prior's top-1 depends on the order and sampling of the input points.
 
-    .venv/bin/python benchmarks/point_order.py [--objects 180] [--split val] [--weights W]
+    .venv/bin/python benchmarks/point_order.py [--objects 180] [--views 2] [--split val] [--weights W]
 
 The encoder's ball query takes the first neighbours by index and its FPS starts at index 0,
-and the training clouds come farthest-point sampled in random order.  This renders two eval
-views of one random placement per object at the dataset's resolution (all ray hits, in ray
+and the training clouds come farthest-point sampled in random order.  This renders ``--views``
+eval views of one random placement per object at the dataset's resolution (all ray hits, in ray
 order: a raster, as a depth camera gives them) and scores the top-1 (joint ranking) with
 the Success@1 proxy (within 10 deg of a true alternative) for:
 
@@ -16,8 +16,10 @@ the Success@1 proxy (within 10 deg of a true alternative) for:
 Also reported: how often a re-ordered copy keeps the top-1 within 1 deg, and the top-1 of
 the joint score averaged over 2, 4 and 8 random orders of the FPS cloud (each order's
 top 5 pooled, every pooled normal scored under every order by
-``PlacementPriorNet.score_normals``; a test-time average the package does not do yet).
-Accuracy, not speed.
+``PlacementPriorNet.score_normals``), without and with the hull check (``hull=True`` on
+single orders; for the average, the hull's extra faces join the pool and log(p + floor)
+is added to the mean score, as ``PlacementPrior`` does for one order).  The package does
+not average over orders (BUILD-NOTES, "Point order").  Accuracy, not speed.
 """
 
 from __future__ import annotations
@@ -32,7 +34,8 @@ from fliptosee.data.table import GroundTruthTable
 from fliptosee.data.views import EVAL_VIEWS, RESOLUTION, camera_positions, downsample, normalise, render_points_W, \
     resting_position_W
 from fliptosee.geometry.modes import EPS_RAD
-from fliptosee.prior import PlacementPrior
+from fliptosee.geometry.stable_faces import observed_hull_faces
+from fliptosee.prior import HULL_FLOOR, PlacementPrior, _landing_probability, hull_candidates
 
 
 def main() -> None:
@@ -43,6 +46,7 @@ def main() -> None:
     parser.add_argument("--weights", default=None, help="checkpoint (default: the committed vMF prior)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--views", type=int, default=2, help="eval views per placement (at most 4)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     table = GroundTruthTable.load(args.data)
@@ -59,6 +63,17 @@ def main() -> None:
             scores = prior.net.score_normals(out, pooled.expand(len(clouds), -1, -1).contiguous(), "joint")
             return pooled[0, int(scores["scores"].mean(0).argmax())].numpy()
 
+    def averaged_hull_top1(clouds: list[np.ndarray]) -> np.ndarray:
+        """As ``averaged_top1``, with the hull check's extra faces and log(p + floor) on the mean score."""
+        with torch.no_grad():
+            out = prior._forward(torch.from_numpy(np.stack(clouds).astype(np.float32)))
+            pooled = prior.net.propose(out, k=5, ranking="joint")["normals"].reshape(-1, 3).numpy()
+            faces = observed_hull_faces(clouds[0].astype(float))   # the hull does not depend on the order
+            U = np.vstack([pooled, hull_candidates(faces, pooled, 5)])
+            scores = prior.net.score_normals(out, torch.from_numpy(U).float().expand(len(clouds), -1, -1).contiguous(),
+                                             "joint")["scores"].mean(0).numpy()
+            return U[int(np.argmax(scores + np.log(_landing_probability(faces, U) + HULL_FLOOR)))]
+
     hits: dict[str, list[bool]] = {}
     kept, hit_counts = [], []
     for oi, record in enumerate(tqdm(table.split(args.split)[:args.objects], desc="objects")):
@@ -66,7 +81,7 @@ def main() -> None:
         placement = record.placement(int(rng.integers(len(record.modes_O))))
         if len(placement.targets_C) == 0:
             continue
-        for view in EVAL_VIEWS[:2]:
+        for view in EVAL_VIEWS[:args.views]:
             p_WK = resting_position_W(obj, placement.R_WO) + camera_positions()[view]
             rays, _ = render_points_W(obj, placement.R_WO, p_WK, RESOLUTION)
             hit_counts.append(len(rays))
@@ -81,6 +96,11 @@ def main() -> None:
                 "all hits, keep_order=True (ray order)": top1(rays, keep_order=True),
                 **{f"FPS, joint averaged over {m} orders": averaged_top1([fps, *orders, *more][:m])
                    for m in (2, 4, 8)},
+                "FPS, + hull check": top1(fps, keep_order=True, hull=True),
+                **{f"FPS, + hull check, another order ({s})": top1(o, keep_order=True, hull=True)
+                   for s, o in enumerate(orders, 1)},
+                **{f"FPS, + hull check, averaged over {m} orders": averaged_hull_top1([fps, *orders, *more][:m])
+                   for m in (2, 4, 8)},
             }
             for name, n in normals.items():
                 hits.setdefault(name, []).append(bool(np.any(placement.targets_C @ n >= np.cos(EPS_RAD))))
@@ -90,7 +110,7 @@ def main() -> None:
     print(f"{args.data} {args.split}: {len(hit_counts)} views of {args.objects} objects; ray hits per view: "
           f"median {np.median(hit_counts):.0f} (min {min(hit_counts)}, max {max(hit_counts)})")
     for name, h in hits.items():
-        print(f"  {name:<40} Success@1 proxy {np.mean(h):.3f}")
+        print(f"  {name:<46} Success@1 proxy {np.mean(h):.3f}")
     print(f"  a re-ordered FPS cloud keeps the top-1 within 1 deg on {np.mean(kept):.1%} of views")
 
 
