@@ -108,13 +108,18 @@ def test_chsa_ranks_by_probability():
     assert np.all(np.diff(scores) <= PROB_ATOL)
 
 
-def test_bbf_on_a_flat_cloud_takes_its_principal_axes():
+def test_bbf_boxes_a_flat_cloud_by_its_sides_and_a_line_by_its_axis():
     rng = np.random.default_rng(0)
-    flat = np.column_stack([rng.uniform(-2, 2, 200), rng.uniform(-1, 1, 200), np.zeros(200)])
-    normals, scores = geo.bbf(flat, k=5)
-    # the plane's upper face (area ~ 4 x 2; its lower one is the support, left out) first, the rim's area 0
+    square = np.column_stack([rng.uniform(-1, 1, (400, 2)), np.zeros(400)]) @ rot_z(np.radians(20.0)).T
+    normals, scores = geo.bbf(square, k=5)
+    # the square's upper face (its lower one is the support, left out), then its four sides at 20 deg
     np.testing.assert_allclose(normals[0], [0, 0, 1], atol=1e-9)
-    assert scores[0] == pytest.approx(8.0, rel=0.05) and len(scores) == 5 and np.all(scores[1:] < 1e-9)
+    assert scores[0] == pytest.approx(4.0, rel=0.02) and np.all(scores[1:] < 1e-9)
+    side_deg = np.degrees(np.arctan2(normals[1:, 1], normals[1:, 0])) % 90.0
+    np.testing.assert_allclose(side_deg, 20.0, atol=1.0)
+    line = np.column_stack([np.linspace(-1, 1, 50), np.zeros(50), np.zeros(50)]) @ rot_z(np.radians(30.0)).T
+    normals, _ = geo.bbf(line, k=5, exclude_rad=0.0)   # trimesh cannot box it: principal axes
+    assert np.max(np.abs(normals @ [np.cos(np.radians(30)), np.sin(np.radians(30)), 0])) == pytest.approx(1.0)
 
 
 def test_chsa_flat_cloud_proposes_nothing():

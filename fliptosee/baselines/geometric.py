@@ -127,15 +127,17 @@ def chsa(points_C: np.ndarray, k: int = 5, rng: np.random.Generator | None = Non
 def _box_axes(points_C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Axes (3, 3) (rows, unit, in C) and extents (3,) of an oriented bounding box.
 
-    Minimum-volume box (trimesh, deterministic) where the cloud has a 3-D hull;
-    otherwise (flat or collinear clouds) the principal axes with their extents.
+    Minimum-volume box (trimesh, deterministic; a flat cloud gets its minimum-area
+    rectangle); collinear or coincident points (which trimesh cannot box) take the
+    principal axes with their extents.
     """
     centred = points_C - points_C.mean(axis=0)
     _, spread, axes = np.linalg.svd(centred, full_matrices=False)
-    if len(spread) == 3 and spread[2] > 1e-9 * spread[0]:
-        to_box, extents = trimesh.bounds.oriented_bounds(points_C)
+    if len(spread) == 3 and spread[1] > 1e-9 * spread[0]:
+        with np.errstate(divide="ignore", invalid="ignore"):   # a flat cloud's hull has no volume
+            to_box, extents = trimesh.bounds.oriented_bounds(points_C)
         return np.asarray(to_box)[:3, :3], np.asarray(extents, dtype=float)
-    axes = axes if len(spread) == 3 else np.eye(3)   # flat or collinear: no 3-D hull for trimesh
+    axes = axes if len(spread) == 3 else np.eye(3)
     proj = centred @ axes.T
     return axes, proj.max(axis=0) - proj.min(axis=0)
 
