@@ -56,20 +56,32 @@ def test_fewer_proposals_are_a_prefix_of_the_reranked_five(checkpoint, cloud):
         prior.net.propose(prior._forward(torch.zeros(1, prior.n_points, 3).uniform_()), k=3, candidates=2)
 
 
-
 def test_val_proxy_scores_the_top_1_that_propose_returns(checkpoint, cloud):
     """The training log's Success@1 proxy reranks the same top_k candidates as PlacementPrior."""
     prior = PlacementPrior.load(checkpoint)
+    eps = np.deg2rad(1.0)
+    mask = torch.ones(1, 1, dtype=torch.bool)
+
+    def hit(target, ranking, candidates):
+        targets = torch.as_tensor(target, dtype=torch.float32)[None, None]
+        return bool(success_at_1(prior.net, out, targets, mask, eps, ranking, candidates=candidates))
+
+    def deg(a, b):
+        return float(np.degrees(np.arccos(np.clip(a @ b, -1, 1))))
+
+    density_top = prior.propose(cloud, k=1, ranking="density")[0].normal_C
+    moved = 0
     with torch.no_grad():
         out = prior._forward(torch.from_numpy(prepare_cloud(cloud, prior.n_points, 0, False))[None])
         for ranking in ("density", "robustness", "joint"):
-            top, *rest = prior.propose(cloud, k=5, ranking=ranking)
-            for target, hit in ((top.normal_C, True), (rest[0].normal_C, False)):
-                targets = torch.as_tensor(target, dtype=torch.float32)[None, None]
-                got = success_at_1(prior.net, out, targets, torch.ones(1, 1, dtype=torch.bool),
-                                   np.deg2rad(1.0), ranking, candidates=prior.top_k)
-                near = bool(np.degrees(np.arccos(np.clip(target @ top.normal_C, -1, 1))) < 1.0)
-                assert bool(got) is (hit or near)
+            top, second = prior.propose(cloud, k=2, ranking=ranking)
+            assert hit(top.normal_C, ranking, prior.top_k)
+            assert hit(second.normal_C, ranking, prior.top_k) is (deg(second.normal_C, top.normal_C) < 1.0)
+            if deg(top.normal_C, density_top) > 1.0:   # the rerank moved the top-1: 1 candidate misses it
+                moved += 1
+                assert not hit(top.normal_C, ranking, 1)
+    assert moved >= 1   # on this cloud some rerank changes the top-1, so the checks above can fail
+
 
 def test_invariant_to_offset_and_unit(checkpoint, cloud):
     prior = PlacementPrior.load(checkpoint)
