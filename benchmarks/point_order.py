@@ -56,23 +56,20 @@ def main() -> None:
     def top1(cloud: np.ndarray, **kw) -> np.ndarray:   # the best of the 5 candidates, reranked jointly
         return prior.propose(cloud, k=5, ranking="joint", **kw)[0].normal_C
 
-    def averaged_top1(clouds: list[np.ndarray]) -> np.ndarray:
-        with torch.no_grad():
-            out = prior._forward(torch.from_numpy(np.stack(clouds).astype(np.float32)))
-            pooled = prior.net.propose(out, k=5, ranking="joint")["normals"].reshape(1, -1, 3)
-            scores = prior.net.score_normals(out, pooled.expand(len(clouds), -1, -1).contiguous(), "joint")
-            return pooled[0, int(scores["scores"].mean(0).argmax())].numpy()
-
-    def averaged_hull_top1(clouds: list[np.ndarray]) -> np.ndarray:
-        """As ``averaged_top1``, with the hull check's extra faces and log(p + floor) on the mean score."""
+    def averaged_top1(clouds: list[np.ndarray], hull: bool = False) -> np.ndarray:
+        """Top-1 of the joint score averaged over ``clouds`` (orders of one cloud); with ``hull``,
+        the hull check's extra faces join the pool and log(p + floor) is added to the mean."""
         with torch.no_grad():
             out = prior._forward(torch.from_numpy(np.stack(clouds).astype(np.float32)))
             pooled = prior.net.propose(out, k=5, ranking="joint")["normals"].reshape(-1, 3).numpy()
-            faces = observed_hull_faces(clouds[0].astype(float))   # the hull does not depend on the order
-            U = np.vstack([pooled, hull_candidates(faces, pooled, 5)])
-            scores = prior.net.score_normals(out, torch.from_numpy(U).float().expand(len(clouds), -1, -1).contiguous(),
-                                             "joint")["scores"].mean(0).numpy()
-            return U[int(np.argmax(scores + np.log(_landing_probability(faces, U) + HULL_FLOOR)))]
+            if hull:
+                faces = observed_hull_faces(clouds[0].astype(float))   # the hull does not depend on the order
+                pooled = np.vstack([pooled, hull_candidates(faces, pooled, 5)])
+            U = torch.from_numpy(pooled).float().expand(len(clouds), -1, -1).contiguous()
+            scores = prior.net.score_normals(out, U, "joint")["scores"].mean(0).numpy()
+            if hull:
+                scores = scores + np.log(_landing_probability(faces, pooled) + HULL_FLOOR)
+            return pooled[int(np.argmax(scores))]
 
     hits: dict[str, list[bool]] = {}
     kept, hit_counts = [], []
@@ -99,7 +96,7 @@ def main() -> None:
                 "FPS, + hull check": top1(fps, keep_order=True, hull=True),
                 **{f"FPS, + hull check, another order ({s})": top1(o, keep_order=True, hull=True)
                    for s, o in enumerate(orders, 1)},
-                **{f"FPS, + hull check, averaged over {m} orders": averaged_hull_top1([fps, *orders, *more][:m])
+                **{f"FPS, + hull check, averaged over {m} orders": averaged_top1([fps, *orders, *more][:m], hull=True)
                    for m in (2, 4, 8)},
             }
             for name, n in normals.items():
