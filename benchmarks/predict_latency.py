@@ -1,6 +1,7 @@
 """Batch-1 latency of the prior plus rerank: ``PlacementPrior.propose`` on the example cloud.
 
     .venv/bin/python benchmarks/predict_latency.py [--weights MODEL.pt] [--repeats 200] [--threads 1 2]
+                                                   [--glibc-defaults]
 
 Reports the median (and 90th percentile) wall time of one ``propose(cloud, k=5,
 ranking="joint")`` call, end to end (clean + resample + normalise, canonical yaw,
@@ -9,11 +10,16 @@ median of each stage on its own, with the encoder in float32 and under bf16 auto
 (``PlacementPrior.load(bf16=True)``, as trained); then float32 with the observed hull
 check (``hull=True``), the three interleaved (rotating order), as are the stages.
 Goal (issue 4): <= 10 ms on this CPU (prior plus rerank, no hull).
+
+``PlacementPrior.load`` lets glibc keep freed memory (:mod:`fliptosee.memory`);
+``--glibc-defaults`` loads without that, for an A/B of alternated runs.  The header
+of each end-to-end table gives the minor page faults per call.
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import statistics
 import time
 
@@ -48,14 +54,17 @@ def main() -> None:
     parser.add_argument("--weights", default=None, help="checkpoint (default: the committed vMF prior)")
     parser.add_argument("--repeats", type=int, default=200)
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--glibc-defaults", action="store_true",
+                        help="load with retain_memory=False (glibc's own malloc thresholds)")
     args = parser.parse_args()
-    prior = PlacementPrior.load(args.weights)
+    prior = PlacementPrior.load(args.weights, retain_memory=not args.glibc_defaults)
     prior16 = PlacementPrior(prior.net, prior.checkpoint, prior.robustness, bf16=True)
     net = prior.net
     cloud = read_cloud(EXAMPLE_CLOUD)
     print(f"weights {args.weights or 'committed'}; cloud {EXAMPLE_CLOUD.name} ({len(cloud)} points); "
           f"median (p90) of {args.repeats}, ms; the variants of each table are interleaved; "
-          f"CPU capability {torch.backends.cpu.get_cpu_capability()}, native bf16: {native_bf16()}")
+          f"CPU capability {torch.backends.cpu.get_cpu_capability()}, native bf16: {native_bf16()}; "
+          f"malloc: {'glibc defaults' if args.glibc_defaults else 'retain freed memory'}")
     for threads in args.threads:
         torch.set_num_threads(threads)
         points = torch.from_numpy(prepare_cloud(cloud, prior.n_points))[None]
@@ -65,12 +74,14 @@ def main() -> None:
         with torch.no_grad():
             idx = net.indices(points_K)
             h = net.encoder(points_K, idx)
+        faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         end_to_end = timed({
             "float32": lambda: prior.propose(cloud, k=5, ranking="joint"),
             "bf16 encoder": lambda: prior16.propose(cloud, k=5, ranking="joint"),
             "float32 + hull check": lambda: prior.propose(cloud, k=5, ranking="joint", hull=True),
         }, args.repeats)
-        print(f"\n{threads} thread(s), propose(k=5, ranking='joint') end to end")
+        faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults) / (3 * (args.repeats + 5))
+        print(f"\n{threads} thread(s), propose(k=5, ranking='joint') end to end ({faults:.0f} minor faults a call)")
         for name, t in end_to_end.items():
             print(f"  {name:<26} {statistics.median(t):6.2f} ({np.percentile(t, 90):6.2f})")
 

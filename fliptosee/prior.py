@@ -23,6 +23,7 @@ import torch
 
 from fliptosee.geometry.modes import EPS_RAD, pick_distinct
 from fliptosee.geometry.rotations import GRAVITY_C
+from fliptosee.memory import retain_freed_memory
 from fliptosee.models.canonical import encode_in_K
 from fliptosee.models.precision import resolve_bf16
 from fliptosee.models.regression import RegressionNet
@@ -167,7 +168,7 @@ class PlacementPrior:
 
     @classmethod
     def load(cls, path: str | Path | None = None, robustness: str | None = "candidate_aligned",
-             bf16: bool | str = False) -> "PlacementPrior":
+             bf16: bool | str = False, retain_memory: bool = True) -> "PlacementPrior":
         """Load a checkpoint (``model.pt`` of ``fliptosee train``); no path: the committed weights.
 
         Args:
@@ -177,7 +178,12 @@ class PlacementPrior:
                 float32).  ~1.7x faster on CPUs with AMX / AVX512-BF16, many times slower on
                 others (True warns there; ``"auto"`` uses it only where it is native);
                 proposals move by a fraction of a degree (see BUILD-NOTES).
+            retain_memory: let glibc keep freed memory for reuse, for the whole process
+                (:func:`fliptosee.memory.retain_freed_memory`), so that a batch-1 call
+                stops faulting its activations back in (BUILD-NOTES, "Speed: prediction").
         """
+        if retain_memory:
+            retain_freed_memory()
         if path is None and not DEFAULT_WEIGHTS.is_file():
             raise FileNotFoundError(f"no committed weights at {DEFAULT_WEIGHTS} yet; train one with "
                                     f"`fliptosee train --config configs/train_vmf.yaml` and pass its model.pt")

@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from fliptosee.models.pointnet2 import gather
-from fliptosee.models.sampling import (_fps_batched, ball_query, ball_query_naive, farthest_point_sample,
-                                       farthest_point_sample_naive, square_distance)
+from fliptosee.models.sampling import (_fps_batched, _rank_hits_torch, ball_query, ball_query_naive,
+                                       farthest_point_sample, farthest_point_sample_naive, square_distance)
 
 
 def cloud(B: int, N: int, seed: int, dtype=torch.float32) -> torch.Tensor:
@@ -86,6 +86,16 @@ def test_ball_query_edge_cases():
     full = ball_query(points, centres, 100.0, 8)
     assert torch.equal(full, ball_query_naive(points, centres, 100.0, 8))
     assert full[0, 0].tolist() == [0, 1, 2, 3, 4, 5, 0, 0]
+
+
+def test_ball_query_cpu_path_equals_the_torch_path():
+    # The numpy ranking (CPU) and the torch one (other devices) fill the same slots from the
+    # same distances: short rows, full rows, an empty ball, nsample past N.
+    points = torch.cat([cloud(3, 300, 5), torch.full((3, 1, 3), 9.0)], dim=1)
+    centres = torch.cat([gather(points, farthest_point_sample(points, 40)), torch.full((3, 1, 3), -9.0)], dim=1)
+    for radius, nsample in ((0.15, 4), (0.4, 32), (5.0, 400)):
+        slots = _rank_hits_torch(square_distance(centres, points).view(3 * 41, -1), radius**2, nsample)
+        assert torch.equal(ball_query(points, centres, radius, nsample), slots.view(3, 41, nsample))
 
 
 def test_ball_is_strict():

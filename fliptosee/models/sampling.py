@@ -46,10 +46,10 @@ def square_distance(a: Tensor, b: Tensor) -> Tensor:
 def farthest_point_sample(points: Tensor, n: int, start: Tensor | int | None = None) -> Tensor:
     """Farthest point sampling.
 
-    On the CPU each cloud runs as a numpy loop over its coordinate columns (about 5 us
-    per step, 9x the vectorised torch loop at batch 1, whose cost is per-op dispatch);
-    elsewhere the loop is vectorised over the batch in torch.  Both compute
-    ``(dx**2 + dy**2) + dz**2`` in the input dtype, so they pick the same indices.
+    On the CPU each cloud runs as a numpy loop over its coordinate rows (the vectorised
+    torch loop pays per-op dispatch at batch 1); elsewhere the loop is vectorised over
+    the batch in torch.  Both compute ``(dx**2 + dy**2) + dz**2`` in the input dtype, so
+    they pick the same indices.
 
     Args:
         points: (B, N, 3).  n: number of samples, 1 <= n <= N.
@@ -84,22 +84,24 @@ def _fps_batched(points: Tensor, n: int, first: Tensor) -> Tensor:
 
 
 def _fps_one(points: np.ndarray, n: int, start: int) -> np.ndarray:
-    """FPS of one (N, 3) cloud; the CPU path of :func:`farthest_point_sample`."""
-    x, y, z = (np.ascontiguousarray(points[:, k]) for k in range(3))
+    """FPS of one (N, 3) cloud; the CPU path of :func:`farthest_point_sample`.
+
+    Six ufunc calls a step on the (3, N) coordinate rows, into preallocated buffers (a
+    step's cost is the calls' dispatch, not the arithmetic on N floats)."""
+    P = np.ascontiguousarray(points.T)                                    # (3, N)
     idx = np.empty(n, np.int64)
-    nearest = np.full(len(points), np.inf, points.dtype)
-    d, e = np.empty_like(x), np.empty_like(x)                             # no allocation per step
+    nearest = np.full(P.shape[1], np.inf, points.dtype)
+    D, d = np.empty_like(P), np.empty_like(nearest)                       # no allocation per step
+    dx2, dy2, dz2 = D
     last = start
     for i in range(n):
         idx[i] = last
-        np.subtract(x, x[last], out=d)
-        d *= d
-        for c in (y, z):
-            np.subtract(c, c[last], out=e)
-            e *= e
-            d += e
+        np.subtract(P, P[:, last, None], out=D)
+        np.multiply(D, D, out=D)
+        np.add(dx2, dy2, out=d)
+        np.add(d, dz2, out=d)
         np.minimum(nearest, d, out=nearest)
-        last = int(nearest.argmax())                                      # first max on ties
+        last = nearest.argmax()                                           # first max on ties
     return idx
 
 
@@ -107,24 +109,49 @@ def _fps_one(points: np.ndarray, n: int, start: int) -> np.ndarray:
 def ball_query(points: Tensor, centres: Tensor, radius: float, nsample: int) -> Tensor:
     """The first ``nsample`` points (by index) within ``radius`` of each centre.
 
+    The in-ball points of each row, in index order, are ranked by their position among the
+    row's hits, and rank < nsample goes to slot rank: work on the ~S*45 hits, not the S*N
+    mask (1.6x faster than a top-k of index keys at batch 1).  On the CPU the ranking runs
+    in numpy (torch's 2-D ``nonzero`` was most of the torch version's time at batch 1);
+    elsewhere in torch.  Both read the same :func:`square_distance`, so they pick the same
+    indices.
+
     Args:
         points: (B, N, 3).  centres: (B, S, 3).  radius: > 0.  nsample: >= 1.
     Returns:
         (B, S, nsample) long indices into ``points``; short rows padded with their first index.
     """
     B, S = centres.shape[:2]
-    inside = square_distance(centres, points) < radius * radius          # (B, S, N)
-    # The in-ball points of each row in index order, ranked by their position among
-    # the row's hits; rank < nsample goes to slot rank.  Works on the ~S*45 hits, not
-    # the S*N mask (1.6x faster than a top-k of index keys at batch 1).
-    row, j = inside.view(B * S, -1).nonzero(as_tuple=True)               # row-major: j ascending
-    counts = torch.bincount(row, minlength=B * S)
-    rank = torch.arange(len(row), device=points.device) - (counts.cumsum(0) - counts)[row]
+    d2 = square_distance(centres, points).view(B * S, -1)               # (B*S, N)
+    if points.device.type == "cpu":
+        return torch.from_numpy(_rank_hits_numpy(d2.numpy(), radius * radius, nsample)).view(B, S, nsample)
+    return _rank_hits_torch(d2, radius * radius, nsample).view(B, S, nsample)
+
+
+def _rank_hits_numpy(d2: np.ndarray, r2: float, nsample: int) -> np.ndarray:
+    """Ball-query slots from squared distances (rows, N); the CPU path of :func:`ball_query`."""
+    rows, N = d2.shape
+    row, j = np.divmod(np.flatnonzero(d2 < r2), N)                      # row-major: j ascending
+    counts = np.bincount(row, minlength=rows)
+    rank = np.arange(len(row)) - (np.cumsum(counts) - counts)[row]
     keep = rank < nsample
-    out = torch.full((B * S * nsample,), -1, dtype=torch.long, device=points.device)
+    out = np.full((rows, nsample), -1, np.int64)
+    out.reshape(-1)[row[keep] * nsample + rank[keep]] = j[keep]
+    out = np.where(out < 0, out[:, :1], out)                             # pad with the first found
+    return np.maximum(out, 0, out=out)                                   # empty ball -> 0
+
+
+def _rank_hits_torch(d2: Tensor, r2: float, nsample: int) -> Tensor:
+    """:func:`_rank_hits_numpy` in torch (any device); the non-CPU path of :func:`ball_query`."""
+    rows = d2.shape[0]
+    row, j = (d2 < r2).nonzero(as_tuple=True)                            # row-major: j ascending
+    counts = torch.bincount(row, minlength=rows)
+    rank = torch.arange(len(row), device=d2.device) - (counts.cumsum(0) - counts)[row]
+    keep = rank < nsample
+    out = torch.full((rows * nsample,), -1, dtype=torch.long, device=d2.device)
     out[row[keep] * nsample + rank[keep]] = j[keep]
-    out = out.view(B, S, nsample)
-    out = torch.where(out < 0, out[..., :1], out)                        # pad with the first found
+    out = out.view(rows, nsample)
+    out = torch.where(out < 0, out[:, :1], out)                          # pad with the first found
     return out.clamp_(min=0)                                             # empty ball -> 0
 
 
