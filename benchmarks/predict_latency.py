@@ -13,7 +13,8 @@ Goal (issue 4): <= 10 ms on this CPU (prior plus rerank, no hull).
 
 ``PlacementPrior.load`` lets glibc keep freed memory (:mod:`fliptosee.memory`);
 ``--glibc-defaults`` loads without that, for an A/B of alternated runs.  The header
-of each end-to-end table gives the minor page faults per call.
+of each end-to-end table gives the minor page faults per call, averaged over its three
+variants.
 """
 
 from __future__ import annotations
@@ -81,7 +82,8 @@ def main() -> None:
             "float32 + hull check": lambda: prior.propose(cloud, k=5, ranking="joint", hull=True),
         }, args.repeats)
         faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults) / (3 * (args.repeats + 5))
-        print(f"\n{threads} thread(s), propose(k=5, ranking='joint') end to end ({faults:.0f} minor faults a call)")
+        print(f"\n{threads} thread(s), propose(k=5, ranking='joint') end to end ({faults:.0f} minor faults a call, "
+              f"mean of the three)")
         for name, t in end_to_end.items():
             print(f"  {name:<26} {statistics.median(t):6.2f} ({np.percentile(t, 90):6.2f})")
 

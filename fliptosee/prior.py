@@ -182,8 +182,6 @@ class PlacementPrior:
                 (:func:`fliptosee.memory.retain_freed_memory`), so that a batch-1 call
                 stops faulting its activations back in (BUILD-NOTES, "Speed: prediction").
         """
-        if retain_memory:
-            retain_freed_memory()
         if path is None and not DEFAULT_WEIGHTS.is_file():
             raise FileNotFoundError(f"no committed weights at {DEFAULT_WEIGHTS} yet; train one with "
                                     f"`fliptosee train --config configs/train_vmf.yaml` and pass its model.pt")
@@ -200,6 +198,8 @@ class PlacementPrior:
             head = RobustnessHead(net.config.encoder.feature_dim, net.config.robustness_hidden)
             head.load_state_dict(heads[robustness]["state_dict"])
             net.robustness = head.eval()
+        if retain_memory:
+            retain_freed_memory()
         return cls(net, ck, robustness, bf16)
 
     def _forward(self, batch: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -94,8 +94,12 @@ def test_ball_query_cpu_path_equals_the_torch_path():
     points = torch.cat([cloud(3, 300, 5), torch.full((3, 1, 3), 9.0)], dim=1)
     centres = torch.cat([gather(points, farthest_point_sample(points, 40)), torch.full((3, 1, 3), -9.0)], dim=1)
     for radius, nsample in ((0.15, 4), (0.4, 32), (5.0, 400)):
-        slots = _rank_hits_torch(square_distance(centres, points).view(3 * 41, -1), radius**2, nsample)
+        slots = _rank_hits_torch(square_distance(centres, points).view(3 * 41, -1), radius * radius, nsample)
         assert torch.equal(ball_query(points, centres, radius, nsample), slots.view(3, 41, nsample))
+    # dtypes numpy lacks (bfloat16) take the torch path on the CPU too.
+    p16, c16 = points.bfloat16(), centres.bfloat16()
+    slots = _rank_hits_torch(square_distance(c16, p16).view(3 * 41, -1), 0.4 * 0.4, 8)
+    assert torch.equal(ball_query(p16, c16, 0.4, 8), slots.view(3, 41, 8))
 
 
 def test_ball_is_strict():

@@ -86,8 +86,9 @@ def _fps_batched(points: Tensor, n: int, first: Tensor) -> Tensor:
 def _fps_one(points: np.ndarray, n: int, start: int) -> np.ndarray:
     """FPS of one (N, 3) cloud; the CPU path of :func:`farthest_point_sample`.
 
-    Six ufunc calls a step on the (3, N) coordinate rows, into preallocated buffers (a
-    step's cost is the calls' dispatch, not the arithmetic on N floats)."""
+    Five ufunc calls and an ``argmax`` a step on the (3, N) coordinate rows, into
+    preallocated buffers (a step's cost is the calls' dispatch, not the arithmetic on N
+    floats)."""
     P = np.ascontiguousarray(points.T)                                    # (3, N)
     idx = np.empty(n, np.int64)
     nearest = np.full(P.shape[1], np.inf, points.dtype)
@@ -112,8 +113,8 @@ def ball_query(points: Tensor, centres: Tensor, radius: float, nsample: int) -> 
     The in-ball points of each row, in index order, are ranked by their position among the
     row's hits, and rank < nsample goes to slot rank: work on the ~S*45 hits, not the S*N
     mask (1.6x faster than a top-k of index keys at batch 1).  On the CPU the ranking runs
-    in numpy (torch's 2-D ``nonzero`` was most of the torch version's time at batch 1);
-    elsewhere in torch.  Both read the same :func:`square_distance`, so they pick the same
+    in numpy (in a probe, torch's 2-D ``nonzero`` was most of the torch version's time at
+    batch 1); on other devices and dtypes in torch.  Both read the same :func:`square_distance`, so they pick the same
     indices.
 
     Args:
@@ -123,7 +124,7 @@ def ball_query(points: Tensor, centres: Tensor, radius: float, nsample: int) -> 
     """
     B, S = centres.shape[:2]
     d2 = square_distance(centres, points).view(B * S, -1)               # (B*S, N)
-    if points.device.type == "cpu":
+    if points.device.type == "cpu" and d2.dtype in (torch.float32, torch.float64):
         return torch.from_numpy(_rank_hits_numpy(d2.numpy(), radius * radius, nsample)).view(B, S, nsample)
     return _rank_hits_torch(d2, radius * radius, nsample).view(B, S, nsample)
 
