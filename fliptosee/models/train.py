@@ -301,6 +301,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
     np_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1]))
     gen = torch.Generator().manual_seed(cfg.seed)
     start_epoch, step, best, since_best, rows = 0, 0, {"loss": math.inf, "success1": 0.0, "epoch": -1}, 0, []
+    elapsed0 = 0.0   # training seconds of the earlier legs (the time budget spans them)
     decay_lr = None   # the lr the cosine starts from (set when it starts)
     last = run_dir / "last.pt"
     if last.is_file():
@@ -313,6 +314,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
         start_epoch, step, best, since_best, rows = (ck["epoch"] + 1, ck["step"], ck["best"], ck["since_best"],
                                                     ck["log"])
         decay_lr = ck.get("decay_lr")
+        elapsed0 = ck.get("elapsed_s", rows[-1]["time_s"] if rows else 0.0)   # the log's time_s is rounded
     n_entries = len(train.targets_C)
     steps_per_epoch = sum(1 for _ in _train_batches(n_entries, cfg.batch_size, None))
     views_of = _views_per_entry(train)
@@ -321,7 +323,6 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
     val_idx = cache_indices(net, val.points_C[vrows], progress=progress, desc="val indices", root=cfg.cache_dir)
     encoder = torch.compile(net.encoder) if cfg.compile else net.encoder   # shares parameters
     t0 = time.perf_counter()
-    elapsed0 = rows[-1]["time_s"] if rows else 0.0
     bar = tqdm(range(start_epoch, cfg.max_epochs), desc=f"train {cfg.name}", unit="ep", disable=not progress)
     for epoch in bar:
         elapsed = elapsed0 + time.perf_counter() - t0
@@ -368,7 +369,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
         payload = {"model_args": model_args(cfg), "train_config": to_dict(cfg), "state_dict": net.state_dict(),
                    "optimizer": opt.state_dict(), "plateau": plateau.state_dict(), "rng": _rng_state(np_rng, gen),
                    "epoch": epoch, "step": step, "best": best, "since_best": since_best, "log": rows,
-                   "decay_lr": decay_lr, "table_digest": table_digest}
+                   "decay_lr": decay_lr, "table_digest": table_digest, "elapsed_s": elapsed}
         save_checkpoint(last, payload)
         if improved:
             save_checkpoint(run_dir / "best.pt", payload)
