@@ -114,8 +114,8 @@ def ball_query(points: Tensor, centres: Tensor, radius: float, nsample: int) -> 
     row's hits, and rank < nsample goes to slot rank: work on the ~S*45 hits, not the S*N
     mask (1.6x faster than a top-k of index keys at batch 1).  On the CPU the ranking runs
     in numpy (in a probe, torch's 2-D ``nonzero`` was most of the torch version's time at
-    batch 1); on other devices and dtypes in torch.  Both read the same :func:`square_distance`, so they pick the same
-    indices.
+    batch 1); on other devices and dtypes in torch.  Both read the same
+    :func:`square_distance`, so they pick the same indices.
 
     Args:
         points: (B, N, 3).  centres: (B, S, 3).  radius: > 0.  nsample: >= 1.
@@ -143,7 +143,7 @@ def _rank_hits_numpy(d2: np.ndarray, r2: float, nsample: int) -> np.ndarray:
 
 
 def _rank_hits_torch(d2: Tensor, r2: float, nsample: int) -> Tensor:
-    """:func:`_rank_hits_numpy` in torch (any device); the non-CPU path of :func:`ball_query`."""
+    """:func:`_rank_hits_numpy` in torch; :func:`ball_query`'s path off the CPU and for bf16 / fp16."""
     rows = d2.shape[0]
     row, j = (d2 < r2).nonzero(as_tuple=True)                            # row-major: j ascending
     counts = torch.bincount(row, minlength=rows)
