@@ -7,6 +7,7 @@ test_baselines.py; this file tests what the runner adds on top.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -15,10 +16,10 @@ import numpy as np
 import pytest
 
 from fliptosee.config import DatasetConfig, load_config, to_dict
-from fliptosee.data.table import SCHEMA, dumps_table, write_atomic
-from fliptosee.eval import metrics
+from fliptosee.data.table import SCHEMA, GroundTruthTable, dumps_table, write_atomic
+from fliptosee.eval import metrics, runner
 from fliptosee.eval.config import EvalConfig, MethodSpec, with_user_inputs
-from fliptosee.eval.report import _notes
+from fliptosee.eval.report import _notes, load_results
 from fliptosee.eval.runner import run, variants
 from fliptosee.eval.verify_cache import DECIMALS, ObjectVerifyCache, quantise_normal
 from fliptosee.geometry.rotations import angle_between, unit
@@ -59,7 +60,7 @@ def _outcome(success: bool) -> Verification:
 
 def test_verify_cache_hits_on_repeat_and_persists(tmp_path):
     up, side = quantise_normal(np.array([0, 0, 1.0]))[0], quantise_normal(np.array([1.0, 0, 0]))[0]
-    c = ObjectVerifyCache(tmp_path, "digest0", "b7_0003")
+    c = ObjectVerifyCache(tmp_path, "digest0", "b7_0003", "obj0")
     assert c.get(0, up) is None
     c.put(0, up, _outcome(True))
     assert c.get(0, up).success is True
@@ -67,31 +68,39 @@ def test_verify_cache_hits_on_repeat_and_persists(tmp_path):
     assert (c.hits, c.misses) == (1, 3)
     assert not c.path.exists()
     c.flush()
-    assert c.path.exists()
+    assert c.path.exists() and (c.path.stat().st_mode & 0o777) == 0o644
+    assert [p.name for p in c.path.parent.iterdir()] == [c.path.name]   # no temporary file left
     # A fresh instance (a rerun) reads it back; another writer's entries survive a flush.
-    other = ObjectVerifyCache(tmp_path, "digest0", "b7_0003")
-    again = ObjectVerifyCache(tmp_path, "digest0", "b7_0003")
+    other = ObjectVerifyCache(tmp_path, "digest0", "b7_0003", "obj0")
+    again = ObjectVerifyCache(tmp_path, "digest0", "b7_0003", "obj0")
     assert other.get(0, up).success is True
     other.put(0, side, _outcome(False))
     again.put(1, up, _outcome(False))
     other.flush()
     again.flush()
-    final = ObjectVerifyCache(tmp_path, "digest0", "b7_0003")
+    final = ObjectVerifyCache(tmp_path, "digest0", "b7_0003", "obj0")
     assert final.get(0, up).success and not final.get(0, side).success and not final.get(1, up).success
-    # A different table digest is a different cache, and so is another mesh under the same id.
-    assert ObjectVerifyCache(tmp_path, "digest1", "b7_0003").get(0, up) is None
-    scan = ObjectVerifyCache(tmp_path, "digest0", "b7_0003", geometry="mesh0")
+    # A different table digest is a different cache, and so is another object digest under the
+    # same id (a regenerated table entry, another mesh).
+    assert ObjectVerifyCache(tmp_path, "digest1", "b7_0003", "obj0").get(0, up) is None
+    scan = ObjectVerifyCache(tmp_path, "digest0", "b7_0003", "mesh0")
     assert scan.path != final.path and scan.get(0, up) is None
     scan.put(0, up, _outcome(False))
     scan.flush()
-    assert not ObjectVerifyCache(tmp_path, "digest0", "b7_0003", geometry="mesh0").get(0, up).success
-    assert ObjectVerifyCache(tmp_path, "digest0", "b7_0003", geometry="mesh1").get(0, up) is None
+    assert not ObjectVerifyCache(tmp_path, "digest0", "b7_0003", "mesh0").get(0, up).success
+    assert ObjectVerifyCache(tmp_path, "digest0", "b7_0003", "mesh1").get(0, up) is None
     assert final.get(0, up).success
+    with pytest.raises(ValueError, match="geometry must be a non-empty digest"):
+        ObjectVerifyCache(tmp_path, "digest0", "b7_0003", None)
     # No root: memory only.
-    mem = ObjectVerifyCache(None, "digest0", "b7_0003")
+    mem = ObjectVerifyCache(None, "digest0", "b7_0003", "obj0")
     mem.put(0, up, _outcome(True))
     mem.flush()
     assert mem.path is None and mem.get(0, up).success
+    # A truncated file (not from these writers) is recomputed, and said so.
+    final.path.write_text('{"schema": ')
+    with pytest.warns(UserWarning, match="unreadable verification cache"):
+        assert ObjectVerifyCache(tmp_path, "digest0", "b7_0003", "obj0").get(0, up) is None
 
 
 # ---------------------------------------------------------------- config
@@ -113,10 +122,16 @@ def test_eval_config_validates_and_expands_variants():
         EvalConfig(sets=sets, methods=[{"name": "flip"}], ks=[3, 1])
     with pytest.raises(ValueError, match="duplicate"):
         EvalConfig(sets=sets, methods=[{"name": "flip"}, {"name": "flip"}])
+    with pytest.raises(ValueError, match=r"checkpoints listed twice \['a.pt'\]"):
+        EvalConfig(sets=sets, methods=[{"name": "vmf", "checkpoints": ["a.pt", "b.pt", "a.pt"]}])
+    with pytest.raises(ValueError, match=r"variant ids \['vmf-joint-candidate_aligned'\] come from two methods"):
+        EvalConfig(sets=sets, methods=[{"name": "vmf", "checkpoints": ["a.pt"], "rankings": ["joint"]},
+                                       {"name": "vmf-joint-candidate_aligned", "checkpoints": ["b.pt"]}])
+    assert EvalConfig(sets=sets, methods=[{"name": "flip"}]).max_targets == 0   # every mode is a target
     flip = [{"name": "flip"}]
     for bad, match in (({"ks": 5}, "ks must be a list"), ({"workers": "two"}, "workers must be an integer"),
                        ({"seed": 1.5}, "seed must be an integer"), ({"name": "table1"}, "not be table1"),
-                       ({"name": "../x"}, "name must match"),
+                       ({"name": "../x"}, "name must match"), ({"max_targets": -1}, "max_targets must be"),
                        ({"stop_at_first_success": "false"}, "stop_at_first_success must be true or false")):
         with pytest.raises(ValueError, match=match):
             EvalConfig(sets=sets, methods=flip, **bad)
@@ -142,6 +157,65 @@ def test_report_notes_count_seeds_per_set_where_they_differ():
                ("id", "vmf"): doc("vMF-MDN", 1), ("id", "chsa"): doc("CHSA", 1, learned=False)}
     assert _notes(results, list(results)) == [
         "- Learned methods: mean ± sample std over checkpoints (seeds): GMM-MDN 3 (id, ood), 1 (ycb), vMF-MDN 1."]
+
+
+def test_summary_is_the_mean_and_sample_std_over_checkpoints_in_their_order():
+    """Two seeds, one view each, by hand: rank-1 success vs success at rank 3; recall 0 vs 1."""
+    cfg = EvalConfig(sets=[{"name": "ood", "table": "data/tiny", "split": "ood"}],
+                     methods=[{"name": "vmf", "checkpoints": ["a.pt", "b.pt"]}])
+    (variant,) = variants(cfg)
+    x, z = [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]
+    view = {"placement": 0, "view": 0, "targets_C": np.array([x]), "n_verified": 1}
+    rows = {("vmf", 0): [{**view, "success": np.array([1, 0, 0, 0, 0], bool), "proposals_C": np.array([z] * 5)}],
+            ("vmf", 1): [{**view, "success": np.array([0, 0, 1, 0, 0], bool), "proposals_C": np.array([x] + [z] * 4),
+                          "n_verified": 3}]}
+    doc = runner._summarise(cfg, 0, variant, [{"object_id": "o", "rows": rows}], np.deg2rad(10.0), 2,
+                            GroundTruthTable.load("data/tiny"))
+    h = np.sqrt(0.5)   # the sample std of {0, 1} is sqrt(1/2); of {1, 3}, sqrt(2)
+    np.testing.assert_allclose(doc["success"]["mean"], [0.5, 0.5, 1, 1, 1])
+    np.testing.assert_allclose(doc["success"]["std"], [h, h, 0, 0, 0])
+    np.testing.assert_allclose(doc["checks"]["mean"], [1, 1.5, 2, 2, 2])
+    np.testing.assert_allclose(doc["checks"]["std"], [0, h, 2 * h, 2 * h, 2 * h])
+    np.testing.assert_allclose(doc["recall"]["mean"], 0.5)
+    np.testing.assert_allclose(doc["recall"]["std"], h)
+    assert [p["checkpoint"] for p in doc["per_checkpoint"]] == ["a.pt", "b.pt"]
+    assert [p["verifications"] for p in doc["per_checkpoint"]] == [1, 3]
+    assert [p["success"][0] for p in doc["per_checkpoint"]] == [1.0, 0.0]
+    assert doc["n_checkpoints"] == 2 and doc["max_targets"] == 0 and doc["n_placements"] == 1
+
+
+def test_eval_targets_are_every_alternative_mode_unless_capped():
+    """Recall@k's denominator is every ground-truth mode of the placement (max_targets 0)."""
+    import torch
+
+    table = GroundTruthTable.load("data/tiny")
+    alternatives = {k: len(o.raw["modes"]) - 1 for k, o in enumerate(table.objects)}
+    threads = torch.get_num_threads()
+    try:
+        for cap in (0, 4):
+            runner._init_worker(load_config(EvalConfig, "configs/eval_tiny.yaml", [f"max_targets={cap}"]))
+            entries = runner._dataset(0).entries + runner._dataset(1).entries
+            counts = [(len(e.targets_C), alternatives[e.object_index]) for e in entries]
+            assert all(n == (T if cap == 0 else min(T, cap)) for n, T in counts)
+        assert max(T for _, T in counts) > 4   # the cap did cut some placements
+    finally:
+        runner._STATE.clear()
+        torch.set_num_threads(threads)
+
+
+def test_results_of_different_runs_do_not_share_a_table(tmp_path):
+    base = {"schema": "fliptosee.eval_result/1", "set": "id", "table": "data/tiny", "split": "test",
+            "table_digest": "d0", "seed": 0, "n_points": 1024, "max_targets": 0}
+    write_atomic(tmp_path / "id__flip.json", json.dumps({**base, "variant": "flip"}))
+    write_atomic(tmp_path / "ood__flip.json", json.dumps({**base, "set": "ood", "split": "ood", "variant": "flip"}))
+    assert set(load_results(tmp_path)) == {("id", "flip"), ("ood", "flip")}
+    old = {k: v for k, v in base.items() if k != "max_targets"}   # before max_targets was recorded: 14
+    write_atomic(tmp_path / "id__chsa.json", json.dumps({**old, "variant": "chsa"}))
+    with pytest.raises(ValueError, match=r"id__chsa.json and id__flip.json .*\(max_targets 14 vs 0\)"):
+        load_results(tmp_path)
+    write_atomic(tmp_path / "id__chsa.json", json.dumps({**base, "seed": 1, "variant": "chsa"}))
+    with pytest.raises(ValueError, match="seed 1 vs 0"):
+        load_results(tmp_path)
 
 
 def test_stopping_at_first_success_changes_no_metric():
@@ -270,6 +344,27 @@ def test_cli_evaluate_tiny_writes_results_tables_and_figure(checkpoint, tmp_path
     assert again["drops"] == 0 and again["hit_rate"] == 1.0
     for (s, v), d in docs.items():
         assert json.loads((tmp_path / "again" / f"{s}__{v}.json").read_text()) == d
+
+
+def test_outcomes_depend_neither_on_workers_nor_on_what_the_cache_held(tmp_path):
+    """Both tiny OOD objects from a cold cache: inline in one process, vs CHSA's drops first and
+    then every method on 2 spawned workers (another process per object; each object's scene
+    skips CHSA's drops, so BBF's drops run on a fresh scene): the same documents."""
+    def config(results, cache, workers=1, only=None):
+        cfg = with_user_inputs(load_config(EvalConfig, "configs/eval_tiny.yaml",
+                                           [f"workers={workers}", f"cache_dir={tmp_path / cache}",
+                                            f"results_dir={tmp_path / results}"]), table="data/tiny", split="ood")
+        return cfg if only is None else dataclasses.replace(cfg, methods=[m for m in cfg.methods if m.name == only])
+
+    a = run(config("a", "cache_a"), progress=False)
+    first = run(config("chsa", "cache_b", only="chsa"), progress=False)
+    b = run(config("b", "cache_b", workers=2), progress=False)
+    assert a["objects"] == b["objects"] == 2 and first["drops"] > 0
+    assert b["drops"] == a["drops"] - first["drops"]
+    names = sorted(p.name for p in (tmp_path / "a").glob("*__*.json"))
+    assert len(names) == 5 and names == sorted(p.name for p in (tmp_path / "b").glob("*__*.json"))
+    for name in names:
+        assert json.loads((tmp_path / "a" / name).read_text()) == json.loads((tmp_path / "b" / name).read_text())
 
 
 def test_cli_evaluate_bad_inputs(tmp_path):

@@ -92,6 +92,10 @@ class MethodSpec:
             object.__setattr__(self, f, tuple(v))
         if not isinstance(self.name, str) or not _NAME.match(self.name):
             raise ValueError(f"MethodSpec.name must match {_NAME.pattern}, got {self.name!r}")
+        dup = sorted({c for c in self.checkpoints if self.checkpoints.count(c) > 1})
+        if dup:
+            raise ValueError(f"MethodSpec {self.name!r}: checkpoints listed twice {dup} "
+                             f"(each is one training seed of the mean +- std)")
         if not self.checkpoints and self.name not in GEOMETRIC_METHODS:
             raise ValueError(f"unknown method {self.name!r}: geometric methods are "
                              f"{sorted(GEOMETRIC_METHODS)}; a learned method needs checkpoints: [...]")
@@ -161,7 +165,9 @@ class EvalConfig:
             succeeds; the rest are recorded as False.  Success@k and Checks@k
             depend only on the first success, and Recall@k not on physics, so the
             metrics are unchanged; only the per-rank success counts are lost.
-        max_targets: targets per placement (most frequent first), as in training.
+        max_targets: 0 (default): every alternative mode of a placement is a target, so
+            Recall@k's denominator is all of them; n > 0: only the n most frequent, as in
+            training (14 there), which leaves a placement's rarest modes out of Recall@k.
     """
 
     name: str = "eval"
@@ -176,7 +182,7 @@ class EvalConfig:
     n_points: int = 1024
     seed: int = 0
     stop_at_first_success: bool = True
-    max_targets: int = 14
+    max_targets: int = 0
 
     def __post_init__(self):
         object.__setattr__(self, "sets", tuple(_as(EvalSet, s) for s in self.sets))
@@ -195,12 +201,17 @@ class EvalConfig:
             dup = sorted({n for n in names if names.count(n) > 1})
             if dup:
                 raise ValueError(f"EvalConfig.{what}: duplicate names {dup}")
+        ids = [vid for m in self.methods for vid, _, _ in m.variants()]
+        dup = sorted({v for v in ids if ids.count(v) > 1})
+        if dup:  # e.g. a method named "vmf-joint-candidate_aligned" beside method vmf's joint ranking
+            raise ValueError(f"EvalConfig.methods: variant ids {dup} come from two methods "
+                             f"(each names one result file); rename one of them")
         if not self.ks or any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in self.ks) \
                 or list(self.ks) != sorted(set(self.ks)):
             raise ValueError(f"EvalConfig.ks must be increasing positive integers, got {self.ks}")
         if max(self.ks) > 20:
             raise ValueError(f"EvalConfig.ks: max k is 20 (PlacementPrior's limit), got {max(self.ks)}")
-        for fields, low in ((("workers", "threads", "n_points", "max_targets"), 1), (("max_objects", "seed"), 0)):
+        for fields, low in ((("workers", "threads", "n_points"), 1), (("max_objects", "seed", "max_targets"), 0)):
             for f in fields:
                 v = getattr(self, f)
                 if isinstance(v, bool) or not isinstance(v, int) or v < low:

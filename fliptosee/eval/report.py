@@ -46,13 +46,35 @@ LEARNED_ROWS = ("mlp", "lsg", "gmm", "vmf", FLIPTOSEE, HULL)
 FLOOR_ROWS = ("flip", "random")
 
 
+# What must agree between the result documents of one set for their rows to share a table.
+PROTOCOL = ("table", "split", "table_digest", "seed", "n_points", "max_targets")
+
+
 def load_results(results_dir: str | Path) -> dict[tuple[str, str], dict]:
-    """Every result document in a folder, by (set, variant)."""
-    out = {}
+    """Every result document in a folder, by (set, variant).
+
+    A folder gathers several runs (a config cut to some methods re-runs only those),
+    so the documents of one set must agree on :data:`PROTOCOL`: the same views of the
+    same table, and the same Recall@k denominator (documents written before
+    ``max_targets`` was recorded used 14).
+
+    Raises:
+        ValueError: two documents of one set that disagree, naming both files.
+    """
+    out, first = {}, {}
     for path in sorted(Path(results_dir).glob("*__*.json")):
         doc = json.loads(path.read_text())
-        if doc.get("schema", "").startswith("fliptosee.eval_result/"):
-            out[(doc["set"], doc["variant"])] = doc
+        if not doc.get("schema", "").startswith("fliptosee.eval_result/"):
+            continue
+        doc.setdefault("max_targets", 14)
+        protocol = {k: doc.get(k) for k in PROTOCOL}
+        seen_path, seen = first.setdefault(doc["set"], (path, protocol))
+        if protocol != seen:
+            diff = ", ".join(f"{k} {seen[k]!r} vs {protocol[k]!r}" for k in PROTOCOL if seen[k] != protocol[k])
+            raise ValueError(f"{results_dir}: {seen_path.name} and {path.name} are set {doc['set']!r} results "
+                             f"of different runs ({diff}); re-run the older one's methods into this folder "
+                             f"or give the run another results_dir")
+        out[(doc["set"], doc["variant"])] = doc
     return out
 
 

@@ -6,8 +6,9 @@ For each set (a split of a ground-truth table) and each object in it, one task:
    the 4 fixed cameras ``EVAL_VIEWS``, each seeded by
    ``SeedSequence([seed, object_index, placement, view])``.  They are drawn by
    ``PlacementDataset(..., "eval")`` itself, so they are exactly the eval
-   dataset's (and the eval render cache's) clouds, with its targets (the
-   ``max_targets`` most frequent alternative modes).
+   dataset's (and the eval render cache's) clouds, with its targets: every
+   alternative mode of the placement (``max_targets`` 0), the denominator of
+   Recall@k.
 2. Propose max(ks) normals per view with every method variant: geometric
    baselines (seeded per view and method), learned priors (one per checkpoint
    and ranking / robustness head, batched over the object's views).
@@ -148,11 +149,15 @@ def select_objects(config: EvalConfig, table: GroundTruthTable, split: str) -> l
 _STATE: dict = {}
 
 
-def _mesh_digest(ycb_dir: str, object_id: str) -> str:
-    """The first 12 hex digits of the SHA-256 of a scan's mesh file (its verification cache key)."""
-    from fliptosee.geometry.ycb import MESH_FILENAME
+def _object_digest(record, ycb_dir: str | None) -> str:
+    """12 hex digits of the SHA-256 of what fixes an object's drops: its table entry (shape, mass
+    and modes, so placement i is one pose) and, for a scan, its mesh file (the verification cache key)."""
+    h = hashlib.sha256(json.dumps(record.raw, sort_keys=True, separators=(",", ":")).encode())
+    if record.kind == "ycb":
+        from fliptosee.geometry.ycb import MESH_FILENAME
 
-    return hashlib.sha256((Path(ycb_dir) / object_id / MESH_FILENAME).read_bytes()).hexdigest()[:12]
+        h.update((Path(ycb_dir) / record.id / MESH_FILENAME).read_bytes())
+    return h.hexdigest()[:12]
 
 
 def _init_worker(config: EvalConfig) -> None:
@@ -172,8 +177,10 @@ def _dataset(set_index: int):
         config: EvalConfig = _STATE["config"]
         s = config.sets[set_index]
         table = GroundTruthTable.load(s.table)
+        every = max(len(o.raw["modes"]) - 1 for o in table.objects)
         _STATE[key] = PlacementDataset(table, s.split, "eval", config.n_points, config.seed,
-                                       ycb_dir=_ycb_dir_for(s, table), max_targets=config.max_targets)
+                                       ycb_dir=_ycb_dir_for(s, table),
+                                       max_targets=config.max_targets or max(every, 1))
     return _STATE[key]
 
 
@@ -228,7 +235,7 @@ def evaluate_object(set_index: int, object_index: int) -> dict:
     criteria = from_dict(SettleCriteria, dcfg["settle"])
     physics = from_dict(PhysicsConfig, dcfg["physics"])
     cache = ObjectVerifyCache(config.cache_dir or None, table.header["config_digest"], record.id,
-                              _mesh_digest(ds.ycb_dir, record.id) if record.kind == "ycb" else None)
+                              _object_digest(record, ds.ycb_dir))
     R_WO = {e.placement: e.R_WO for e in ds.entries if e.object_index == object_index}
     scene = None
     drops = 0
@@ -268,9 +275,12 @@ def evaluate_object(set_index: int, object_index: int) -> dict:
                                 "n_verified": n_verified})
                 rows[(v.id, c)] = out
     except Exception as exc:
+        try:
+            cache.flush()  # keep the drops made before the error
+        except Exception as flush_exc:
+            exc.add_note(f"its verification cache could not be saved either: {flush_exc!r}")
         raise RuntimeError(f"set {config.sets[set_index].name!r}, object {record.id!r}: {exc}") from exc
-    finally:
-        cache.flush()
+    cache.flush()
     return {"set": set_index, "object_index": object_index, "object_id": record.id, "rows": rows,
             "hits": cache.hits, "misses": cache.misses, "drops": drops,
             "seconds": time.perf_counter() - t0}
@@ -312,6 +322,7 @@ def _summarise(config: EvalConfig, set_index: int, variant: Variant, objects: li
             "n_placements": len({(o["object_id"], r["placement"]) for o in objects
                                  for r in o["rows"][(variant.id, 0)]}),
             "n_views": n_views, "seed": config.seed, "n_points": config.n_points,
+            "max_targets": config.max_targets,
             "stop_at_first_success": config.stop_at_first_success,
             **stats, "per_checkpoint": per_checkpoint}
 
