@@ -203,6 +203,30 @@ def test_eval_targets_are_every_alternative_mode_unless_capped():
         torch.set_num_threads(threads)
 
 
+def test_an_object_error_names_the_object_and_a_cache_that_could_not_be_saved(tmp_path, monkeypatch):
+    import torch
+
+    def boom(*args):
+        raise ValueError("no proposals")
+
+    def full(self):
+        raise OSError("disk full")
+
+    config = load_config(EvalConfig, "configs/eval_tiny.yaml", [f"cache_dir={tmp_path}"])
+    monkeypatch.setattr(runner, "_propose", boom)
+    monkeypatch.setattr(ObjectVerifyCache, "flush", full)
+    threads = torch.get_num_threads()
+    try:
+        runner._init_worker(config)
+        first = runner.select_objects(config, GroundTruthTable.load("data/tiny"), "test")[0]
+        with pytest.raises(RuntimeError, match=r"object '.*': no proposals \(and its verification cache could "
+                                               r"not be saved: OSError\('disk full'\)\)"):
+            runner.evaluate_object(0, first)
+    finally:
+        runner._STATE.clear()
+        torch.set_num_threads(threads)
+
+
 def test_results_of_different_runs_do_not_share_a_table(tmp_path):
     base = {"schema": "fliptosee.eval_result/1", "set": "id", "table": "data/tiny", "split": "test",
             "table_digest": "d0", "seed": 0, "n_points": 1024, "max_targets": 0}

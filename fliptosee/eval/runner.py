@@ -275,11 +275,12 @@ def evaluate_object(set_index: int, object_index: int) -> dict:
                                 "n_verified": n_verified})
                 rows[(v.id, c)] = out
     except Exception as exc:
+        unsaved = ""
         try:
             cache.flush()  # keep the drops made before the error
-        except Exception as flush_exc:
-            exc.add_note(f"its verification cache could not be saved either: {flush_exc!r}")
-        raise RuntimeError(f"set {config.sets[set_index].name!r}, object {record.id!r}: {exc}") from exc
+        except Exception as flush_exc:  # said in the message: it crosses the process boundary
+            unsaved = f" (and its verification cache could not be saved: {flush_exc!r})"
+        raise RuntimeError(f"set {config.sets[set_index].name!r}, object {record.id!r}: {exc}{unsaved}") from exc
     cache.flush()
     return {"set": set_index, "object_index": object_index, "object_id": record.id, "rows": rows,
             "hits": cache.hits, "misses": cache.misses, "drops": drops,
