@@ -57,6 +57,12 @@ class EvalSet:
                 raise ValueError(f"EvalSet.{f} must be a non-empty string, got {getattr(self, f)!r}")
 
 
+def _duplicates(items) -> list:
+    """The items that occur more than once, sorted."""
+    items = list(items)
+    return sorted({x for x in items if items.count(x) > 1})
+
+
 @dataclass(frozen=True)
 class MethodSpec:
     """One method: a geometric baseline, or a learned prior given by checkpoints.
@@ -92,7 +98,7 @@ class MethodSpec:
             object.__setattr__(self, f, tuple(v))
         if not isinstance(self.name, str) or not _NAME.match(self.name):
             raise ValueError(f"MethodSpec.name must match {_NAME.pattern}, got {self.name!r}")
-        dup = sorted({c for c in self.checkpoints if self.checkpoints.count(c) > 1})
+        dup = _duplicates(self.checkpoints)
         if dup:
             raise ValueError(f"MethodSpec {self.name!r}: checkpoints listed twice {dup} "
                              f"(each is one training seed of the mean +- std)")
@@ -198,11 +204,10 @@ class EvalConfig:
         if not self.methods:
             raise ValueError("EvalConfig.methods is empty: give at least one method")
         for what, names in (("sets", [s.name for s in self.sets]), ("methods", [m.name for m in self.methods])):
-            dup = sorted({n for n in names if names.count(n) > 1})
+            dup = _duplicates(names)
             if dup:
                 raise ValueError(f"EvalConfig.{what}: duplicate names {dup}")
-        ids = [vid for m in self.methods for vid, _, _ in m.variants()]
-        dup = sorted({v for v in ids if ids.count(v) > 1})
+        dup = _duplicates([vid for m in self.methods for vid, _, _ in m.variants()])
         if dup:  # e.g. a method named "vmf-joint-candidate_aligned" beside method vmf's joint ranking
             raise ValueError(f"EvalConfig.methods: variant ids {dup} come from two methods "
                              f"(each names one result file); rename one of them")
