@@ -15,8 +15,9 @@ import sys
 import numpy as np
 import pytest
 
+from fliptosee.atomic import write_atomic
 from fliptosee.config import DatasetConfig, load_config, to_dict
-from fliptosee.data.table import SCHEMA, GroundTruthTable, dumps_table, write_atomic
+from fliptosee.data.table import SCHEMA, GroundTruthTable, dumps_table
 from fliptosee.eval import metrics, runner
 from fliptosee.eval.config import EvalConfig, MethodSpec, with_user_inputs
 from fliptosee.eval.report import _notes, load_results

@@ -18,13 +18,13 @@ from __future__ import annotations
 import concurrent.futures as cf
 import hashlib
 import multiprocessing as mp
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from fliptosee.atomic import atomic_open
 from fliptosee.data.dataset import PlacementDataset
 from fliptosee.data.table import GroundTruthTable, build_object
 from fliptosee.data.views import EVAL_VIEWS, N_VIEWS, RENDER_SETTINGS, observe
@@ -120,10 +120,8 @@ def build_view_cache(table: GroundTruthTable, splits, n_views: int | None, n_poi
                     points.append(next(clouds))
                     entry.append(index_of[(object_index, placement)])
                     view.append(v)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
-        np.savez(tmp, points_C=np.stack(points), entry=np.array(entry, np.int32), view=np.array(view, np.int8))
-        os.replace(tmp, path)
+        with atomic_open(path) as f:
+            np.savez(f, points_C=np.stack(points), entry=np.array(entry, np.int32), view=np.array(view, np.int8))
     data = np.load(path)
     T = max_targets
     E = len(ds.entries)

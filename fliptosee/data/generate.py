@@ -22,8 +22,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from fliptosee.atomic import write_atomic
 from fliptosee.config import DatasetConfig, to_dict
-from fliptosee.data.table import SCHEMA, TABLE_NAME, TIMINGS_NAME, build_object, dumps_table, write_atomic
+from fliptosee.data.table import SCHEMA, TABLE_NAME, TIMINGS_NAME, build_object, dumps_table
 from fliptosee.executors import map_unordered
 from fliptosee.geometry.objects import RigidObject
 from fliptosee.geometry.polycubes import split_counts, unique_polycubes

@@ -33,8 +33,6 @@ itself is byte-identical for a given seed.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -48,27 +46,6 @@ from fliptosee.geometry.ycb import ycb_object
 SCHEMA = "fliptosee.ground_truth/1"
 TABLE_NAME = "ground_truth.json"
 TIMINGS_NAME = "timings.json"
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a unique temporary file beside it, fsync and an atomic rename.
-
-    A kill or a power loss leaves the old file or the new one, never a part; writers on
-    several hosts sharing the folder (Ray on NFS) never share a temporary file.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            os.fchmod(f.fileno(), 0o644)  # not mkstemp's 0o600: tables and caches are shared
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def dumps_table(header: dict, objects: list[dict]) -> str:

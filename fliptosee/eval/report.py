@@ -21,12 +21,11 @@ checkpoints (seeds).  Subset runs (``max_objects``) are flagged.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
-from fliptosee.data.table import write_atomic
+from fliptosee.atomic import atomic_open, write_atomic
 
 FLIPTOSEE = "vmf-joint-candidate_aligned"
 HULL = "vmf_hull-joint-candidate_aligned"   # ours: FlipToSee with the observed hull check
@@ -275,10 +274,8 @@ def plot_table_two(results: dict, path: str | Path) -> Path | None:
 def _save_figure(fig, path: str | Path) -> Path:
     fig.tight_layout()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")   # two runs may share a results folder
-    fig.savefig(tmp, dpi=110)
-    tmp.replace(path)
+    with atomic_open(path) as f:   # two runs may share a results folder
+        fig.savefig(f, format="png", dpi=110)
     return path
 
 

@@ -44,8 +44,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from fliptosee.atomic import write_atomic
 from fliptosee.config import PhysicsConfig, SettleCriteria, from_dict, to_dict
-from fliptosee.data.table import GroundTruthTable, write_atomic
+from fliptosee.data.table import GroundTruthTable
 from fliptosee.eval.config import EvalConfig, MethodSpec
 from fliptosee.eval.metrics import ViewRecord, evaluate_views
 from fliptosee.eval.verify_cache import ObjectVerifyCache, quantise_normal

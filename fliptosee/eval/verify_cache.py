@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fliptosee.data.table import write_atomic
+from fliptosee.atomic import write_atomic
 
 SCHEMA = "fliptosee.verify_cache/2"
 VERSION = 1     # bump when verify_proposal's protocol changes

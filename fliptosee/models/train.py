@@ -24,7 +24,6 @@ import csv
 import hashlib
 import json
 import math
-import os
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -34,9 +33,10 @@ import torch
 from torch import Tensor, nn
 from tqdm import tqdm
 
+from fliptosee.atomic import atomic_open, write_atomic
 from fliptosee.config import TrainConfig, to_dict
 from fliptosee.data.cache import ViewCache, build_view_cache
-from fliptosee.data.table import GroundTruthTable, write_atomic
+from fliptosee.data.table import GroundTruthTable
 from fliptosee.models.canonical import encode_in_K, to_K
 from fliptosee.models.pointnet2 import PointNet2Config, SAIndices
 from fliptosee.models.precision import resolve_bf16
@@ -142,10 +142,8 @@ def cache_indices(net: nn.Module, points: np.ndarray, chunk: int = 256, progress
             part.append(t.to(torch.int16).numpy())
     out = tuple(np.concatenate(p) for p in parts)
     if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")   # runs sharing a cache may race
-        np.savez(tmp, **dict(zip(("c1", "n1", "c2", "n2"), out)))
-        tmp.replace(path)
+        with atomic_open(path) as f:   # runs sharing a cache may race
+            np.savez(f, **dict(zip(("c1", "n1", "c2", "n2"), out)))
     return out
 
 
@@ -206,10 +204,9 @@ def _set_rng_state(state: dict, np_rng: np.random.Generator, gen: torch.Generato
 
 
 def save_checkpoint(path: Path, payload: dict) -> None:
-    """torch.save through a temporary file, so a killed run never leaves a half-written checkpoint."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(payload, tmp)
-    tmp.replace(path)
+    """torch.save through an atomic write, so a killed run never leaves a half-written checkpoint."""
+    with atomic_open(path) as f:
+        torch.save(payload, f)
 
 
 def load_checkpoint(path: str | Path) -> dict:
@@ -243,7 +240,8 @@ def _plot_curve(rows: list[dict], path: Path) -> None:
     ax[1].plot(ep, [100 * r["val_success1"] for r in rows])
     ax[1].set_xlabel("epoch"), ax[1].set_ylabel("val Success@1 proxy (%)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_open(path) as f:
+        fig.savefig(f, format="png", dpi=110)
 
 
 def cosine_lr(cfg: TrainConfig, start_lr: float, epoch: int, i: int, steps_per_epoch: int) -> float:

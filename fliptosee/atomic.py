@@ -1,0 +1,44 @@
+"""Atomic file writes: readers and killed runs see the old file or the new one, never a part.
+
+Every artefact that a long job or a shared folder holds (ground-truth tables and their
+shards, view and index caches, checkpoints, result files and figures) goes through
+:func:`atomic_open`: a unique temporary file beside the target, fsync, then a rename.
+Writers on several hosts sharing the folder (Ray on NFS) never share a temporary file.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import BinaryIO, Iterator
+
+
+@contextmanager
+def atomic_open(path: str | Path) -> Iterator[BinaryIO]:
+    """Open a binary file that replaces ``path`` when the block exits cleanly.
+
+    The parent folder is created.  The file gets mode 0644 (not mkstemp's 0600: tables
+    and caches are shared).  On an exception the temporary file is removed and ``path``
+    is left as it was.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), 0o644)
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    with atomic_open(path) as f:
+        f.write(text.encode("utf-8"))
