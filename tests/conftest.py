@@ -23,6 +23,19 @@ def tiny_checkpoint(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def tiny_mlp_checkpoint(tmp_path_factory) -> Path:
+    """An MLP regressor (no mixture, no heads) trained here for one epoch on the tiny table."""
+    from fliptosee.config import TrainConfig, load_config
+    from fliptosee.models.train import run
+
+    root = tmp_path_factory.mktemp("mlp")
+    cfg = load_config(TrainConfig, Path(__file__).resolve().parents[1] / "configs" / "train_tiny.yaml",
+                      [f"out_dir={root}/runs", f"cache_dir={root}/cache", "max_epochs=1", "method=mlp",
+                       "name=tiny_mlp"])
+    return Path(run(cfg, progress=False))
+
+
+@pytest.fixture(scope="session")
 def ycb_root() -> Path:
     """The YCB mesh folder (``$FLIPTOSEE_YCB_DIR``); tests that take it skip without one."""
     from fliptosee.geometry.ycb import resolve_ycb_dir

@@ -62,7 +62,7 @@ def test_skips_unkept_objects_and_placements_without_alternatives(table):
 def test_bad_arguments_raise(table):
     with pytest.raises(ValueError, match=r"valid splits are \['ood', 'test', 'train', 'val'\]"):
         PlacementDataset(table, ["train", "validation"])
-    with pytest.raises(ValueError, match="mode"):
+    with pytest.raises(ValueError, match="mode must be one of"):
         PlacementDataset(table, ["train"], "test")
     with pytest.raises(ValueError, match="max_targets"):
         PlacementDataset(table, ["train"], max_targets=0)

@@ -392,7 +392,7 @@ def test_outcomes_depend_neither_on_workers_nor_on_what_the_cache_held(tmp_path)
         assert json.loads((tmp_path / "a" / name).read_text()) == json.loads((tmp_path / "b" / name).read_text())
 
 
-def test_cli_evaluate_bad_inputs(tmp_path):
+def test_cli_evaluate_bad_inputs(tmp_path, tiny_mlp_checkpoint):
     def evaluate(*extra):
         return subprocess.run([sys.executable, "-m", "fliptosee.cli", "evaluate", *extra],
                               check=False, capture_output=True, text=True, timeout=120)
@@ -403,7 +403,7 @@ def test_cli_evaluate_bad_inputs(tmp_path):
     assert bad.returncode == 2 and "does not exist" in bad.stderr
     bad = evaluate("--config", str(tmp_path / "missing.yaml"))
     assert bad.returncode == 2 and "config file not found" in bad.stderr
-    bad = evaluate("--config", "configs/eval_tiny.yaml", "--checkpoint", "fliptosee/weights/mlp_blocks.pt",
+    bad = evaluate("--config", "configs/eval_tiny.yaml", "--checkpoint", str(tiny_mlp_checkpoint),
                    "--name", "mine", "--hull")                       # caught before any work starts
     assert bad.returncode == 2 and "mlp regressor" in bad.stderr
     bad = evaluate("--config", "configs/eval_tiny.yaml", "--ranking", "joint", "--name", "mine")

@@ -248,7 +248,7 @@ def test_copy_weights_round_trip_and_mismatch():
     copy_weights(c, b)
     for (n, p), (_, q) in zip(a.state_dict().items(), b.state_dict().items()):
         assert torch.equal(p, q), n
-    with pytest.raises(ValueError, match="architectures differ|vs"):
+    with pytest.raises(ValueError, match=r"sa1\.mlp_convs\.0\.weight: \(16, 3\) vs \(64, 3, 1, 1\)"):
         copy_weights(a, PointNet2Reference())
 
 

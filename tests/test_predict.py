@@ -108,7 +108,7 @@ def test_bad_inputs_fail_clearly(checkpoint):
         prior.propose(np.zeros((MIN_POINTS - 1, 3)))
     with pytest.raises(ValueError, match="identical"):
         prior.propose(np.ones((100, 3)))
-    with pytest.raises(ValueError, match="ranking"):
+    with pytest.raises(ValueError, match="ranking must be one of"):
         prior.propose(np.random.default_rng(0).normal(size=(100, 3)), ranking="best")
     with pytest.raises(ValueError, match="k must be <= the prior's 14 mixture components"):
         prior.propose(np.random.default_rng(0).normal(size=(100, 3)), k=15)
@@ -168,6 +168,26 @@ def test_cli_predict_json_and_plot(checkpoint, cloud, tmp_path):
     bad = subprocess.run([sys.executable, "-m", "fliptosee.cli", "predict", str(junk), "--weights", str(checkpoint)],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "junk.ply: open3d read no points" in bad.stderr
+
+
+def test_cli_predict_table_is_the_api_ranking(checkpoint, cloud, tmp_path):
+    """The printed table (no --json) lists what ``propose`` returns, with the hull column under --hull."""
+    path = tmp_path / "cloud.npy"
+    np.save(path, cloud)
+    out = subprocess.run([sys.executable, "-m", "fliptosee.cli", "predict", str(path), "--weights", str(checkpoint),
+                          "--k", "4", "--ranking", "density", "--hull"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    header, *rows = out.stdout.strip().splitlines()
+    assert header.split() == ["rank", "normal", "(x,", "y,", "z)", "density", "robust", "score", "hull"]
+    want = PlacementPrior.load(checkpoint).propose(cloud, k=4, ranking="density", hull=True)
+    assert len(rows) == len(want) >= 4
+    for r, (row, p) in enumerate(zip(rows, want), 1):
+        cells = row.replace(",", " ").split()
+        assert int(cells[0]) == r
+        np.testing.assert_allclose([float(x) for x in cells[1:4]], p.normal_C, atol=6e-4)
+        assert cells[5] == ("-" if p.robustness is None else f"{p.robustness:.3f}")
+        np.testing.assert_allclose([float(cells[4]), float(cells[6]), float(cells[7])],
+                                   [p.density, p.score, p.hull], atol=6e-4)
 
 
 @pytest.mark.parametrize("phi", [0.7, np.pi / 2, 2.5, np.pi])
@@ -256,7 +276,7 @@ def test_score_normals_is_the_mixture_log_density(checkpoint):
     want_z = np.logaddexp(np.log(0.7) + lc3[0], np.log(0.3) + lc3[1])    # n . mu = 0 for both
     np.testing.assert_allclose(got.numpy(), [want_x, want_z], rtol=1e-12)
     assert 0 < got[0] - peak < 2e-4                                      # the broad component's share
-    with pytest.raises(ValueError, match="robustness"):
+    with pytest.raises(ValueError, match=r"ranking='joint' needs log_q \(a robustness head\)"):
         net.score_normals(out, n, "joint")
 
 
@@ -277,11 +297,9 @@ def test_hull_candidates_of_a_box_view():
     assert hull_candidates([], np.zeros((0, 3)), k=5).shape == (0, 3)
 
 
-def test_hull_check_needs_a_mixture(cloud):
+def test_hull_check_needs_a_mixture(cloud, tiny_mlp_checkpoint):
     """A regressor has no density to score the hull's candidates with: a clear error."""
-    from fliptosee.prior import WEIGHTS_DIR
-
-    mlp = PlacementPrior.load(WEIGHTS_DIR / "mlp_blocks.pt")
+    mlp = PlacementPrior.load(tiny_mlp_checkpoint)
     assert len(mlp.propose(cloud, ranking="density")) == 1
     with pytest.raises(ValueError, match="regressor has none"):
         mlp.propose(cloud, ranking="density", hull=True)

@@ -12,7 +12,6 @@ pytest.importorskip("pydrake")
 from pydrake.perception import PointCloud
 
 from fliptosee.geometry.rotations import GRAVITY_W, rotation_aligning
-from fliptosee.prior import DEFAULT_WEIGHTS
 from fliptosee.robot.planning import placement_motion
 from fliptosee.robot.prior_system import PlacementPriorSystem, make_proposer
 
@@ -65,16 +64,16 @@ def test_random_method_is_a_function_of_seed_and_cloud():
     assert not np.allclose(normals[0], normals[3]) and not np.allclose(normals[0], normals[4])
 
 
-def test_unknown_method_and_missing_weights_are_clear_errors():
+def test_unknown_method_and_missing_weights_are_clear_errors(monkeypatch, tmp_path):
     with pytest.raises(ValueError, match="unknown proposal method"):
         make_proposer("nope")
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(FileNotFoundError, match="method vmf: weights not found at /nonexistent/model.pt"):
         make_proposer("vmf", weights="/nonexistent/model.pt")
     with pytest.raises(ValueError, match="geometric"):
         make_proposer("chsa", hull=True)
-    if not DEFAULT_WEIGHTS.is_file():
-        with pytest.raises(FileNotFoundError, match="committed learned prior not found"):
-            make_proposer("vmf")
+    monkeypatch.setattr("fliptosee.prior.DEFAULT_WEIGHTS", tmp_path / "vmf_blocks.pt")   # a clone without them
+    with pytest.raises(FileNotFoundError, match="committed learned prior not found"):
+        make_proposer("vmf")
 
 
 def test_a_ranking_the_weights_cannot_give_is_an_error_before_the_demo_starts(tiny_checkpoint, tmp_path):
@@ -206,9 +205,10 @@ def test_explorer_refuses_a_station_without_a_prior():
     from fliptosee.robot.regrasp import Explorer
     from fliptosee.robot.station import make_station
 
-    for prior in (None, PlacementPriorSystem("chsa", voxel=0.01)):
+    for prior, match in ((None, "needs a station with a placement prior"),
+                         (PlacementPriorSystem("chsa", voxel=0.01), "placement_prior downsamples with voxel=0.01")):
         diagram = make_station(StationConfig(object="l_small"), prior=prior)
-        with pytest.raises(ValueError, match="placement_prior|placement prior"):
+        with pytest.raises(ValueError, match=match):
             Explorer(diagram, Simulator(diagram), PlannerConfig(), np.random.default_rng(0))
 
 

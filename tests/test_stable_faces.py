@@ -183,7 +183,7 @@ def test_degenerate_input_raises(points):
 
 @pytest.mark.parametrize("points", [box_corners(1, 1, 1)[:3], np.zeros((8, 2))], ids=["too_few", "2d"])
 def test_bad_shape_raises(points):
-    with pytest.raises(ValueError, match="need"):
+    with pytest.raises(ValueError, match=r"need \(V>=4, 3\) points"):
         stable_faces(points)
 
 

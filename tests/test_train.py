@@ -7,6 +7,8 @@ import json
 import subprocess
 import sys
 
+import torch
+
 from fliptosee.config import TrainConfig, load_config
 from fliptosee.models.train import build_net, load_checkpoint, run
 
@@ -27,12 +29,20 @@ def test_cli_train_writes_a_complete_checkpoint(tmp_path):
     assert card["command"].startswith("fliptosee train --config configs/train_tiny.yaml --set out_dir=")
     for name in ("log.csv", "curve.png", "best.pt", "last.pt"):
         assert (tmp_path / "runs/tiny_vmf" / name).is_file()
+    # The CLI trains what run() trains for that config and seed, in another process: the same weights.
+    api = load_checkpoint(run(load_config(TrainConfig, "configs/train_tiny.yaml",
+                                          [f"out_dir={tmp_path}/api", f"cache_dir={tmp_path}/cache", "max_epochs=2",
+                                           "head_epochs=1"]), progress=False))
+    for name, value in ck["state_dict"].items():
+        assert torch.equal(value, api["state_dict"][name]), name
+    for kind, head in ck["robustness_heads"].items():
+        for name, value in head["state_dict"].items():
+            assert torch.equal(value, api["robustness_heads"][kind]["state_dict"][name]), (kind, name)
 
 
 def test_resume_continues_where_it_stopped(tmp_path):
     base = ["configs/train_tiny.yaml"]
     over = [f"out_dir={tmp_path}/runs", f"cache_dir={tmp_path}/cache", "head_epochs=1", "method=gmm"]
-    import torch
 
     caller_rng = torch.random.get_rng_state()
     run(load_config(TrainConfig, *base, over + ["max_epochs=1"]), progress=False)
@@ -178,7 +188,7 @@ def test_prior_only_run_has_no_heads_and_ranks_by_density(tmp_path):
     prior = PlacementPrior.load(tmp_path / "runs/tiny_vmf/model.pt")
     cloud = np.random.default_rng(0).normal(size=(300, 3)) * [0.1, 0.05, 0.03]
     assert len(prior.propose(cloud, k=3, ranking="density")) == 3
-    with pytest.raises(ValueError, match="robustness"):
+    with pytest.raises(ValueError, match="ranking 'joint' needs a robustness head"):
         prior.propose(cloud, ranking="joint")
 
 
@@ -186,8 +196,6 @@ def test_cosine_decay_and_its_restart_resume_exactly(tmp_path):
     """A constant-lr run resumed with ``cosine_from_epoch`` = its length, then that finished
     cosine run resumed with a restart at its length, train what one run would."""
     import math
-
-    import torch
 
     base = ["configs/train_tiny.yaml"]
     over = [f"cache_dir={tmp_path}/cache", "robustness_heads=false", "warmup_steps=0", "lr=1e-3"]
@@ -257,7 +265,6 @@ def test_bf16_setting_resolves_against_the_cpu(monkeypatch):
 
 def test_robustness_head_training_keeps_the_global_rng_and_names_a_never_finite_val_bce(tmp_path, monkeypatch):
     import pytest
-    import torch
 
     from fliptosee.data.table import GroundTruthTable
     from fliptosee.models import train

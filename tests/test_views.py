@@ -218,14 +218,14 @@ def test_bad_arguments_raise(box):
         views.observe(box, R_WO, 0, 1024, rng, resolution=4)
     with pytest.raises(ValueError, match="bounding sphere"):
         views.render_points_W(box, R_WO, views.resting_position_W(box, R_WO) + [0.0, 0.0, 0.03])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="n must be a positive integer, got 0"):
         views.observe(box, R_WO, 0, 0, rng)
     with pytest.raises(ValueError, match="method"):
         views.observe(box, R_WO, 0, 1024, rng, method="voxel")
-    for n, r in ((0, 0.5), (32, 0.0)):
-        with pytest.raises(ValueError):
+    for n, r, match in ((0, 0.5, "n must be a positive integer"), (32, 0.0, "radius must be positive")):
+        with pytest.raises(ValueError, match=match):
             views.camera_positions(n, r)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"points_C and normals_C must be \(N, 3\) and \(T, 3\)"):
         views.augment(np.zeros((4, 2)), np.zeros((1, 3)), rng)
     with pytest.raises(ValueError, match="jitter_sigma"):
         views.augment(np.zeros((4, 3)), np.zeros((1, 3)), rng, jitter_sigma=-1.0)
