@@ -125,7 +125,13 @@ def test_cli_demo_runs_and_rejects_a_bad_object(tmp_path):
            "--out-dir", str(tmp_path), "--quiet"]
     ok = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=300, check=False)
     assert ok.returncode == 0, ok.stderr
-    assert "coverage" in ok.stdout
+    summary, *paths = ok.stdout.strip().splitlines()
+    # What run() gives for the same config and seed, in this process: the same first view.
+    api = run(load_config(DemoConfig, TINY, ["regrasps=0", f"out_dir={tmp_path / 'api'}"]), progress=False)
+    assert summary.startswith("demo: 0 regrasp steps in ")
+    assert summary.endswith(f"coverage {100 * api.coverages[0]:.1f} %"), (summary, api.coverages)
+    assert [Path(p).name for p in paths] == [p.name for p in [api.html, *api.pngs] if p is not None]
+    assert all(Path(p).is_file() for p in paths)
     bad = subprocess.run(cmd + ["--object", "no_such_thing"], capture_output=True, text=True, cwd=REPO, timeout=300, check=False)
     assert bad.returncode == 2
     assert "unknown object 'no_such_thing'" in bad.stderr
