@@ -42,3 +42,10 @@ def write_atomic(path: str | Path, text: str) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     with atomic_open(path) as f:
         f.write(text.encode("utf-8"))
+
+
+def save_png(fig, path: str | Path, dpi: int = 110) -> Path:
+    """Save a matplotlib figure to ``path`` as a PNG, atomically; returns the path."""
+    with atomic_open(path) as f:
+        fig.savefig(f, format="png", dpi=dpi)
+    return Path(path)

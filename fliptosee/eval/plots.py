@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fliptosee.atomic import save_png
+
 
 def plot_prediction(points_C: np.ndarray, proposals: list, mixture: dict | None, path: str | Path) -> Path:
     """The cloud with ranked proposal arrows, and the vMF mixture density on the sphere.
@@ -49,7 +51,4 @@ def plot_prediction(points_C: np.ndarray, proposals: list, mixture: dict | None,
     ax2.set_title("mixture density over the support normal")
     ax2.set_box_aspect((1, 1, 1))
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    return path
+    return save_png(fig, path)

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fliptosee.atomic import atomic_open, write_atomic
+from fliptosee.atomic import save_png, write_atomic
 
 FLIPTOSEE = "vmf-joint-candidate_aligned"
 HULL = "vmf_hull-joint-candidate_aligned"   # ours: FlipToSee with the observed hull check
@@ -273,10 +273,7 @@ def plot_table_two(results: dict, path: str | Path) -> Path | None:
 
 def _save_figure(fig, path: str | Path) -> Path:
     fig.tight_layout()
-    path = Path(path)
-    with atomic_open(path) as f:   # two runs may share a results folder
-        fig.savefig(f, format="png", dpi=110)
-    return path
+    return save_png(fig, path)   # atomic: two runs may share a results folder
 
 
 def write_reports(results_dir: str | Path, run_name: str, set_names) -> list[Path]:

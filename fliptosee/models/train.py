@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import json
 import math
 import time
@@ -33,7 +34,7 @@ import torch
 from torch import Tensor, nn
 from tqdm import tqdm
 
-from fliptosee.atomic import atomic_open, write_atomic
+from fliptosee.atomic import atomic_open, save_png, write_atomic
 from fliptosee.config import TrainConfig, to_dict
 from fliptosee.data.cache import ViewCache, build_view_cache
 from fliptosee.data.table import GroundTruthTable
@@ -240,8 +241,7 @@ def _plot_curve(rows: list[dict], path: Path) -> None:
     ax[1].plot(ep, [100 * r["val_success1"] for r in rows])
     ax[1].set_xlabel("epoch"), ax[1].set_ylabel("val Success@1 proxy (%)")
     fig.tight_layout()
-    with atomic_open(path) as f:
-        fig.savefig(f, format="png", dpi=110)
+    save_png(fig, path)
 
 
 def cosine_lr(cfg: TrainConfig, start_lr: float, epoch: int, i: int, steps_per_epoch: int) -> float:
@@ -373,10 +373,11 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
             save_checkpoint(run_dir / "best.pt", payload)
         bar.set_postfix(loss=f"{rows[-1]['train_loss']:.3f}", val=f"{metrics['loss']:.3f}",
                         s1=f"{metrics['success1']:.3f}")
-    with open(run_dir / "log.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    log = io.StringIO(newline="")
+    writer = csv.DictWriter(log, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    write_atomic(run_dir / "log.csv", log.getvalue())
     _plot_curve(rows, run_dir / "curve.png")
     return best
 

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fliptosee.atomic import save_png
+
 # Where the cumulative clouds are drawn in the replay: beside the table, off the robot's path.
 CLOUD_DISPLAY_OFFSET_W = np.array([0.65, 0.75, 0.0])
 
@@ -96,8 +98,6 @@ def save_cloud_png(cloud: np.ndarray, path: str | Path, title: str, coverage: fl
     """Three orthographic views of a cloud (N, 3) in the map frame, each coloured by the hidden axis."""
     from matplotlib.figure import Figure   # no pyplot: never touches the caller's backend
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     c = cloud - cloud.mean(axis=0)
     fig = Figure(figsize=(10, 3.6))
     axes = fig.subplots(1, 3)
@@ -109,5 +109,4 @@ def save_cloud_png(cloud: np.ndarray, path: str | Path, title: str, coverage: fl
     suffix = "" if coverage is None else f"  (coverage {100 * coverage:.1f} % of the true surface within 5 mm)"
     fig.suptitle(f"{title}: {len(cloud)} points{suffix}", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    return path
+    return save_png(fig, path)
