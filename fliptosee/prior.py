@@ -14,6 +14,7 @@ frame: rotate the object so that n points along gravity [0, 0, -1].
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,6 +64,25 @@ class Proposal:
         if self.hull is not None:
             d["hull"] = round(self.hull, 6)
         return d
+
+
+@dataclass(frozen=True)
+class EncodedClouds:
+    """Prepared clouds and the network's outputs on them (:meth:`PlacementPrior.encode`).
+
+    Rank them any number of ways with :meth:`PlacementPrior.propose_encoded`, on the prior
+    that encoded them or on another load of the same weights with another robustness head:
+    the encoder and mixture do not depend on the head.
+
+    Attributes:
+        batch: (B, n_points, 3) the clouds as :func:`prepare_cloud` returned them.
+        out: the network's outputs (feature, canonical frame, mixture or hypotheses).
+        weights: :attr:`PlacementPrior.weights_digest` of the prior that encoded them.
+    """
+
+    batch: torch.Tensor
+    out: dict[str, torch.Tensor]
+    weights: str
 
 
 def _proposals(normals: np.ndarray, density: np.ndarray, q: np.ndarray | None, scores: np.ndarray,
@@ -165,6 +185,7 @@ class PlacementPrior:
         self.bf16 = resolve_bf16(bf16)
         self.n_points = int(checkpoint["train_config"]["n_points"])
         self.top_k = int(checkpoint["train_config"]["top_k"])   # the candidates the robustness heads were trained on
+        self.weights_digest = _weights_digest(self.net, self.n_points, self.bf16)
 
     @classmethod
     def load(cls, path: str | Path | None = None, robustness: str | None = "candidate_aligned",
@@ -205,6 +226,21 @@ class PlacementPrior:
     def _forward(self, batch: torch.Tensor) -> dict[str, torch.Tensor]:
         return self.net.decode(*encode_in_K(self.net.encoder, batch, None, self.bf16))
 
+    def _check_request(self, k: int, ranking: str, hull: bool) -> None:
+        if ranking not in RANKINGS:
+            raise ValueError(f"ranking must be one of {RANKINGS}, got {ranking!r}")
+        if ranking != "density" and self.robustness is None:
+            raise ValueError(f"ranking {ranking!r} needs a robustness head; this model has none "
+                             f"(use ranking='density')")
+        if not 1 <= k <= 20:
+            raise ValueError(f"k must be in [1, 20], got {k}")
+        if not isinstance(self.net, RegressionNet) and k > self.net.config.n_components:
+            raise ValueError(f"k must be <= the prior's {self.net.config.n_components} mixture components "
+                             f"(its candidates are their means), got {k}")
+        if hull and isinstance(self.net, RegressionNet):
+            raise ValueError(f"the hull check scores candidates by the prior's density; "
+                             f"a {self.net.method} regressor has none")
+
     @torch.no_grad()
     def propose_batch(self, clouds: Sequence[np.ndarray], k: int = 5, ranking: str = "joint",
                       seed: int = 0, hull: bool = False, keep_order: bool = False) -> list[list[Proposal]]:
@@ -224,23 +260,34 @@ class PlacementPrior:
                 :func:`hull_probability`, and the best k are returned.  The prior says
                 which faces exist, the visible hull which of them it can rest on.
         """
-        if ranking not in RANKINGS:
-            raise ValueError(f"ranking must be one of {RANKINGS}, got {ranking!r}")
-        if ranking != "density" and self.robustness is None:
-            raise ValueError(f"ranking {ranking!r} needs a robustness head; this model has none "
-                             f"(use ranking='density')")
-        if not 1 <= k <= 20:
-            raise ValueError(f"k must be in [1, 20], got {k}")
+        self._check_request(k, ranking, hull)
+        return self.propose_encoded(self.encode(clouds, seed, keep_order), k, ranking, hull)
+
+    @torch.no_grad()
+    def encode(self, clouds: Sequence[np.ndarray], seed: int = 0, keep_order: bool = False) -> EncodedClouds:
+        """Prepare several clouds (each (N_i, 3)) and run the network on them once.
+
+        :meth:`propose_encoded` then ranks them per ranking, head and hull check without
+        running the encoder again (the evaluation does so for its many variants).
+        """
         if len(clouds) == 0:
-            raise ValueError("propose_batch needs at least one cloud, got none")
-        if not isinstance(self.net, RegressionNet) and k > self.net.config.n_components:
-            raise ValueError(f"k must be <= the prior's {self.net.config.n_components} mixture components "
-                             f"(its candidates are their means), got {k}")
-        if hull and isinstance(self.net, RegressionNet):
-            raise ValueError(f"the hull check scores candidates by the prior's density; "
-                             f"a {self.net.method} regressor has none")
+            raise ValueError("need at least one cloud, got none")
         batch = torch.from_numpy(np.stack([prepare_cloud(c, self.n_points, seed, keep_order) for c in clouds]))
-        out = self._forward(batch)
+        return EncodedClouds(batch, self._forward(batch), self.weights_digest)
+
+    @torch.no_grad()
+    def propose_encoded(self, encoded: EncodedClouds, k: int = 5, ranking: str = "joint",
+                        hull: bool = False) -> list[list[Proposal]]:
+        """:meth:`propose_batch` on clouds :meth:`encode` ran through these weights (any head).
+
+        Raises:
+            ValueError: ``encoded`` came from other weights (or point count, or precision).
+        """
+        self._check_request(k, ranking, hull)
+        if encoded.weights != self.weights_digest:
+            raise ValueError(f"these clouds were encoded by other weights ({encoded.weights}); "
+                             f"this prior's are {self.weights_digest}")
+        batch, out = encoded.batch, encoded.out
         if isinstance(self.net, RegressionNet):
             p = self.net.propose(out, k=k, ranking=ranking)
         else:   # rerank the heads' K candidates, then cut to k: k = 1 is then the reranked top-1
@@ -286,9 +333,18 @@ class PlacementPrior:
         """The mixture parameters for one cloud (None for regressors), e.g. for plotting."""
         if isinstance(self.net, RegressionNet):
             return None
-        with torch.no_grad():
-            out = self._forward(torch.from_numpy(prepare_cloud(points_C, self.n_points, seed))[None])
+        out = self.encode([points_C], seed).out
         return {k: v[0].numpy() for k, v in self.net.mixture_C(out).items()}
+
+
+def _weights_digest(net: torch.nn.Module, n_points: int, bf16: bool) -> str:
+    """What an encoding depends on: every weight but the robustness head's, the point count, bf16."""
+    h = hashlib.sha256(f"{n_points}:{bf16}".encode())
+    for name, value in net.state_dict().items():
+        if not name.startswith("robustness."):
+            h.update(name.encode())
+            h.update(value.detach().contiguous().numpy().tobytes())
+    return h.hexdigest()[:16]
 
 
 def publish(checkpoint: str | Path, name: str | None = None, weights_dir: str | Path = WEIGHTS_DIR) -> Path:

@@ -98,6 +98,32 @@ def test_batched_equals_single(checkpoint, cloud):
         np.testing.assert_allclose([p.normal_C for p in single], [p.normal_C for p in batched], atol=1e-5)
 
 
+def test_one_encoding_ranks_as_propose_batch_for_every_head_ranking_and_hull(checkpoint, cloud):
+    """encode + propose_encoded is propose_batch; a load with the other head reuses the encoding."""
+    aligned = PlacementPrior.load(checkpoint)
+    mode = PlacementPrior.load(checkpoint, robustness="mode_supervised")
+    clouds = [cloud, cloud[:, [1, 0, 2]]]
+    encoded = aligned.encode(clouds, seed=3, keep_order=True)
+    assert encoded.batch.shape == (2, aligned.n_points, 3)
+    assert mode.weights_digest == aligned.weights_digest
+    q = {}
+    for name, prior in (("aligned", aligned), ("mode", mode)):
+        for ranking in ("density", "robustness", "joint"):
+            for hull in (False, True):
+                want = prior.propose_batch(clouds, 5, ranking, seed=3, hull=hull, keep_order=True)
+                got = prior.propose_encoded(encoded, 5, ranking, hull=hull)
+                assert [[p.to_dict() for p in c] for c in got] == [[p.to_dict() for p in c] for c in want]
+        q[name] = [p.robustness for p in prior.propose_encoded(encoded, 5, "density")[0]]
+    assert not np.allclose(q["aligned"], q["mode"])   # the two heads score the same candidates apart
+
+
+def test_an_encoding_is_refused_by_other_weights(checkpoint, tiny_mlp_checkpoint, cloud):
+    encoded = PlacementPrior.load(tiny_mlp_checkpoint).encode([cloud])
+    prior = PlacementPrior.load(checkpoint)
+    with pytest.raises(ValueError, match=r"these clouds were encoded by other weights \(\w+\); this prior's are \w+"):
+        prior.propose_encoded(encoded, ranking="density")
+
+
 def test_bad_inputs_fail_clearly(checkpoint):
     prior = PlacementPrior.load(checkpoint)
     with pytest.raises(ValueError, match=r"shape \(N, 3\)"):

@@ -11,7 +11,8 @@ For each set (a split of a ground-truth table) and each object in it, one task:
    Recall@k.
 2. Propose max(ks) normals per view with every method variant: geometric
    baselines (seeded per view and method), learned priors (one per checkpoint
-   and ranking / robustness head, batched over the object's views).
+   and ranking / robustness head, batched over the object's views; one encoder
+   pass per checkpoint, which every ranking, head and hull check reranks).
 3. Verify the proposals in rank order with
    :func:`fliptosee.sim.drops.verify_proposal` on the true object at its
    placement, through the persistent :mod:`~fliptosee.eval.verify_cache`.  With
@@ -199,8 +200,13 @@ def _method_rng(seed: int, object_index: int, placement: int, view: int, method:
         [seed, object_index, placement, view, zlib.crc32(method.encode())]))
 
 
-def _propose(config: EvalConfig, variant: Variant, checkpoint: str | None, draws) -> list[np.ndarray]:
-    """(K_v, 3) ranked proposals in C for each draw (view) of one object."""
+def _propose(config: EvalConfig, variant: Variant, checkpoint: str | None, draws,
+             encoded: dict) -> list[np.ndarray]:
+    """(K_v, 3) ranked proposals in C for each draw (view) of one object.
+
+    ``encoded`` maps a checkpoint to its encoding of these draws: every variant of a
+    checkpoint (rankings, heads, the hull check) ranks the one encoder pass.
+    """
     k = config.k_max
     if checkpoint is None:
         from fliptosee.baselines.geometric import GEOMETRIC_METHODS
@@ -211,9 +217,11 @@ def _propose(config: EvalConfig, variant: Variant, checkpoint: str | None, draws
                                                    variant.method.name))[0], dtype=float).reshape(-1, 3)
                 for d in draws]
     prior = _prior(checkpoint, variant.head)
-    # The views are sampled as the training views are (FPS, random order): used in their order.
-    batch = prior.propose_batch([d.observation.points_C for d in draws], k, variant.ranking, seed=config.seed,
-                                hull=variant.method.hull, keep_order=True)
+    if checkpoint not in encoded:
+        # The views are sampled as the training views are (FPS, random order): used in their order.
+        encoded[checkpoint] = prior.encode([d.observation.points_C for d in draws], seed=config.seed,
+                                           keep_order=True)
+    batch = prior.propose_encoded(encoded[checkpoint], k, variant.ranking, hull=variant.method.hull)
     return [np.array([p.normal_C for p in props], dtype=float).reshape(-1, 3) for props in batch]
 
 
@@ -259,11 +267,12 @@ def evaluate_object(set_index: int, object_index: int) -> dict:
         return outcome.success
 
     rows: dict[tuple[str, int], list[dict]] = {}
+    encoded: dict = {}
     try:
         for v in variants(config):
             for c, checkpoint in enumerate(v.method.checkpoints or (None,)):
                 out = []
-                for d, P in zip(draws, _propose(config, v, checkpoint, draws)):
+                for d, P in zip(draws, _propose(config, v, checkpoint, draws, encoded)):
                     success = np.zeros(len(P), dtype=bool)
                     n_verified = 0
                     for i, n_C in enumerate(P):
