@@ -185,7 +185,7 @@ class PlacementPrior:
         self.bf16 = resolve_bf16(bf16)
         self.n_points = int(checkpoint["train_config"]["n_points"])
         self.top_k = int(checkpoint["train_config"]["top_k"])   # the candidates the robustness heads were trained on
-        self.weights_digest = _weights_digest(self.net, self.n_points, self.bf16)
+        self.weights_digest = _weights_digest(self.net, self.n_points, self.bf16)   # of the weights as loaded
 
     @classmethod
     def load(cls, path: str | Path | None = None, robustness: str | None = "candidate_aligned",
@@ -260,7 +260,7 @@ class PlacementPrior:
                 :func:`hull_probability`, and the best k are returned.  The prior says
                 which faces exist, the visible hull which of them it can rest on.
         """
-        self._check_request(k, ranking, hull)
+        self._check_request(k, ranking, hull)   # before the encoder runs
         return self.propose_encoded(self.encode(clouds, seed, keep_order), k, ranking, hull)
 
     @torch.no_grad()
