@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -185,7 +186,6 @@ class PlacementPrior:
         self.bf16 = resolve_bf16(bf16)
         self.n_points = int(checkpoint["train_config"]["n_points"])
         self.top_k = int(checkpoint["train_config"]["top_k"])   # the candidates the robustness heads were trained on
-        self.weights_digest = _weights_digest(self.net, self.n_points, self.bf16)   # of the weights as loaded
 
     @classmethod
     def load(cls, path: str | Path | None = None, robustness: str | None = "candidate_aligned",
@@ -222,6 +222,12 @@ class PlacementPrior:
         if retain_memory:
             retain_freed_memory()
         return cls(net, ck, robustness, bf16)
+
+    @cached_property
+    def weights_digest(self) -> str:
+        """What an encoding depends on (every weight but the robustness head's, the point count,
+        bf16), hashed on first use: of the weights as they were then."""
+        return _weights_digest(self.net, self.n_points, self.bf16)
 
     def _forward(self, batch: torch.Tensor) -> dict[str, torch.Tensor]:
         return self.net.decode(*encode_in_K(self.net.encoder, batch, None, self.bf16))
@@ -261,7 +267,7 @@ class PlacementPrior:
                 which faces exist, the visible hull which of them it can rest on.
         """
         self._check_request(k, ranking, hull)   # before the encoder runs
-        return self.propose_encoded(self.encode(clouds, seed, keep_order), k, ranking, hull)
+        return self._rank(self.encode(clouds, seed, keep_order), k, ranking, hull)
 
     @torch.no_grad()
     def encode(self, clouds: Sequence[np.ndarray], seed: int = 0, keep_order: bool = False) -> EncodedClouds:
@@ -287,6 +293,10 @@ class PlacementPrior:
         if encoded.weights != self.weights_digest:
             raise ValueError(f"these clouds were encoded by other weights ({encoded.weights}); "
                              f"this prior's are {self.weights_digest}")
+        return self._rank(encoded, k, ranking, hull)
+
+    def _rank(self, encoded: EncodedClouds, k: int, ranking: str, hull: bool) -> list[list[Proposal]]:
+        """:meth:`propose_encoded` once the request and the encoding are checked."""
         batch, out = encoded.batch, encoded.out
         if isinstance(self.net, RegressionNet):
             p = self.net.propose(out, k=k, ranking=ranking)
@@ -338,7 +348,7 @@ class PlacementPrior:
 
 
 def _weights_digest(net: torch.nn.Module, n_points: int, bf16: bool) -> str:
-    """What an encoding depends on: every weight but the robustness head's, the point count, bf16."""
+    """:attr:`PlacementPrior.weights_digest`."""
     h = hashlib.sha256(f"{n_points}:{bf16}".encode())
     for name, value in net.state_dict().items():
         if not name.startswith("robustness."):
