@@ -227,7 +227,12 @@ class PlacementPrior:
     def weights_digest(self) -> str:
         """What an encoding depends on (every weight but the robustness head's, the point count,
         bf16), hashed on first use: of the weights as they were then."""
-        return _weights_digest(self.net, self.n_points, self.bf16)
+        h = hashlib.sha256(f"{self.n_points}:{self.bf16}".encode())
+        for name, value in self.net.state_dict().items():
+            if not name.startswith("robustness."):
+                h.update(name.encode())
+                h.update(value.detach().contiguous().numpy().tobytes())
+        return h.hexdigest()[:16]
 
     def _forward(self, batch: torch.Tensor) -> dict[str, torch.Tensor]:
         return self.net.decode(*encode_in_K(self.net.encoder, batch, None, self.bf16))
@@ -267,7 +272,7 @@ class PlacementPrior:
                 which faces exist, the visible hull which of them it can rest on.
         """
         self._check_request(k, ranking, hull)   # before the encoder runs
-        return self._rank(self.encode(clouds, seed, keep_order), k, ranking, hull)
+        return self._rank(*self._encode(clouds, seed, keep_order), k, ranking, hull)
 
     @torch.no_grad()
     def encode(self, clouds: Sequence[np.ndarray], seed: int = 0, keep_order: bool = False) -> EncodedClouds:
@@ -276,10 +281,15 @@ class PlacementPrior:
         :meth:`propose_encoded` then ranks them per ranking, head and hull check without
         running the encoder again (the evaluation does so for its many variants).
         """
+        return EncodedClouds(*self._encode(clouds, seed, keep_order), self.weights_digest)
+
+    def _encode(self, clouds: Sequence[np.ndarray], seed: int, keep_order: bool
+                ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """:meth:`encode` without the weights digest, which only :meth:`propose_encoded` reads."""
         if len(clouds) == 0:
             raise ValueError("need at least one cloud, got none")
         batch = torch.from_numpy(np.stack([prepare_cloud(c, self.n_points, seed, keep_order) for c in clouds]))
-        return EncodedClouds(batch, self._forward(batch), self.weights_digest)
+        return batch, self._forward(batch)
 
     @torch.no_grad()
     def propose_encoded(self, encoded: EncodedClouds, k: int = 5, ranking: str = "joint",
@@ -293,11 +303,11 @@ class PlacementPrior:
         if encoded.weights != self.weights_digest:
             raise ValueError(f"these clouds were encoded by other weights ({encoded.weights}); "
                              f"this prior's are {self.weights_digest}")
-        return self._rank(encoded, k, ranking, hull)
+        return self._rank(encoded.batch, encoded.out, k, ranking, hull)
 
-    def _rank(self, encoded: EncodedClouds, k: int, ranking: str, hull: bool) -> list[list[Proposal]]:
+    def _rank(self, batch: torch.Tensor, out: dict[str, torch.Tensor], k: int, ranking: str,
+              hull: bool) -> list[list[Proposal]]:
         """:meth:`propose_encoded` once the request and the encoding are checked."""
-        batch, out = encoded.batch, encoded.out
         if isinstance(self.net, RegressionNet):
             p = self.net.propose(out, k=k, ranking=ranking)
         else:   # rerank the heads' K candidates, then cut to k: k = 1 is then the reranked top-1
@@ -343,18 +353,9 @@ class PlacementPrior:
         """The mixture parameters for one cloud (None for regressors), e.g. for plotting."""
         if isinstance(self.net, RegressionNet):
             return None
-        out = self.encode([points_C], seed).out
+        with torch.no_grad():
+            out = self._encode([points_C], seed, keep_order=False)[1]
         return {k: v[0].numpy() for k, v in self.net.mixture_C(out).items()}
-
-
-def _weights_digest(net: torch.nn.Module, n_points: int, bf16: bool) -> str:
-    """:attr:`PlacementPrior.weights_digest`."""
-    h = hashlib.sha256(f"{n_points}:{bf16}".encode())
-    for name, value in net.state_dict().items():
-        if not name.startswith("robustness."):
-            h.update(name.encode())
-            h.update(value.detach().contiguous().numpy().tobytes())
-    return h.hexdigest()[:16]
 
 
 def publish(checkpoint: str | Path, name: str | None = None, weights_dir: str | Path = WEIGHTS_DIR) -> Path:
