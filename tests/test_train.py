@@ -158,7 +158,7 @@ def test_committed_weights_are_what_their_configs_train():
     cards = sorted(WEIGHTS_DIR.glob("*_blocks*.json"))
     assert [c.stem for c in cards] == ["gmm_blocks", "gmm_blocks_s1", "gmm_blocks_s2", "lsg_blocks", "lsg_blocks_s1",
                                        "lsg_blocks_s2", "mlp_blocks", "mlp_blocks_s1", "mlp_blocks_s2", "vmf_blocks",
-                                       "vmf_blocks_s1"]
+                                       "vmf_blocks_s1", "vmf_blocks_s2"]
     for path in cards:
         card = json.loads(path.read_text())
         trained = from_dict(TrainConfig, card["train_config"])
