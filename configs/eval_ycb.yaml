@@ -14,12 +14,11 @@ methods:
   - {name: gmm, label: GMM-MDN, checkpoints: [fliptosee/weights/gmm_blocks.pt, fliptosee/weights/gmm_blocks_s1.pt,
                                          fliptosee/weights/gmm_blocks_s2.pt],
      rankings: [density, robustness, joint], heads: [mode_supervised, candidate_aligned]}
-  - {name: vmf, label: vMF-MDN, checkpoints: [fliptosee/weights/vmf_blocks.pt, fliptosee/weights/vmf_blocks_s1.pt,
-                                         fliptosee/weights/vmf_blocks_s2.pt],
+  - {name: vmf, label: vMF-MDN, checkpoints: &vmf_seeds [fliptosee/weights/vmf_blocks.pt, fliptosee/weights/vmf_blocks_s1.pt,
+                                                     fliptosee/weights/vmf_blocks_s2.pt],
      rankings: [density, robustness, joint], heads: [mode_supervised, candidate_aligned]}
   # ours, beyond the paper: FlipToSee with the observed hull check (hull faces join the candidates)
-  - {name: vmf_hull, label: FlipToSee + hull check, checkpoints: [fliptosee/weights/vmf_blocks.pt, fliptosee/weights/vmf_blocks_s1.pt,
-                                         fliptosee/weights/vmf_blocks_s2.pt],
+  - {name: vmf_hull, label: FlipToSee + hull check, checkpoints: *vmf_seeds,
      rankings: [joint], heads: [candidate_aligned], hull: true}
   - {name: flip}
   - {name: random}
