@@ -13,7 +13,10 @@ an OOM kill) differs: Ray retries its unit (``max_retries``, Ray's default 3)
 and the other units go on; a local pool is then broken and fails every unit not
 yet finished, as :mod:`concurrent.futures` does (a rerun still skips the
 finished ones).  Ctrl-C (or
-closing the generator) cancels what has not finished.
+closing the generator) cancels what has not finished.  A dying parent (SIGTERM,
+SIGKILL, an OOM kill: no ``finally`` runs to shut the pool down) takes its local
+pool workers with it: each exits as soon as the parent is gone, mid-unit if need
+be, rather than running on as an orphan.
 
 Ray is optional (``pip install -e '.[ray]'``) and imported only by the Ray executor.
 """
@@ -24,7 +27,9 @@ import concurrent.futures as cf
 import math
 import multiprocessing as mp
 import os
+import threading
 import uuid
+from multiprocessing.connection import wait
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
@@ -94,9 +99,28 @@ def _drain(results: Iterator[tuple[Any, _Result]]) -> Iterator[tuple[Any, Any]]:
         raise first
 
 
+def _pool_worker_start(initializer: Callable[..., None] | None, initargs: tuple) -> None:
+    """First call in a pool worker: start watching the parent, then the caller's initializer."""
+    threading.Thread(target=_exit_with_parent, args=(mp.parent_process().sentinel,),
+                     name="exit-with-parent", daemon=True).start()
+    if initializer is not None:
+        initializer(*initargs)
+
+
+def _exit_with_parent(sentinel: int) -> None:
+    """Block until the parent process is gone (its end of the spawn pipe closes), then exit.
+
+    A pool whose parent was killed gets no shutdown: its idle workers would wait on the call
+    queue for ever and its busy ones finish a unit nobody will read.  ``os._exit`` skips
+    clean-up that could block on the dead parent (the queues' feeder threads).
+    """
+    wait([sentinel])
+    os._exit(1)
+
+
 def _map_pool(fn, items, workers, initializer, initargs):
     pool = cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
-                                  initializer=initializer, initargs=initargs)
+                                  initializer=_pool_worker_start, initargs=(initializer, initargs))
     futures = {pool.submit(fn, item): item for item in items}
 
     def completed():

@@ -1,10 +1,15 @@
-"""The executors: failure semantics of map_unordered, and dataset generation on local Ray —
+"""The executors: failure semantics of map_unordered, local pool workers that do not outlive
+a killed parent, and dataset generation on local Ray —
 byte-identical to the local executor, and complete and identical after a worker is killed
 and the run repeated.  The Ray tests skip when Ray is not installed (pip install -e '.[ray]')."""
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -61,6 +66,65 @@ def test_bad_arguments_and_missing_ray(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
     with pytest.raises(ImportError, match=r"pip install -e '\.\[ray\]'"):
         list(map_unordered(_half, [1], workers=1, executor="ray"))
+
+
+# A parent that fans out units which outlast it: each records its worker's pid, then sleeps.
+KILLED_PARENT = """
+import os, sys, time
+from pathlib import Path
+from fliptosee.executors import map_unordered
+
+def unit(i):
+    Path(sys.argv[1], f"{os.getpid()}.pid").touch()
+    time.sleep(600)
+
+if __name__ == "__main__":
+    for _ in map_unordered(unit, range(4), workers=2):
+        pass
+"""
+
+
+def _alive(pid: int) -> bool:
+    """Running (a zombie counts as gone: who reaps orphans depends on the machine's init)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+
+
+def _poll(condition, seconds: float) -> bool:
+    """Whether ``condition()`` holds within ``seconds`` (a liveness bound, not a speed check)."""
+    end = time.monotonic() + seconds
+    while not condition():
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.2)
+    return True
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_pool_workers_exit_when_the_parent_is_killed(tmp_path):
+    """SIGKILL runs no clean-up in the parent: its workers, mid-unit, must still go with it."""
+    script = tmp_path / "parent.py"
+    script.write_text(KILLED_PARENT)
+    pids = tmp_path / "pids"
+    pids.mkdir()
+    parent = subprocess.Popen([sys.executable, str(script), str(pids)], cwd=ROOT)
+    workers: list[int] = []
+    try:
+        assert _poll(lambda: len(list(pids.iterdir())) == 2, 120), "the pool's two units never started"
+        workers = [int(p.stem) for p in pids.iterdir()]
+        assert all(_alive(pid) for pid in workers)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+        assert _poll(lambda: not any(_alive(pid) for pid in workers), 30), \
+            f"pool workers {[p for p in workers if _alive(p)]} outlived their killed parent"
+    finally:
+        parent.kill()
+        for pid in workers:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
 
 
 # ---------------------------------------------------------------- local Ray
