@@ -29,8 +29,8 @@ import multiprocessing as mp
 import os
 import threading
 import uuid
-from multiprocessing.connection import wait
 from collections.abc import Callable, Iterable, Iterator
+from multiprocessing.connection import wait
 from typing import Any
 
 EXECUTORS = ("local", "ray")
