@@ -78,7 +78,8 @@ def main() -> None:
             print(f"{'warm' if i else first} run {i}: {out['wall']:.1f} s wall, "
                   f"{out['objects']} objects, "
                   f"{out['views']} views, {out['drops']} drops, hit rate {out['hit_rate']:.3f}, "
-                  f"summed per-object task time {out['object_seconds']:.1f} s")
+                  f"summed per-object task time {out['object_seconds']:.1f} s, "
+                  f"{out['summary_seconds']:.1f} s after the last object")
         cold, warm = runs[0], runs[1:]
         warm_wall = statistics.median(r["wall"] for r in warm) if warm else float("nan")
         per_drop = (f", {1e3 * cold['object_seconds'] / cold['drops']:.1f} ms task time per drop incl. proposing"

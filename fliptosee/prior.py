@@ -26,7 +26,8 @@ import torch
 from fliptosee.geometry.modes import EPS_RAD, pick_distinct
 from fliptosee.geometry.rotations import GRAVITY_C
 from fliptosee.memory import retain_freed_memory
-from fliptosee.models.canonical import encode_in_K
+from fliptosee.models.canonical import canonical_yaw, encode_in_K, to_K
+from fliptosee.models.pointnet2 import PointNet2Encoder
 from fliptosee.models.precision import resolve_bf16
 from fliptosee.models.regression import RegressionNet
 from fliptosee.models.robustness import RANKINGS, RobustnessHead
@@ -76,12 +77,12 @@ class EncodedClouds:
     the encoder and mixture do not depend on the head.
 
     Attributes:
-        batch: (B, n_points, 3) the clouds as :func:`prepare_cloud` returned them.
+        clouds: the :class:`PreparedClouds` (``clouds.batch``: (B, n_points, 3)).
         out: the network's outputs (feature, canonical frame, mixture or hypotheses).
         weights: :attr:`PlacementPrior.weights_digest` of the prior that encoded them.
     """
 
-    batch: torch.Tensor
+    clouds: PreparedClouds
     out: dict[str, torch.Tensor]
     weights: str
 
@@ -176,6 +177,49 @@ def prepare_cloud(points: np.ndarray, n_points: int, seed: int = 0, keep_order: 
     return (cloud / radius).astype(np.float32)
 
 
+class PreparedClouds:
+    """Clouds as :func:`prepare_cloud` returns them, and what depends on their points alone.
+
+    The encoder's FPS / ball-query indices (per sampling configuration) and the observed
+    hull faces are computed on first use and kept, so encoding the same clouds with
+    several priors (:meth:`PlacementPrior.encode`; the evaluation runs 12 checkpoints on
+    each object's views) computes them once.  Nothing kept depends on the weights, and
+    the indices are those the encoder computes itself, to the last bit: of the clouds in
+    their canonical frame K, in float32.
+
+    Attributes:
+        batch: (B, n_points, 3) float32.  n_points: the point count they were prepared for.
+    """
+
+    def __init__(self, clouds: Sequence[np.ndarray], n_points: int, seed: int = 0, keep_order: bool = False):
+        """Prepare each cloud with :func:`prepare_cloud` (``seed``, ``keep_order``: see there)."""
+        if len(clouds) == 0:
+            raise ValueError("need at least one cloud, got none")
+        self.batch = torch.from_numpy(np.stack([prepare_cloud(c, n_points, seed, keep_order) for c in clouds]))
+        self.n_points = n_points
+        self._indices: dict[tuple, tuple] = {}
+        self._hull_faces: list | None = None
+
+    def __len__(self) -> int:
+        return len(self.batch)
+
+    def indices(self, encoder: PointNet2Encoder) -> tuple:
+        """:meth:`PointNet2Encoder.indices` of the clouds in K, once per sampling configuration."""
+        c = encoder.config
+        key = (c.npoint, c.radius, c.nsample)
+        if key not in self._indices:
+            self._indices[key] = encoder.indices(to_K(self.batch, canonical_yaw(self.batch)))
+        return self._indices[key]
+
+    def hull_faces(self) -> list[list]:
+        """:func:`~fliptosee.geometry.stable_faces.observed_hull_faces` of each cloud, once."""
+        if self._hull_faces is None:
+            from fliptosee.geometry.stable_faces import observed_hull_faces
+
+            self._hull_faces = [observed_hull_faces(c) for c in self.batch.numpy().astype(float)]
+        return self._hull_faces
+
+
 class PlacementPrior:
     """A trained network (vMF/GMM prior with an optional robustness head, or a regressor)."""
 
@@ -234,8 +278,9 @@ class PlacementPrior:
                 h.update(value.detach().contiguous().numpy().tobytes())
         return h.hexdigest()[:16]
 
-    def _forward(self, batch: torch.Tensor) -> dict[str, torch.Tensor]:
-        return self.net.decode(*encode_in_K(self.net.encoder, batch, None, self.bf16))
+    def _forward(self, batch: torch.Tensor, indices: tuple | None = None) -> dict[str, torch.Tensor]:
+        """The network on prepared clouds (B, n_points, 3); ``indices``: the encoder's, if known."""
+        return self.net.decode(*encode_in_K(self.net.encoder, batch, indices, self.bf16))
 
     def _check_request(self, k: int, ranking: str, hull: bool) -> None:
         if ranking not in RANKINGS:
@@ -275,21 +320,30 @@ class PlacementPrior:
         return self._rank(*self._encode(clouds, seed, keep_order), k, ranking, hull)
 
     @torch.no_grad()
-    def encode(self, clouds: Sequence[np.ndarray], seed: int = 0, keep_order: bool = False) -> EncodedClouds:
+    def encode(self, clouds: Sequence[np.ndarray] | PreparedClouds, seed: int = 0,
+               keep_order: bool = False) -> EncodedClouds:
         """Prepare several clouds (each (N_i, 3)) and run the network on them once.
 
         :meth:`propose_encoded` then ranks them per ranking, head and hull check without
-        running the encoder again (the evaluation does so for its many variants).
+        running the encoder again (the evaluation does so for its many variants).  Given
+        :class:`PreparedClouds` (``seed`` and ``keep_order`` then unused), their kept
+        indices and hull faces serve every prior that encodes them.
+
+        Raises:
+            ValueError: prepared clouds of another point count than this prior's.
         """
         return EncodedClouds(*self._encode(clouds, seed, keep_order), self.weights_digest)
 
-    def _encode(self, clouds: Sequence[np.ndarray], seed: int, keep_order: bool
-                ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def _encode(self, clouds: Sequence[np.ndarray] | PreparedClouds, seed: int, keep_order: bool
+                ) -> tuple[PreparedClouds, dict[str, torch.Tensor]]:
         """:meth:`encode` without the weights digest, which only :meth:`propose_encoded` reads."""
-        if len(clouds) == 0:
-            raise ValueError("need at least one cloud, got none")
-        batch = torch.from_numpy(np.stack([prepare_cloud(c, self.n_points, seed, keep_order) for c in clouds]))
-        return batch, self._forward(batch)
+        if not isinstance(clouds, PreparedClouds):
+            clouds = PreparedClouds(clouds, self.n_points, seed, keep_order)
+        elif clouds.n_points != self.n_points:
+            raise ValueError(f"these clouds were prepared for {clouds.n_points} points; this prior "
+                             f"takes {self.n_points}")
+        # bf16 autocast rounds the K-frame points the encoder samples from: it computes its own.
+        return clouds, self._forward(clouds.batch, None if self.bf16 else clouds.indices(self.net.encoder))
 
     @torch.no_grad()
     def propose_encoded(self, encoded: EncodedClouds, k: int = 5, ranking: str = "joint",
@@ -303,9 +357,9 @@ class PlacementPrior:
         if encoded.weights != self.weights_digest:
             raise ValueError(f"these clouds were encoded by other weights ({encoded.weights}); "
                              f"this prior's are {self.weights_digest}")
-        return self._rank(encoded.batch, encoded.out, k, ranking, hull)
+        return self._rank(encoded.clouds, encoded.out, k, ranking, hull)
 
-    def _rank(self, batch: torch.Tensor, out: dict[str, torch.Tensor], k: int, ranking: str,
+    def _rank(self, clouds: PreparedClouds, out: dict[str, torch.Tensor], k: int, ranking: str,
               hull: bool) -> list[list[Proposal]]:
         """:meth:`propose_encoded` once the request and the encoding are checked."""
         if isinstance(self.net, RegressionNet):
@@ -314,19 +368,16 @@ class PlacementPrior:
             candidates = min(max(k, self.top_k), self.net.config.n_components)   # an M < top_k prior has M
             p = self.net.propose(out, k=k, ranking=ranking, candidates=candidates)
         if hull:
-            return self._hull_check(batch, out, p["normals"], k, ranking)
+            return self._hull_check(clouds, out, p["normals"], k, ranking)
         p = {name: v.numpy() for name, v in p.items()}
         q = np.exp(p["log_q"]) if "log_q" in p else None
         return [_proposals(p["normals"][b], p["density"][b], None if q is None else q[b], p["scores"][b])
-                for b in range(len(batch))]
+                for b in range(len(clouds))]
 
-    def _hull_check(self, batch: torch.Tensor, out: dict[str, torch.Tensor], prior_normals: torch.Tensor,
+    def _hull_check(self, clouds: PreparedClouds, out: dict[str, torch.Tensor], prior_normals: torch.Tensor,
                     k: int, ranking: str) -> list[list[Proposal]]:
         """:meth:`propose_batch` with ``hull=True``, given the prior's candidates (B, k', 3)."""
-        from fliptosee.geometry.stable_faces import observed_hull_faces
-
-        clouds = batch.numpy().astype(float)
-        faces = [observed_hull_faces(c) for c in clouds]
+        faces = clouds.hull_faces()
         extra = [hull_candidates(f, n, k) for f, n in zip(faces, prior_normals.numpy())]
         K0, E = prior_normals.shape[1], max(len(e) for e in extra)
         U = torch.cat([prior_normals, prior_normals[:, :1].expand(-1, E, -1)], dim=1).clone()  # pad: a unit normal
@@ -334,7 +385,7 @@ class PlacementPrior:
             U[b, K0:K0 + len(e)] = torch.from_numpy(e).to(U.dtype)
         s = {name: v.numpy().astype(float) for name, v in self.net.score_normals(out, U, ranking).items()}
         result = []
-        for b in range(len(batch)):
+        for b in range(len(clouds)):
             n = K0 + len(extra[b])
             normals = U[b, :n].numpy().astype(float)
             p_hull = _landing_probability(faces[b], normals)

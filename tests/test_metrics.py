@@ -94,6 +94,26 @@ def test_recall_matches_brute_force_on_random_inputs():
             assert (np.isnan(fast) and np.isnan(slow)) or fast == slow, (trial, k, fast, slow)
 
 
+def test_recall_table_is_each_view_matched_alone():
+    """One matching over many views' disjoint graphs gives every view's own recall (brute force)."""
+    rng = np.random.default_rng(1)
+    views, eps = [], 0.5
+    for _ in range(200):
+        n_t, n_p = rng.integers(0, 6), rng.integers(0, 8)
+        targets = unit(rng.normal(size=(n_t, 3))) if n_t else np.zeros((0, 3))
+        near = targets[rng.integers(0, n_t, n_p)] + 0.4 * rng.normal(size=(n_p, 3)) if n_t else \
+            rng.normal(size=(n_p, 3))
+        views.append((unit(near) if n_p else np.zeros((0, 3)), targets))
+    ks = (1, 2, 3, 5, 7)
+    table = metrics.recall_table(views, ks, eps)
+    slow = np.array([[metrics.recall_at_k_naive(P, Tg, k, eps) for k in ks] for P, Tg in views])
+    np.testing.assert_array_equal(np.isnan(table), np.isnan(slow))
+    np.testing.assert_array_equal(np.nan_to_num(table), np.nan_to_num(slow))
+    assert 0 < np.nanmean(table) < 1                       # neither trivially empty nor full
+    with pytest.raises(ValueError, match="ks is empty"):
+        metrics.recall_table(views, (), eps)
+
+
 def test_recall_bad_shapes():
     with pytest.raises(ValueError, match="proposals_C"):
         metrics.recall_at_k(np.zeros((2, 2)), np.eye(3), 1)

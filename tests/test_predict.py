@@ -104,7 +104,7 @@ def test_one_encoding_ranks_as_propose_batch_for_every_head_ranking_and_hull(che
     mode = PlacementPrior.load(checkpoint, robustness="mode_supervised")
     clouds = [cloud, cloud[:, [1, 0, 2]]]
     encoded = aligned.encode(clouds, seed=3, keep_order=True)
-    assert encoded.batch.shape == (2, aligned.n_points, 3)
+    assert encoded.clouds.batch.shape == (2, aligned.n_points, 3)
     assert mode.weights_digest == aligned.weights_digest
     q = {}
     for name, prior in (("aligned", aligned), ("mode", mode)):
@@ -115,6 +115,32 @@ def test_one_encoding_ranks_as_propose_batch_for_every_head_ranking_and_hull(che
                 assert [[p.to_dict() for p in c] for c in got] == [[p.to_dict() for p in c] for c in want]
         q[name] = [p.robustness for p in prior.propose_encoded(encoded, 5, "density")[0]]
     assert not np.allclose(q["aligned"], q["mode"])   # the two heads score the same candidates apart
+
+
+def test_prepared_clouds_serve_several_priors_exactly(checkpoint, tiny_mlp_checkpoint, cloud):
+    """Clouds prepared once and encoded by two networks: each output is bit for bit what the
+    encoder gives when it samples its own indices; indices and hull faces are computed once."""
+    from fliptosee.prior import PreparedClouds
+
+    vmf, mlp = PlacementPrior.load(checkpoint), PlacementPrior.load(tiny_mlp_checkpoint)
+    assert vmf.n_points == mlp.n_points
+    clouds = [cloud, cloud * [0.5, 1.0, 2.0]]
+    prepared = PreparedClouds(clouds, vmf.n_points, seed=3, keep_order=True)
+    for prior in (vmf, mlp):
+        encoded = prior.encode(prepared)
+        assert encoded.clouds is prepared
+        with torch.no_grad():
+            alone = prior._forward(prepared.batch)              # the encoder samples its own indices
+        assert alone.keys() == encoded.out.keys()
+        for name in alone:
+            assert torch.equal(alone[name], encoded.out[name]), name
+    assert prepared.indices(vmf.net.encoder) is prepared.indices(mlp.net.encoder)   # same sampling: once
+    hull = vmf.propose_encoded(vmf.encode(prepared), 5, "joint", hull=True)
+    assert prepared.hull_faces() is prepared.hull_faces()
+    assert [[p.to_dict() for p in c] for c in hull] == \
+        [[p.to_dict() for p in c] for c in vmf.propose_batch(clouds, 5, "joint", seed=3, hull=True, keep_order=True)]
+    with pytest.raises(ValueError, match="prepared for 512 points; this prior takes"):
+        vmf.encode(PreparedClouds(clouds, 512))
 
 
 def test_an_encoding_is_refused_by_other_weights(checkpoint, tiny_mlp_checkpoint, cloud):

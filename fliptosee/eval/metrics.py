@@ -80,6 +80,56 @@ def _adjacency(proposals_C: np.ndarray, targets_C: np.ndarray, eps_rad: float) -
     return angle_between(proposals_C[:, None, :], targets_C[None, :, :]) <= eps_rad
 
 
+def recall_table(views: Sequence[tuple[np.ndarray, np.ndarray]], ks: Sequence[int],
+                 eps_rad: float = EPS_RAD) -> np.ndarray:
+    """:func:`recall_at_k` of many views at several k, one scipy matching per k for them all.
+
+    The views' graphs are disjoint blocks of one bipartite graph (a view's proposals
+    have edges to its own targets only), so a maximum matching of the whole is a
+    maximum matching of every view, and its size per view is each view's recall.
+    A matching per view and k, mostly spent building small sparse matrices, was most of
+    the parent's time after a warm Table I evaluation; this is ~10x faster
+    (``benchmarks/recall_matching.py``).
+
+    Args:
+        views: (proposals_C (K_v, 3) ranked, normalised here; targets_C (T_v, 3)) per view.
+        ks: use each view's first k proposals.  eps_rad: edge where the angle is <= eps_rad.
+    Returns:
+        (V, len(ks)): matched / T_v in [0, 1]; NaN where T_v = 0.
+    """
+    ks = [_check_k(k) for k in ks]
+    if not ks:
+        raise ValueError("ks is empty")
+    rank, view, col = [], [], []                       # per edge: proposal rank, view, global target
+    n_targets = np.zeros(len(views), dtype=int)
+    first = 0                                          # the view's first global target
+    for v, (proposals_C, targets_C) in enumerate(views):
+        P = _check_normals("proposals_C", proposals_C)
+        T = _check_normals("targets_C", targets_C)
+        n_targets[v] = len(T)
+        if len(P) and len(T):
+            i, j = np.nonzero(_adjacency(P, T, eps_rad))
+            rank.append(i)
+            view.append(np.full(len(i), v))
+            col.append(first + j)
+        first += len(T)
+    rank, view, col = (np.concatenate(a) if a else np.zeros(0, dtype=int) for a in (rank, view, col))
+    out = np.zeros((len(views), len(ks)))
+    base = max(ks)                                     # row key view * base + rank, rank < k <= base
+    for c, k in enumerate(ks):
+        keep = rank < k
+        # One row per (view, rank) with an edge; proposals without edges never match.
+        rows, row_of_edge = np.unique(view[keep] * base + rank[keep], return_inverse=True)
+        if len(rows):
+            adj = csr_matrix((np.ones(len(row_of_edge), dtype=np.int8), (row_of_edge, col[keep])),
+                             shape=(len(rows), first))
+            # perm_type="column": for each row (proposal) the matched target, or -1.
+            match = maximum_bipartite_matching(adj, perm_type="column")
+            out[:, c] = np.bincount(rows[match >= 0] // base, minlength=len(views))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n_targets[:, None] > 0, out / np.maximum(n_targets, 1)[:, None], np.nan)
+
+
 def recall_at_k(proposals_C: np.ndarray, targets_C: np.ndarray, k: int,
                 eps_rad: float = EPS_RAD) -> float:
     """Share of targets matched by the top k proposals (maximum bipartite matching).
@@ -90,17 +140,7 @@ def recall_at_k(proposals_C: np.ndarray, targets_C: np.ndarray, k: int,
     Returns:
         matched / T in [0, 1]; NaN when T = 0.
     """
-    k = _check_k(k)
-    P = _check_normals("proposals_C", proposals_C)[:k]
-    T = _check_normals("targets_C", targets_C)
-    if len(T) == 0:
-        return float("nan")
-    if len(P) == 0:
-        return 0.0
-    adj = _adjacency(P, T, eps_rad)
-    # perm_type="column": for each row (proposal) the matched target, or -1.
-    match = maximum_bipartite_matching(csr_matrix(adj.astype(np.int8)), perm_type="column")
-    return float(np.sum(match >= 0)) / len(T)
+    return float(recall_table([(proposals_C, targets_C)], [k], eps_rad)[0, 0])
 
 
 def recall_at_k_naive(proposals_C: np.ndarray, targets_C: np.ndarray, k: int,
@@ -198,8 +238,7 @@ def evaluate_views(records: Sequence[ViewRecord], ks: Sequence[int] = KS,
     per_view = {
         "success": np.array([[success_at_k(r.success, k) for k in ks] for r in records], dtype=float),
         "checks": np.array([[checks_at_k(r.success, k) for k in ks] for r in records], dtype=float),
-        "recall": np.array([[recall_at_k(r.proposals_C, r.targets_C, k, eps_rad) for k in ks]
-                            for r in records]),
+        "recall": recall_table([(r.proposals_C, r.targets_C) for r in records], ks, eps_rad),
     }
     obj = [r.object_id for r in records]
     plc = [r.placement_id for r in records]

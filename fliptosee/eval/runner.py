@@ -201,11 +201,13 @@ def _method_rng(seed: int, object_index: int, placement: int, view: int, method:
 
 
 def _propose(config: EvalConfig, variant: Variant, checkpoint: str | None, draws,
-             encoded: dict) -> list[np.ndarray]:
+             prepared: dict, encoded: dict) -> list[np.ndarray]:
     """(K_v, 3) ranked proposals in C for each draw (view) of one object.
 
     ``encoded`` maps a checkpoint to its encoding of these draws: every variant of a
-    checkpoint (rankings, heads, the hull check) ranks the one encoder pass.
+    checkpoint (rankings, heads, the hull check) ranks the one encoder pass.  ``prepared``
+    maps a point count to the draws' :class:`~fliptosee.prior.PreparedClouds`: every
+    checkpoint encodes them, so their FPS / ball-query indices and hull faces are computed once.
     """
     k = config.k_max
     if checkpoint is None:
@@ -218,9 +220,13 @@ def _propose(config: EvalConfig, variant: Variant, checkpoint: str | None, draws
                 for d in draws]
     prior = _prior(checkpoint, variant.head)
     if checkpoint not in encoded:
-        # The views are sampled as the training views are (FPS, random order): used in their order.
-        encoded[checkpoint] = prior.encode([d.observation.points_C for d in draws], seed=config.seed,
-                                           keep_order=True)
+        from fliptosee.prior import PreparedClouds
+
+        if prior.n_points not in prepared:
+            # The views are sampled as the training views are (FPS, random order): used in their order.
+            prepared[prior.n_points] = PreparedClouds([d.observation.points_C for d in draws], prior.n_points,
+                                                      seed=config.seed, keep_order=True)
+        encoded[checkpoint] = prior.encode(prepared[prior.n_points])
     batch = prior.propose_encoded(encoded[checkpoint], k, variant.ranking, hull=variant.method.hull)
     return [np.array([p.normal_C for p in props], dtype=float).reshape(-1, 3) for props in batch]
 
@@ -267,12 +273,13 @@ def evaluate_object(set_index: int, object_index: int) -> dict:
         return outcome.success
 
     rows: dict[tuple[str, int], list[dict]] = {}
+    prepared: dict = {}
     encoded: dict = {}
     try:
         for v in variants(config):
             for c, checkpoint in enumerate(v.method.checkpoints or (None,)):
                 out = []
-                for d, P in zip(draws, _propose(config, v, checkpoint, draws, encoded)):
+                for d, P in zip(draws, _propose(config, v, checkpoint, draws, prepared, encoded)):
                     success = np.zeros(len(P), dtype=bool)
                     n_verified = 0
                     for i, n_C in enumerate(P):
@@ -352,7 +359,8 @@ def run(config: EvalConfig, progress: bool = True, executor: str = "local", addr
         {"results": [json paths], "reports": [md/png paths], "objects": n evaluated,
          "objects_in_sets": n without max_objects, "object_seconds": summed per-object task time, "views": n,
          "drops": verifications simulated, "cache_hits": n, "cache_misses": n,
-         "hit_rate": hits / (hits + misses), "seconds": wall time}.
+         "hit_rate": hits / (hits + misses), "seconds": wall time,
+         "summary_seconds": of it, after the last object (metrics, result files, reports)}.
     """
     t0 = time.perf_counter()
     tables = check_inputs(config)
@@ -383,6 +391,7 @@ def run(config: EvalConfig, progress: bool = True, executor: str = "local", addr
             torch.set_num_threads(threads)
             _STATE.clear()
     bar.close()
+    t_summary = time.perf_counter()
     done.sort(key=lambda o: (o["set"], o["object_index"]))
 
     paths = []
@@ -406,4 +415,5 @@ def run(config: EvalConfig, progress: bool = True, executor: str = "local", addr
     summary["reports"] = [str(p) for p in write_reports(config.results_dir, config.name,
                                                          [s.name for s in config.sets])]
     summary["seconds"] = time.perf_counter() - t0
+    summary["summary_seconds"] = time.perf_counter() - t_summary
     return summary
