@@ -12,7 +12,8 @@ For each set (a split of a ground-truth table) and each object in it, one task:
 2. Propose max(ks) normals per view with every method variant: geometric
    baselines (seeded per view and method), learned priors (one per checkpoint
    and ranking / robustness head, batched over the object's views; one encoder
-   pass per checkpoint, which every ranking, head and hull check reranks).
+   pass per checkpoint, which every ranking, head and hull check reranks, on views
+   prepared once, whose sampling indices and hull faces every checkpoint shares).
 3. Verify the proposals in rank order with
    :func:`fliptosee.sim.drops.verify_proposal` on the true object at its
    placement, through the persistent :mod:`~fliptosee.eval.verify_cache`.  With
