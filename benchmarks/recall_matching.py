@@ -21,9 +21,9 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import maximum_bipartite_matching
 
-from fliptosee.eval.metrics import KS, recall_table
+from fliptosee.eval.metrics import KS, _adjacency, recall_table
 from fliptosee.geometry.modes import EPS_RAD
-from fliptosee.geometry.rotations import angle_between, unit
+from fliptosee.geometry.rotations import unit
 
 
 def per_view(views, ks, eps_rad):
@@ -32,7 +32,7 @@ def per_view(views, ks, eps_rad):
     for v, (P, T) in enumerate(views):
         if not len(T):
             continue
-        adj = angle_between(unit(P)[:, None, :], unit(T)[None, :, :]) <= eps_rad
+        adj = _adjacency(unit(P), unit(T), eps_rad)
         for c, k in enumerate(ks):
             match = maximum_bipartite_matching(csr_matrix(adj[:k].astype(np.int8)), perm_type="column")
             out[v, c] = np.sum(match >= 0) / len(T)

@@ -189,6 +189,7 @@ class PreparedClouds:
 
     Attributes:
         batch: (B, n_points, 3) float32.  n_points: the point count they were prepared for.
+        R_CK: (B, 3, 3) their :func:`~fliptosee.models.canonical.canonical_yaw`.
     """
 
     def __init__(self, clouds: Sequence[np.ndarray], n_points: int, seed: int = 0, keep_order: bool = False):
@@ -197,6 +198,7 @@ class PreparedClouds:
             raise ValueError("need at least one cloud, got none")
         self.batch = torch.from_numpy(np.stack([prepare_cloud(c, n_points, seed, keep_order) for c in clouds]))
         self.n_points = n_points
+        self.R_CK = canonical_yaw(self.batch)
         self._indices: dict[tuple, tuple] = {}
         self._hull_faces: list | None = None
 
@@ -208,7 +210,7 @@ class PreparedClouds:
         c = encoder.config
         key = (c.npoint, c.radius, c.nsample)
         if key not in self._indices:
-            self._indices[key] = encoder.indices(to_K(self.batch, canonical_yaw(self.batch)))
+            self._indices[key] = encoder.indices(to_K(self.batch, self.R_CK))
         return self._indices[key]
 
     def hull_faces(self) -> list[list]:
@@ -278,9 +280,10 @@ class PlacementPrior:
                 h.update(value.detach().contiguous().numpy().tobytes())
         return h.hexdigest()[:16]
 
-    def _forward(self, batch: torch.Tensor, indices: tuple | None = None) -> dict[str, torch.Tensor]:
-        """The network on prepared clouds (B, n_points, 3); ``indices``: the encoder's, if known."""
-        return self.net.decode(*encode_in_K(self.net.encoder, batch, indices, self.bf16))
+    def _forward(self, batch: torch.Tensor, indices: tuple | None = None,
+                 R_CK: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """The network on prepared clouds (B, n_points, 3); ``indices``, ``R_CK``: theirs, if known."""
+        return self.net.decode(*encode_in_K(self.net.encoder, batch, indices, self.bf16, R_CK))
 
     def _check_request(self, k: int, ranking: str, hull: bool) -> None:
         if ranking not in RANKINGS:
@@ -343,7 +346,8 @@ class PlacementPrior:
             raise ValueError(f"these clouds were prepared for {clouds.n_points} points; this prior "
                              f"takes {self.n_points}")
         # bf16 autocast rounds the K-frame points the encoder samples from: it computes its own.
-        return clouds, self._forward(clouds.batch, None if self.bf16 else clouds.indices(self.net.encoder))
+        indices = None if self.bf16 else clouds.indices(self.net.encoder)
+        return clouds, self._forward(clouds.batch, indices, clouds.R_CK)
 
     @torch.no_grad()
     def propose_encoded(self, encoded: EncodedClouds, k: int = 5, ranking: str = "joint",

@@ -56,13 +56,15 @@ def to_C(v_K: Tensor, R_CK: Tensor) -> Tensor:
     return v_K @ R_CK.transpose(1, 2)
 
 
-def encode_in_K(encoder, points_C: Tensor, indices=None, bf16: bool = False) -> tuple[Tensor, Tensor]:
+def encode_in_K(encoder, points_C: Tensor, indices=None, bf16: bool = False,
+                R_CK: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """Run ``encoder`` on the cloud in its canonical frame: (h (B, D) float32, R_CK (B, 3, 3)).
 
     ``bf16`` runs the encoder under bfloat16 autocast (training); h is returned in float32.
     ``indices`` (FPS / ball query) are those of ``points_C``: a yaw keeps every distance.
+    ``R_CK``: :func:`canonical_yaw` of ``points_C`` if the caller has it, else computed here.
     """
-    R_CK = canonical_yaw(points_C)
+    R_CK = canonical_yaw(points_C) if R_CK is None else R_CK
     with torch.autocast(points_C.device.type, dtype=torch.bfloat16, enabled=bf16):
         h = encoder(to_K(points_C, R_CK), indices)
     return h.float(), R_CK
