@@ -5,8 +5,8 @@
     .venv/bin/python benchmarks/eval_cost.py --cache-dir cache/verify --repeats 1  # warm, after an evaluate
 
 Table I = every method with the density ranking, plus FlipToSee (vMF, joint,
-candidate-aligned) and FlipToSee + hull check, on the sets of ``--config`` (Block ID
-test + Block OOD).
+candidate-aligned), FlipToSee + hull check and the mirror average's rows, on the sets of
+``--config`` (Block ID test + Block OOD).
 The cold run starts from an empty verification cache in a temporary folder
 (proposals shared within the run still hit); the warm runs reuse it, so they
 simulate nothing and cost rendering + proposing + scoring.  ``--cache-dir`` uses an
@@ -33,10 +33,10 @@ from fliptosee.eval.runner import run
 
 def table_one(config: EvalConfig, geometric_only: bool) -> EvalConfig:
     """Only what Table I needs: density ranking, plus joint/candidate-aligned for vMF (FlipToSee);
-    a hull-check method keeps its own variants (its row is FlipToSee + hull check)."""
+    a hull-check or mirror-average method keeps its own variants (its rows are ours, beyond the paper)."""
     methods = []
     for m in config.methods:
-        if not m.learned or m.hull:
+        if not m.learned or m.hull or m.mirror:
             methods.append(m)
         elif not geometric_only:
             rankings = ("density", "joint") if m.name == "vmf" and "joint" in m.rankings else ("density",)

@@ -8,12 +8,13 @@ ranking="joint")`` call, end to end (clean + resample + normalise, canonical yaw
 FPS / ball query, encoder, mixture head, top-k, robustness head, rerank), and the
 median of each stage on its own, with the encoder in float32 and under bf16 autocast
 (``PlacementPrior.load(bf16=True)``, as trained); then float32 with the observed hull
-check (``hull=True``), the three interleaved (rotating order), as are the stages.
+check (``hull=True``) and with the mirror average (``mirror=True``), the four interleaved
+(rotating order), as are the stages.
 Goal (issue 4): <= 10 ms on this CPU (prior plus rerank, no hull).
 
 ``PlacementPrior.load`` lets glibc keep freed memory (:mod:`fliptosee.memory`);
 ``--glibc-defaults`` loads without that, for an A/B of alternated runs.  The header
-of each end-to-end table gives the minor page faults per call, averaged over its three
+of each end-to-end table gives the minor page faults per call, averaged over its
 variants.
 """
 
@@ -80,10 +81,12 @@ def main() -> None:
             "float32": lambda: prior.propose(cloud, k=5, ranking="joint"),
             "bf16 encoder": lambda: prior16.propose(cloud, k=5, ranking="joint"),
             "float32 + hull check": lambda: prior.propose(cloud, k=5, ranking="joint", hull=True),
+            "float32 + mirror average": lambda: prior.propose(cloud, k=5, ranking="joint", mirror=True),
         }, args.repeats)
-        faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults) / (3 * (args.repeats + 5))
+        calls = len(end_to_end) * (args.repeats + 5)
+        faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults) / calls
         print(f"\n{threads} thread(s), propose(k=5, ranking='joint') end to end ({faults:.0f} minor faults a call, "
-              f"mean of the three)")
+              f"mean of the {len(end_to_end)})")
         for name, t in end_to_end.items():
             print(f"  {name:<26} {statistics.median(t):6.2f} ({np.percentile(t, 90):6.2f})")
 

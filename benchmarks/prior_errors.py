@@ -8,7 +8,8 @@ training views, un-augmented), it reports:
 - the Success@1 proxy (top-1 within 10 deg of a valid alternative) for the density
   score, the mixture weight alone, the full-mixture log density at each mean, the
   robustness and joint rankings of each robustness head, and each of those with the
-  observed hull check (``PlacementPrior.propose(hull=True)``), and CHSA's for reference;
+  observed hull check (``PlacementPrior.propose(hull=True)``), the mirror average
+  (``mirror=True``) and both, and CHSA's for reference;
 - how often any of the top 5 is right (the ceiling for reranking);
 - the angle from the density top-1 to the nearest valid alternative: is a miss a
   slightly-off mean (10-20 deg) or another face (> 20 deg)?
@@ -71,12 +72,15 @@ def probe(priors: dict[str, PlacementPrior], cache: ViewCache, rows: np.ndarray,
             for ranking in ("robustness", "joint"):
                 n = prior.net.propose(o, k=5, ranking=ranking)["normals"][:, :1]
                 hits.setdefault(f"{ranking} ({kind})", []).append(nearest_angle_deg(n, T, M)[:, 0] <= 10.0)
-        for kind, prior in priors.items():   # the observed hull check on top of each ranking
+        for kind, prior in priors.items():   # the hull check and the mirror average on each ranking
             ranking = "density" if kind == "density" else "joint"
-            props = prior.propose_batch(list(cache.points_C[idx]), 5, ranking, hull=True, keep_order=True)
-            n = torch.tensor(np.array([[p[0].normal_C] for p in props]), dtype=T.dtype)
-            hits.setdefault(f"{ranking}{'' if kind == 'density' else f' ({kind})'} + hull check", []).append(
-                nearest_angle_deg(n, T, M)[:, 0] <= 10.0)
+            name = f"{ranking}{'' if kind == 'density' else f' ({kind})'}"
+            for hull, mirror in ((True, False), (False, True), (True, True)):
+                props = prior.propose_batch(list(cache.points_C[idx]), 5, ranking, hull=hull, keep_order=True,
+                                            mirror=mirror)
+                n = torch.tensor(np.array([[p[0].normal_C] for p in props]), dtype=T.dtype)
+                extension = " + ".join(e for e, on in (("hull check", hull), ("mirror average", mirror)) if on)
+                hits.setdefault(f"{name} + {extension}", []).append(nearest_angle_deg(n, T, M)[:, 0] <= 10.0)
         for b, row in enumerate(idx):   # the geometric baseline on the same clouds, for reference
             n = chsa(cache.points_C[row].astype(float), 1)[0]
             hit = len(n) > 0 and bool(nearest_angle_deg(torch.tensor(n[None], dtype=T.dtype), T[b:b + 1],

@@ -7,6 +7,7 @@ method: vmf
 weights: null
 k: 5
 hull: false          # true: the observed hull check on the prior's proposals (ours, beyond the paper)
+mirror: false        # true: the mirror average of the prior's proposals (ours, beyond the paper)
 html: runs/demo/demo.html
 out_dir: runs/demo
 seed: 0

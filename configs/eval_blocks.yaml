@@ -22,6 +22,9 @@ methods:
   # ours, beyond the paper: FlipToSee with the observed hull check (hull faces join the candidates)
   - {name: vmf_hull, label: FlipToSee + hull check, checkpoints: *vmf_seeds,
      rankings: [joint], heads: [candidate_aligned], hull: true}
+  # ours, beyond the paper: each prediction averaged with the prediction on the cloud's mirror image
+  - {name: vmf_mirror, label: vMF-MDN + mirror average, checkpoints: *vmf_seeds,
+     rankings: [density, joint], heads: [candidate_aligned], mirror: true}
   - {name: flip}
   - {name: random}
 workers: 2

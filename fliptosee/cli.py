@@ -68,7 +68,7 @@ def _predict(args: argparse.Namespace) -> int:
 
     prior = PlacementPrior.load(args.weights, bf16=args.bf16)
     points = read_cloud(args.cloud)
-    proposals = prior.propose(points, k=args.k, ranking=args.ranking, hull=args.hull)
+    proposals = prior.propose(points, k=args.k, ranking=args.ranking, hull=args.hull, mirror=args.mirror)
     if args.json:
         print(json.dumps({"proposals": [p.to_dict() for p in proposals]}))
     else:
@@ -98,7 +98,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     config = with_user_inputs(load_config(EvalConfig, args.config, args.set), tuple(args.checkpoint),
                               args.name or "user", tuple(args.ranking or ["density"]),
                               tuple(args.robustness or ["candidate_aligned"]), args.table, args.split,
-                              args.mesh_dir, args.hull)
+                              args.mesh_dir, args.hull, args.mirror)
     out = run(config, progress=not args.quiet, executor=args.executor, address=args.address)
     print(f"{out['objects']} objects, {out['views']} views, {out['drops']} drops simulated, "
           f"verification cache hit rate {out['hit_rate']:.1%}, {out['seconds']:.1f} s")
@@ -120,8 +120,9 @@ def _demo(args: argparse.Namespace) -> int:
             overrides.append(f"{key}={value}")
     if args.meshcat:
         overrides.append("meshcat=true")
-    if args.hull:
-        overrides.append("hull=true")
+    for flag in ("hull", "mirror"):
+        if getattr(args, flag):
+            overrides.append(f"{flag}=true")
     result = run(load_config(DemoConfig, args.config, overrides), progress=not args.quiet)
     print(f"demo: {len(result.steps) - 1} regrasp steps in {result.seconds:.1f} s; coverage "
           + " -> ".join(f"{100 * c:.1f} %" for c in result.coverages))
@@ -179,6 +180,9 @@ def main(argv: list[str] | None = None) -> int:
     pr.add_argument("--hull", action="store_true",
                     help="the observed hull check: add the visible hull's stable faces to the candidates and "
                          "score all by prior and hull (an extension of the paper; see README)")
+    pr.add_argument("--mirror", action="store_true",
+                    help="the mirror average: also run the prior on the cloud's mirror image and score every "
+                         "candidate by both (an extension of the paper; see README)")
     pr.add_argument("--json", action="store_true", help="print JSON")
     pr.add_argument("--plot", default=None, metavar="OUT.png", help="draw the cloud, proposals and density")
     pr.set_defaults(func=_predict)
@@ -196,6 +200,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="robustness heads of --checkpoint (default: candidate_aligned)")
     ev.add_argument("--hull", action="store_true",
                     help="also evaluate --checkpoint with the observed hull check (as <name>_hull)")
+    ev.add_argument("--mirror", action="store_true",
+                    help="also evaluate --checkpoint with the mirror average (as <name>_mirror)")
     ev.add_argument("--table", default=None, help="evaluate this ground-truth table directory instead ...")
     ev.add_argument("--split", default=None, help="... on this split (with --table)")
     ev.add_argument("--mesh-dir", default=None, help="mesh folder (<id>/textured.obj) of a YCB-style table")
@@ -216,6 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     dm.add_argument("--weights", default=None, metavar="MODEL.pt",
                     help="checkpoint for --method vmf (default: the committed fliptosee/weights/vmf_blocks.pt)")
     dm.add_argument("--hull", action="store_true", help="the observed hull check on the vmf proposals (see README)")
+    dm.add_argument("--mirror", action="store_true", help="the mirror average of the vmf proposals (see README)")
     dm.add_argument("--out-dir", default=None, help="where the per-step cloud PNGs go (default runs/demo)")
     dm.add_argument("--seed", type=int, default=None, help="the run's seed (default 0)")
     dm.add_argument("--meshcat", action="store_true", help="serve Meshcat live on localhost; wait for Ctrl-C")

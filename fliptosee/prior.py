@@ -15,6 +15,7 @@ frame: rotate the object so that n points along gravity [0, 0, -1].
 from __future__ import annotations
 
 import hashlib
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -30,13 +31,15 @@ from fliptosee.models.canonical import canonical_yaw, encode_in_K, to_K
 from fliptosee.models.pointnet2 import PointNet2Encoder
 from fliptosee.models.precision import resolve_bf16
 from fliptosee.models.regression import RegressionNet
-from fliptosee.models.robustness import RANKINGS, RobustnessHead
+from fliptosee.models.robustness import RANKINGS, RobustnessHead, rank
 from fliptosee.models.train import build_net, load_checkpoint, save_checkpoint, write_model_card
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "vmf_blocks.pt"
 MIN_POINTS = 32
 HULL_FLOOR = 1e-3   # hull check: score += log(p_hull + HULL_FLOOR); a normal with no stable face drops ~7 nats
+# The mirror average: x -> -x keeps gravity, and the mirror image of a resting object rests on the mirrored faces.
+MIRROR = torch.tensor([-1.0, 1.0, 1.0])
 
 
 @dataclass(frozen=True)
@@ -46,8 +49,10 @@ class Proposal:
     Attributes:
         normal_C: (3,) unit normal in the input frame.
         density: the mixture's density score of the component (log pi + log C3 + kappa for vMF);
-            with the hull check, the mixture's log density at the normal.
-        robustness: q in [0, 1] from the robustness head, or None without one.
+            with the hull check, the mixture's log density at the normal; with the mirror
+            average, the log of the mean of the two mixtures' densities there.
+        robustness: q in [0, 1] from the robustness head (the geometric mean of the two with
+            the mirror average), or None without one.
         score: the ranking score (density, log q or their sum; plus log(hull + HULL_FLOOR)
             with the hull check).
         hull: with the hull check, the observed hull's landing probability for this normal.
@@ -80,11 +85,13 @@ class EncodedClouds:
         clouds: the :class:`PreparedClouds` (``clouds.batch``: (B, n_points, 3)).
         out: the network's outputs (feature, canonical frame, mixture or hypotheses).
         weights: :attr:`PlacementPrior.weights_digest` of the prior that encoded them.
+        out_mirror: its outputs on ``clouds.mirrored`` (``encode(..., mirror=True)``), else None.
     """
 
     clouds: PreparedClouds
     out: dict[str, torch.Tensor]
     weights: str
+    out_mirror: dict[str, torch.Tensor] | None = None
 
 
 def _proposals(normals: np.ndarray, density: np.ndarray, q: np.ndarray | None, scores: np.ndarray,
@@ -196,11 +203,25 @@ class PreparedClouds:
         """Prepare each cloud with :func:`prepare_cloud` (``seed``, ``keep_order``: see there)."""
         if len(clouds) == 0:
             raise ValueError("need at least one cloud, got none")
-        self.batch = torch.from_numpy(np.stack([prepare_cloud(c, n_points, seed, keep_order) for c in clouds]))
-        self.n_points = n_points
-        self.R_CK = canonical_yaw(self.batch)
+        self._keep(torch.from_numpy(np.stack([prepare_cloud(c, n_points, seed, keep_order) for c in clouds])))
+
+    def _keep(self, batch: torch.Tensor) -> None:
+        self.batch = batch
+        self.n_points = batch.shape[1]
+        self.R_CK = canonical_yaw(batch)
         self._indices: dict[tuple, tuple] = {}
         self._hull_faces: list | None = None
+
+    @cached_property
+    def mirrored(self) -> PreparedClouds:
+        """The clouds' mirror images (x -> -x, gravity kept), for the mirror average; made once.
+
+        They have their own canonical frame, indices and hull faces: a reflection turns the
+        frame K into a left-handed one, so the encoder sees other points, not the same ones.
+        """
+        mirrored = PreparedClouds.__new__(PreparedClouds)
+        mirrored._keep(self.batch * MIRROR)
+        return mirrored
 
     def __len__(self) -> int:
         return len(self.batch)
@@ -285,7 +306,7 @@ class PlacementPrior:
         """The network on prepared clouds (B, n_points, 3); ``indices``, ``R_CK``: theirs, if known."""
         return self.net.decode(*encode_in_K(self.net.encoder, batch, indices, self.bf16, R_CK))
 
-    def _check_request(self, k: int, ranking: str, hull: bool) -> None:
+    def _check_request(self, k: int, ranking: str, hull: bool, mirror: bool) -> None:
         if ranking not in RANKINGS:
             raise ValueError(f"ranking must be one of {RANKINGS}, got {ranking!r}")
         if ranking != "density" and self.robustness is None:
@@ -296,13 +317,14 @@ class PlacementPrior:
         if not isinstance(self.net, RegressionNet) and k > self.net.config.n_components:
             raise ValueError(f"k must be <= the prior's {self.net.config.n_components} mixture components "
                              f"(its candidates are their means), got {k}")
-        if hull and isinstance(self.net, RegressionNet):
-            raise ValueError(f"the hull check scores candidates by the prior's density; "
-                             f"a {self.net.method} regressor has none")
+        if (hull or mirror) and isinstance(self.net, RegressionNet):
+            raise ValueError(f"the {'hull check' if hull else 'mirror average'} scores candidates by the "
+                             f"prior's density; a {self.net.method} regressor has none")
 
     @torch.no_grad()
     def propose_batch(self, clouds: Sequence[np.ndarray], k: int = 5, ranking: str = "joint",
-                      seed: int = 0, hull: bool = False, keep_order: bool = False) -> list[list[Proposal]]:
+                      seed: int = 0, hull: bool = False, keep_order: bool = False,
+                      mirror: bool = False) -> list[list[Proposal]]:
         """Ranked proposals for each of several clouds (each (N_i, 3), any N_i).
 
         Args:
@@ -318,98 +340,134 @@ class PlacementPrior:
                 density, plus log q per ``ranking``) plus log(p + HULL_FLOOR), p its
                 :func:`hull_probability`, and the best k are returned.  The prior says
                 which faces exist, the visible hull which of them it can rest on.
+            mirror: the mirror average (an extension of the paper; see BUILD-NOTES).  The
+                prior also runs on each cloud's mirror image (:attr:`PreparedClouds.mirrored`;
+                physics is mirror-symmetric, the network is not), whose candidates, mirrored
+                back, join the prior's where they name other faces; every candidate is scored
+                by the mean of the two mixtures' densities (log of it) plus, per ``ranking``,
+                the mean of the two heads' log q.  Twice the encoder's work.  With ``hull``,
+                the hull's faces join these candidates.
         """
-        self._check_request(k, ranking, hull)   # before the encoder runs
-        return self._rank(*self._encode(clouds, seed, keep_order), k, ranking, hull)
+        self._check_request(k, ranking, hull, mirror)   # before the encoder runs
+        return self._rank(*self._encode(clouds, seed, keep_order, mirror), k, ranking, hull)
 
     @torch.no_grad()
     def encode(self, clouds: Sequence[np.ndarray] | PreparedClouds, seed: int = 0,
-               keep_order: bool = False) -> EncodedClouds:
+               keep_order: bool = False, mirror: bool = False) -> EncodedClouds:
         """Prepare several clouds (each (N_i, 3)) and run the network on them once.
 
         :meth:`propose_encoded` then ranks them per ranking, head and hull check without
         running the encoder again (the evaluation does so for its many variants).  Given
         :class:`PreparedClouds` (``seed`` and ``keep_order`` then unused), their kept
-        indices and hull faces serve every prior that encodes them.
+        indices and hull faces serve every prior that encodes them.  ``mirror``: also run
+        the network on their mirror images, for ``propose_encoded(..., mirror=True)``.
 
         Raises:
             ValueError: prepared clouds of another point count than this prior's.
         """
-        return EncodedClouds(*self._encode(clouds, seed, keep_order), self.weights_digest)
+        clouds, out, out_mirror = self._encode(clouds, seed, keep_order, mirror)
+        return EncodedClouds(clouds, out, self.weights_digest, out_mirror)
 
-    def _encode(self, clouds: Sequence[np.ndarray] | PreparedClouds, seed: int, keep_order: bool
-                ) -> tuple[PreparedClouds, dict[str, torch.Tensor]]:
+    def _encode(self, clouds: Sequence[np.ndarray] | PreparedClouds, seed: int, keep_order: bool, mirror: bool
+                ) -> tuple[PreparedClouds, dict[str, torch.Tensor], dict[str, torch.Tensor] | None]:
         """:meth:`encode` without the weights digest, which only :meth:`propose_encoded` reads."""
         if not isinstance(clouds, PreparedClouds):
             clouds = PreparedClouds(clouds, self.n_points, seed, keep_order)
         elif clouds.n_points != self.n_points:
             raise ValueError(f"these clouds were prepared for {clouds.n_points} points; this prior "
                              f"takes {self.n_points}")
+        return clouds, self._forward_prepared(clouds), self._forward_prepared(clouds.mirrored) if mirror else None
+
+    def _forward_prepared(self, clouds: PreparedClouds) -> dict[str, torch.Tensor]:
         # bf16 autocast rounds the K-frame points the encoder samples from: it computes its own.
         indices = None if self.bf16 else clouds.indices(self.net.encoder)
-        return clouds, self._forward(clouds.batch, indices, clouds.R_CK)
+        return self._forward(clouds.batch, indices, clouds.R_CK)
 
     @torch.no_grad()
     def propose_encoded(self, encoded: EncodedClouds, k: int = 5, ranking: str = "joint",
-                        hull: bool = False) -> list[list[Proposal]]:
+                        hull: bool = False, mirror: bool = False) -> list[list[Proposal]]:
         """:meth:`propose_batch` on clouds :meth:`encode` ran through these weights (any head).
 
         Raises:
-            ValueError: ``encoded`` came from other weights (or point count, or precision).
+            ValueError: ``encoded`` came from other weights (or point count, or precision), or
+                ``mirror`` on clouds encoded without their mirror images.
         """
-        self._check_request(k, ranking, hull)
+        self._check_request(k, ranking, hull, mirror)
         if encoded.weights != self.weights_digest:
             raise ValueError(f"these clouds were encoded by other weights ({encoded.weights}); "
                              f"this prior's are {self.weights_digest}")
-        return self._rank(encoded.clouds, encoded.out, k, ranking, hull)
+        if mirror and encoded.out_mirror is None:
+            raise ValueError("the mirror average needs the clouds' mirror images encoded too: "
+                             "encode(..., mirror=True)")
+        return self._rank(encoded.clouds, encoded.out, encoded.out_mirror if mirror else None, k, ranking, hull)
 
-    def _rank(self, clouds: PreparedClouds, out: dict[str, torch.Tensor], k: int, ranking: str,
-              hull: bool) -> list[list[Proposal]]:
-        """:meth:`propose_encoded` once the request and the encoding are checked."""
-        if isinstance(self.net, RegressionNet):
-            p = self.net.propose(out, k=k, ranking=ranking)
-        else:   # rerank the heads' K candidates, then cut to k: k = 1 is then the reranked top-1
-            candidates = min(max(k, self.top_k), self.net.config.n_components)   # an M < top_k prior has M
-            p = self.net.propose(out, k=k, ranking=ranking, candidates=candidates)
-        if hull:
-            return self._hull_check(clouds, out, p["normals"], k, ranking)
+    def _rank(self, clouds: PreparedClouds, out: dict[str, torch.Tensor], out_mirror: dict[str, torch.Tensor] | None,
+              k: int, ranking: str, hull: bool) -> list[list[Proposal]]:
+        """:meth:`propose_encoded` once the request and the encoding are checked (``out_mirror``:
+        the outputs on the mirror images, for the mirror average)."""
+        p = self._propose_net(out, k, ranking)
+        if hull or out_mirror is not None:
+            return self._rescore(clouds, out, p["normals"], k, ranking, hull, out_mirror)
         p = {name: v.numpy() for name, v in p.items()}
         q = np.exp(p["log_q"]) if "log_q" in p else None
         return [_proposals(p["normals"][b], p["density"][b], None if q is None else q[b], p["scores"][b])
                 for b in range(len(clouds))]
 
-    def _hull_check(self, clouds: PreparedClouds, out: dict[str, torch.Tensor], prior_normals: torch.Tensor,
-                    k: int, ranking: str) -> list[list[Proposal]]:
-        """:meth:`propose_batch` with ``hull=True``, given the prior's candidates (B, k', 3)."""
-        faces = clouds.hull_faces()
-        extra = [hull_candidates(f, n, k) for f, n in zip(faces, prior_normals.numpy())]
-        K0, E = prior_normals.shape[1], max(len(e) for e in extra)
-        U = torch.cat([prior_normals, prior_normals[:, :1].expand(-1, E, -1)], dim=1).clone()  # pad: a unit normal
-        for b, e in enumerate(extra):
-            U[b, K0:K0 + len(e)] = torch.from_numpy(e).to(U.dtype)
-        s = {name: v.numpy().astype(float) for name, v in self.net.score_normals(out, U, ranking).items()}
+    def _propose_net(self, out: dict[str, torch.Tensor], k: int, ranking: str) -> dict[str, torch.Tensor]:
+        """The network's k proposals: a mixture prior reranks the heads' K candidates, then cuts to
+        k (k = 1 is then the reranked top-1)."""
+        if isinstance(self.net, RegressionNet):
+            return self.net.propose(out, k=k, ranking=ranking)
+        candidates = min(max(k, self.top_k), self.net.config.n_components)   # an M < top_k prior has M
+        return self.net.propose(out, k=k, ranking=ranking, candidates=candidates)
+
+    def _rescore(self, clouds: PreparedClouds, out: dict[str, torch.Tensor], prior_normals: torch.Tensor,
+                 k: int, ranking: str, hull: bool, out_mirror: dict[str, torch.Tensor] | None
+                 ) -> list[list[Proposal]]:
+        """:meth:`propose_batch` with the hull check and / or the mirror average, given the prior's
+        k proposals (B, k, 3): the candidates are those, then the mirror images' that name other
+        faces, then the visible hull's stable faces that all of them miss."""
+        normals = list(prior_normals.numpy().astype(float))
+        if out_mirror is not None:   # the reflection is its own inverse
+            back = (self._propose_net(out_mirror, k, ranking)["normals"] * MIRROR).numpy().astype(float)
+            normals = [np.vstack([n, m[pick_distinct(m, k, n)]]) for n, m in zip(normals, back)]
+        if hull:
+            faces = clouds.hull_faces()
+            normals = [np.vstack([n, hull_candidates(f, n, k)]) for f, n in zip(faces, normals)]
+        width = max(len(n) for n in normals)   # pad with a copy of the first: a unit normal, never returned
+        U = torch.from_numpy(np.stack([np.vstack([n, np.repeat(n[:1], width - len(n), axis=0)]) for n in normals]))
+        U = U.to(prior_normals.dtype)
+        normals = [U[b, :len(n)].numpy().astype(float) for b, n in enumerate(normals)]   # as scored
+        s = self.net.score_normals(out, U, ranking)
+        if out_mirror is not None:
+            s_mirror = self.net.score_normals(out_mirror, U * MIRROR, ranking)
+            density = torch.logaddexp(s["density"], s_mirror["density"]) - math.log(2.0)
+            log_q = (s["log_q"] + s_mirror["log_q"]) / 2 if "log_q" in s else None
+            s = {"density": density, "scores": rank(density, log_q, ranking)[0]}
+            if log_q is not None:
+                s["log_q"] = log_q
+        s = {name: v.numpy().astype(float) for name, v in s.items()}
         result = []
-        for b in range(len(clouds)):
-            n = K0 + len(extra[b])
-            normals = U[b, :n].numpy().astype(float)
-            p_hull = _landing_probability(faces[b], normals)
-            scores = s["scores"][b, :n] + np.log(p_hull + HULL_FLOOR)
+        for b, n in enumerate(normals):
+            p_hull = _landing_probability(faces[b], n) if hull else None
+            scores = s["scores"][b, :len(n)] + (np.log(p_hull + HULL_FLOOR) if hull else 0.0)
             best = np.argsort(-scores, kind="stable")[:k]
             q = np.exp(s["log_q"][b, best]) if "log_q" in s else None
-            result.append(_proposals(normals[best], s["density"][b, best], q, scores[best], p_hull[best]))
+            result.append(_proposals(n[best], s["density"][b, best], q, scores[best],
+                                     None if p_hull is None else p_hull[best]))
         return result
 
     def propose(self, points_C: np.ndarray, k: int = 5, ranking: str = "joint", seed: int = 0,
-                hull: bool = False, keep_order: bool = False) -> list[Proposal]:
+                hull: bool = False, keep_order: bool = False, mirror: bool = False) -> list[Proposal]:
         """Ranked proposals for one cloud (N, 3) with +z against gravity (the options: see :meth:`propose_batch`)."""
-        return self.propose_batch([points_C], k, ranking, seed, hull, keep_order)[0]
+        return self.propose_batch([points_C], k, ranking, seed, hull, keep_order, mirror)[0]
 
     def mixture(self, points_C: np.ndarray, seed: int = 0) -> dict[str, np.ndarray] | None:
         """The mixture parameters for one cloud (None for regressors), e.g. for plotting."""
         if isinstance(self.net, RegressionNet):
             return None
         with torch.no_grad():
-            out = self._encode([points_C], seed, keep_order=False)[1]
+            out = self._encode([points_C], seed, keep_order=False, mirror=False)[1]
         return {k: v[0].numpy() for k, v in self.net.mixture_C(out).items()}
 
 

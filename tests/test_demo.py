@@ -32,6 +32,8 @@ def test_default_demo_is_the_learned_prior_and_demo_yaml_matches_it():
         DemoConfig(method="gmm")
     with pytest.raises(ValueError, match="DemoConfig.hull"):
         DemoConfig(method="chsa", hull=True)
+    with pytest.raises(ValueError, match="DemoConfig.mirror must be a bool, and true only with method vmf"):
+        DemoConfig(method="bbf", mirror=True)
 
 
 @pytest.mark.parametrize("hull", [False, True])

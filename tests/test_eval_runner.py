@@ -119,6 +119,8 @@ def test_eval_config_validates_and_expands_variants():
         EvalConfig(sets=sets, methods=[{"name": "vmf", "checkpoints": ["a.pt"], "rankings": ["best"]}])
     with pytest.raises(ValueError, match="one ranking"):
         EvalConfig(sets=sets, methods=[{"name": "chsa", "rankings": ["joint"]}])
+    with pytest.raises(ValueError, match="'chsa': mirror must be true or false, and true only for a learned method"):
+        EvalConfig(sets=sets, methods=[{"name": "chsa", "mirror": True}])
     with pytest.raises(ValueError, match="ks"):
         EvalConfig(sets=sets, methods=[{"name": "flip"}], ks=[3, 1])
     with pytest.raises(ValueError, match="duplicate"):
@@ -324,14 +326,15 @@ def test_cli_evaluate_tiny_writes_results_tables_and_figure(checkpoint, tmp_path
     this test short; the box test above covers a config's own set list)."""
     res = tmp_path / "results"
     cmd = [sys.executable, "-m", "fliptosee.cli", "evaluate", "--config", "configs/eval_tiny.yaml",
-           "--checkpoint", str(checkpoint), "--name", "vmf", "--ranking", "density", "joint", "--hull", "--quiet",
+           "--checkpoint", str(checkpoint), "--name", "vmf", "--ranking", "density", "joint", "--hull", "--mirror",
+           "--quiet",
            "--table", "data/tiny", "--split", "ood",
            "--set", "max_objects=1", f"cache_dir={tmp_path / 'verify'}", f"results_dir={res}"]
     out = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     assert "hit rate" in out.stdout
     names = ("chsa", "bbf", "rpf", "flip", "random", "vmf", "vmf-joint-candidate_aligned", "vmf_hull",
-             "vmf_hull-joint-candidate_aligned")
+             "vmf_hull-joint-candidate_aligned", "vmf_mirror", "vmf_mirror-joint-candidate_aligned")
     docs = {(s, v): json.loads((res / f"{s}__{v}.json").read_text()) for s in ("ood",) for v in names}
     for (s, v), d in docs.items():
         assert d["n_objects"] == 1 and d["n_objects_in_split"] == 2
@@ -354,8 +357,10 @@ def test_cli_evaluate_tiny_writes_results_tables_and_figure(checkpoint, tmp_path
             assert a["recall"]["mean"][-1] == pytest.approx(b["recall"]["mean"][-1], abs=MEAN_ATOL)
             assert a["success"]["mean"][-1] == pytest.approx(b["success"]["mean"][-1], abs=MEAN_ATOL)
         assert docs[(s, "vmf_hull")]["hull"] and not a["hull"]
+        assert docs[(s, "vmf_mirror")]["mirror"] and not docs[(s, "vmf_hull")]["mirror"]
     t1, t2 = (res / "table1.md").read_text(), (res / "table2.md").read_text()
     assert "| CHSA |" in t1 and "(paper 93.25)" in t1 and "Subset runs" in t1 and "| FlipToSee + hull check" in t1
+    assert "| vMF-MDN + mirror average (ours) |" in t1 and "| FlipToSee + mirror average (ours) |" in t1
     assert "(paper 95.28)" in t2 and "| vMF-MDN | joint |" in t2
     assert (res / "curves_ood.png").stat().st_size > 10_000 and (res / "table2.png").stat().st_size > 10_000
     assert (res / "tiny.md").is_file()
@@ -364,7 +369,7 @@ def test_cli_evaluate_tiny_writes_results_tables_and_figure(checkpoint, tmp_path
                                        ["max_objects=1", "workers=2", f"cache_dir={tmp_path / 'verify'}",
                                         f"results_dir={tmp_path / 'again'}"]),
                            checkpoints=(str(checkpoint),), name="vmf", rankings=("density", "joint"),
-                           table="data/tiny", split="ood", hull=True)
+                           table="data/tiny", split="ood", hull=True, mirror=True)
     again = run(cfg, progress=False)
     assert again["drops"] == 0 and again["hit_rate"] == 1.0
     for (s, v), d in docs.items():
@@ -406,6 +411,11 @@ def test_cli_evaluate_bad_inputs(tmp_path, tiny_mlp_checkpoint):
     bad = evaluate("--config", "configs/eval_tiny.yaml", "--checkpoint", str(tiny_mlp_checkpoint),
                    "--name", "mine", "--hull")                       # caught before any work starts
     assert bad.returncode == 2 and "mlp regressor" in bad.stderr
+    bad = evaluate("--config", "configs/eval_tiny.yaml", "--checkpoint", str(tiny_mlp_checkpoint),
+                   "--name", "mine", "--mirror")
+    assert bad.returncode == 2 and "the mirror average scores candidates by a mixture prior's density" in bad.stderr
+    bad = evaluate("--config", "configs/eval_tiny.yaml", "--mirror")
+    assert bad.returncode == 2 and "--mirror applies to a user checkpoint" in bad.stderr
     bad = evaluate("--config", "configs/eval_tiny.yaml", "--ranking", "joint", "--name", "mine")
     assert bad.returncode == 2 and "--name, --ranking: options of --checkpoint, which is not given" in bad.stderr
     bad = evaluate("--config", "configs/eval_tiny.yaml", "--set", "ks=5")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import subprocess
 import sys
@@ -103,15 +104,15 @@ def test_one_encoding_ranks_as_propose_batch_for_every_head_ranking_and_hull(che
     aligned = PlacementPrior.load(checkpoint)
     mode = PlacementPrior.load(checkpoint, robustness="mode_supervised")
     clouds = [cloud, cloud[:, [1, 0, 2]]]
-    encoded = aligned.encode(clouds, seed=3, keep_order=True)
+    encoded = aligned.encode(clouds, seed=3, keep_order=True, mirror=True)
     assert encoded.clouds.batch.shape == (2, aligned.n_points, 3)
     assert mode.weights_digest == aligned.weights_digest
     q = {}
     for name, prior in (("aligned", aligned), ("mode", mode)):
         for ranking in ("density", "robustness", "joint"):
-            for hull in (False, True):
-                want = prior.propose_batch(clouds, 5, ranking, seed=3, hull=hull, keep_order=True)
-                got = prior.propose_encoded(encoded, 5, ranking, hull=hull)
+            for hull, mirror in itertools.product((False, True), (False, True)):
+                want = prior.propose_batch(clouds, 5, ranking, seed=3, hull=hull, keep_order=True, mirror=mirror)
+                got = prior.propose_encoded(encoded, 5, ranking, hull=hull, mirror=mirror)
                 assert [[p.to_dict() for p in c] for c in got] == [[p.to_dict() for p in c] for c in want]
         q[name] = [p.robustness for p in prior.propose_encoded(encoded, 5, "density")[0]]
     assert not np.allclose(q["aligned"], q["mode"])   # the two heads score the same candidates apart
@@ -212,6 +213,11 @@ def test_cli_predict_json_and_plot(checkpoint, cloud, tmp_path):
     fast = json.loads(fast.stdout)["proposals"]
     assert len(fast) == 3   # the same normals, up to bf16 rounding (and rank swaps of close scores)
     assert all(max(np.dot(p["normal"], q["normal"]) for p in props) > np.cos(np.radians(2.0)) for q in fast)
+    mirror = subprocess.run([sys.executable, "-m", "fliptosee.cli", "predict", str(path), "--weights", str(checkpoint),
+                             "--json", "--k", "3", "--mirror"], capture_output=True, text=True, timeout=120)
+    assert mirror.returncode == 0, mirror.stderr
+    want = PlacementPrior.load(checkpoint).propose(cloud, k=3, ranking="joint", mirror=True)
+    assert json.loads(mirror.stdout)["proposals"] == [p.to_dict() for p in want]
     bad = subprocess.run([sys.executable, "-m", "fliptosee.cli", "predict", str(tmp_path / "none.ply"),
                           "--weights", str(checkpoint)], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "not found" in bad.stderr
@@ -306,6 +312,50 @@ def test_hull_check_scores_the_prior_and_hull_candidates_alike(checkpoint, cloud
     np.testing.assert_allclose([p.hull for p in hull], hull_probability(points, pool[best]), atol=1e-12)
     assert [p.score for p in hull] == sorted((p.score for p in hull), reverse=True)
     assert "hull" in hull[0].to_dict() and "hull" not in plain[0].to_dict()
+
+
+def test_mirror_average_scores_the_candidates_of_both_images_alike(checkpoint, cloud):
+    """mirror=True: the prior's k candidates plus the mirror image's (mirrored back) that name
+    other faces, each scored by the log of the two mixtures' mean density + the mean of the two
+    heads' log q; the best k.  The mirror image of the prepared cloud is the prepared mirror image."""
+    from fliptosee.geometry.modes import pick_distinct
+    from fliptosee.prior import MIRROR, PreparedClouds
+
+    M = MIRROR.numpy().astype(float)
+    prior = PlacementPrior.load(checkpoint)
+    plain = prior.propose(cloud, k=5, ranking="joint")
+    image = prior.propose(cloud * M, k=5, ranking="joint")
+    got = prior.propose(cloud, k=5, ranking="joint", mirror=True)
+    prepared = PreparedClouds([cloud], prior.n_points)
+    assert torch.equal(prepared.mirrored.batch, PreparedClouds([cloud * M], prior.n_points).batch)
+    assert prepared.mirrored is prepared.mirrored                                # made once
+    ours = np.array([p.normal_C for p in plain])
+    back = np.array([p.normal_C for p in image]) * M
+    pool = np.concatenate([ours, back[pick_distinct(back, 5, ours)]])
+    assert len(pool) > 5                                           # the mirror image adds candidates here
+    with torch.no_grad():
+        s = [prior.net.score_normals(prior._forward(batch), torch.from_numpy(n).float()[None], "joint")
+             for batch, n in ((prepared.batch, pool), (prepared.mirrored.batch, pool * M))]
+    density = np.logaddexp(s[0]["density"][0].double(), s[1]["density"][0].double()) - np.log(2.0)
+    log_q = (s[0]["log_q"][0].double() + s[1]["log_q"][0].double()).numpy() / 2
+    score = density.numpy() + log_q
+    best = np.argsort(-score, kind="stable")[:5]
+    np.testing.assert_allclose([p.normal_C for p in got], pool[best], atol=1e-7)
+    np.testing.assert_allclose([p.score for p in got], score[best], atol=1e-5)
+    np.testing.assert_allclose([p.density for p in got], density[best], atol=1e-5)
+    np.testing.assert_allclose([p.robustness for p in got], np.exp(log_q[best]), atol=1e-6)
+    assert [p.hull for p in got] == [None] * 5
+    both = prior.propose(cloud, k=5, ranking="joint", mirror=True, hull=True)    # the hull's faces join them
+    assert len(both) == 5 and all(p.hull is not None for p in both)
+
+
+def test_mirror_average_needs_a_mixture_and_the_mirror_encoding(checkpoint, cloud, tiny_mlp_checkpoint):
+    mlp = PlacementPrior.load(tiny_mlp_checkpoint)
+    with pytest.raises(ValueError, match="mirror average scores candidates by the prior's density; a mlp regressor"):
+        mlp.propose(cloud, ranking="density", mirror=True)
+    prior = PlacementPrior.load(checkpoint)
+    with pytest.raises(ValueError, match=r"needs the clouds' mirror images encoded too: encode\(..., mirror=True\)"):
+        prior.propose_encoded(prior.encode([cloud]), mirror=True)
 
 
 def test_score_normals_is_the_mixture_log_density(checkpoint):

@@ -71,6 +71,8 @@ def test_unknown_method_and_missing_weights_are_clear_errors(monkeypatch, tmp_pa
         make_proposer("vmf", weights="/nonexistent/model.pt")
     with pytest.raises(ValueError, match="geometric"):
         make_proposer("chsa", hull=True)
+    with pytest.raises(ValueError, match="mirror=True rescores a learned prior's candidates; method 'rpf' is geometric"):
+        make_proposer("rpf", mirror=True)
     monkeypatch.setattr("fliptosee.prior.DEFAULT_WEIGHTS", tmp_path / "vmf_blocks.pt")   # a clone without them
     with pytest.raises(FileNotFoundError, match="committed learned prior not found"):
         make_proposer("vmf")
@@ -235,18 +237,19 @@ def test_placement_motion_puts_the_proposed_face_down_at_the_sampled_spot():
     np.testing.assert_allclose(moved.mean(axis=0)[:2], [0.6, 0.1], atol=1e-12)
 
 
-def test_vmf_system_with_hull_check_matches_the_prior(tiny_checkpoint):
-    """The system's hull option is PlacementPrior.propose(hull=True), point for point."""
+@pytest.mark.parametrize("option", ["hull", "mirror"])
+def test_vmf_system_with_hull_check_or_mirror_average_matches_the_prior(tiny_checkpoint, option):
+    """The system's hull and mirror options are PlacementPrior.propose's, point for point."""
     from fliptosee.prior import PlacementPrior
 
     cloud = _box_cloud()
-    system = PlacementPriorSystem("vmf", k=5, weights=str(tiny_checkpoint), hull=True)
+    system = PlacementPriorSystem("vmf", k=5, weights=str(tiny_checkpoint), **{option: True})
     context = system.CreateDefaultContext()
     pc = PointCloud(len(cloud))
     pc.mutable_xyzs()[:] = cloud.T
     system.get_input_port(0).FixValue(context, pc)
     got = system.get_output_port(0).Eval(context)
-    want = PlacementPrior.load(tiny_checkpoint).propose(system.points(context), k=5, ranking="joint", hull=True)
+    want = PlacementPrior.load(tiny_checkpoint).propose(system.points(context), k=5, ranking="joint", **{option: True})
     np.testing.assert_array_equal([p.normal_C for p in got], [p.normal_C for p in want])
     assert [p.score for p in got] == [p.score for p in want]
 

@@ -81,6 +81,8 @@ class MethodSpec:
         hull: the observed hull check on the prior's candidates
             (``PlacementPrior.propose_batch(hull=True)``; mixture priors only, a
             regressor's checkpoint errors when it is run).
+        mirror: the mirror average (``PlacementPrior.propose_batch(mirror=True)``;
+            mixture priors only, as ``hull``).
     """
 
     name: str
@@ -89,6 +91,7 @@ class MethodSpec:
     rankings: tuple = ("density",)
     heads: tuple = ("candidate_aligned",)
     hull: bool = False
+    mirror: bool = False
 
     def __post_init__(self):
         for f in ("checkpoints", "rankings", "heads"):
@@ -118,9 +121,11 @@ class MethodSpec:
         if not self.checkpoints and self.rankings != ("density",):
             raise ValueError(f"MethodSpec {self.name!r}: geometric methods have one ranking "
                              f"(their own score); leave rankings unset, got {self.rankings}")
-        if self.hull is not False and (self.hull is not True or not self.checkpoints):
-            raise ValueError(f"MethodSpec {self.name!r}: hull must be true or false, and true only for a "
-                             f"learned method (checkpoints), got {self.hull!r}")
+        for f in ("hull", "mirror"):
+            v = getattr(self, f)
+            if v is not False and (v is not True or not self.checkpoints):
+                raise ValueError(f"MethodSpec {self.name!r}: {f} must be true or false, and true only for a "
+                                 f"learned method (checkpoints), got {v!r}")
         if not self.label:
             object.__setattr__(self, "label", self.name)
 
@@ -234,26 +239,31 @@ class EvalConfig:
 def with_user_inputs(config: EvalConfig, checkpoints: tuple = (), name: str = "user",
                      rankings: tuple = ("density",), heads: tuple = ("candidate_aligned",),
                      table: str | None = None, split: str | None = None,
-                     mesh_dir: str | None = None, hull: bool = False) -> EvalConfig:
+                     mesh_dir: str | None = None, hull: bool = False, mirror: bool = False) -> EvalConfig:
     """The config plus a user checkpoint (a learned method) and/or a user table / mesh folder.
 
     Args:
         checkpoints: one or more ``model.pt`` (seeds of one method) to add as method ``name``.
         hull: also add it with the observed hull check, as method ``<name>_hull``.
+        mirror: also add it with the mirror average, as method ``<name>_mirror``.
         table, split: replace the config's sets by this one split (set name = split).
         mesh_dir: YCB-style mesh folder for every set (``<id>/textured.obj``).
     """
     sets, methods = list(config.sets), list(config.methods)
     if checkpoints:
-        methods = [m for m in methods if m.name not in (name, f"{name}_hull")]
+        methods = [m for m in methods if m.name not in (name, f"{name}_hull", f"{name}_mirror")]
         methods.append(MethodSpec(name=name, checkpoints=tuple(checkpoints), rankings=tuple(rankings),
                                   heads=tuple(heads)))
         if hull:
             methods.append(MethodSpec(name=f"{name}_hull", label=f"{name} + hull check",
                                       checkpoints=tuple(checkpoints), rankings=tuple(rankings),
                                       heads=tuple(heads), hull=True))
-    elif hull:
-        raise ValueError("--hull applies to a user checkpoint: give --checkpoint too")
+        if mirror:
+            methods.append(MethodSpec(name=f"{name}_mirror", label=f"{name} + mirror average",
+                                      checkpoints=tuple(checkpoints), rankings=tuple(rankings),
+                                      heads=tuple(heads), mirror=True))
+    elif hull or mirror:
+        raise ValueError(f"--{'hull' if hull else 'mirror'} applies to a user checkpoint: give --checkpoint too")
     if (table is None) != (split is None):
         raise ValueError("give --table and --split together")
     if table is not None:

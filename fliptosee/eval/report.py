@@ -29,6 +29,7 @@ from fliptosee.atomic import save_png, write_atomic
 
 FLIPTOSEE = "vmf-joint-candidate_aligned"
 HULL = "vmf_hull-joint-candidate_aligned"   # ours: FlipToSee with the observed hull check
+MIRROR = "vmf_mirror-joint-candidate_aligned"   # ours: FlipToSee averaged with its mirror image
 # Only the paper numbers this project was given (issue 6); every other cell stays blank.
 PAPER: dict[tuple[str, str, str], float] = {
     ("vmf", "id", "success@1"): 96.93, ("vmf", "ood", "success@1"): 93.25,
@@ -39,9 +40,10 @@ PAPER: dict[tuple[str, str, str], float] = {
 }
 LABELS = {"chsa": "CHSA", "bbf": "BBF", "rpf": "RPF", "mlp": "MLP", "lsg": "LSG", "gmm": "GMM-MDN",
           "vmf": "vMF-MDN", FLIPTOSEE: "FlipToSee (vMF, joint, cand.-aligned)",
-          HULL: "FlipToSee + hull check (ours)", "flip": "flip (+z)", "random": "random"}
+          HULL: "FlipToSee + hull check (ours)", "vmf_mirror": "vMF-MDN + mirror average (ours)",
+          MIRROR: "FlipToSee + mirror average (ours)", "flip": "flip (+z)", "random": "random"}
 GEOMETRIC_ROWS = ("chsa", "bbf", "rpf")
-LEARNED_ROWS = ("mlp", "lsg", "gmm", "vmf", FLIPTOSEE, HULL)
+LEARNED_ROWS = ("mlp", "lsg", "gmm", "vmf", FLIPTOSEE, HULL, "vmf_mirror", MIRROR)
 FLOOR_ROWS = ("flip", "random")
 
 

@@ -119,9 +119,10 @@ def check_inputs(config: EvalConfig) -> dict[str, GroundTruthTable]:
         for path in m.checkpoints:
             ck = load_checkpoint(path)
             method = ck["model_args"]["method"]
-            if m.hull and method in REGRESSORS:
-                raise ValueError(f"method {m.name!r}: the hull check scores candidates by a mixture "
-                                 f"prior's density; {path} is a {method} regressor")
+            for option, what in ((m.hull, "the hull check"), (m.mirror, "the mirror average")):
+                if option and method in REGRESSORS:
+                    raise ValueError(f"method {m.name!r}: {what} scores candidates by a mixture "
+                                     f"prior's density; {path} is a {method} regressor")
             if method not in REGRESSORS and config.k_max > ck["model_args"]["prior"]["n_components"]:
                 raise ValueError(f"method {m.name!r}: ks go up to {config.k_max}, but {path} has only "
                                  f"{ck['model_args']['prior']['n_components']} mixture components "
@@ -206,7 +207,8 @@ def _propose(config: EvalConfig, variant: Variant, checkpoint: str | None, draws
     """(K_v, 3) ranked proposals in C for each draw (view) of one object.
 
     ``encoded`` maps a checkpoint to its encoding of these draws: every variant of a
-    checkpoint (rankings, heads, the hull check) ranks the one encoder pass.  ``prepared``
+    checkpoint (rankings, heads, the hull check) ranks the one encoder pass (with the
+    draws' mirror images too where any method averages over them).  ``prepared``
     maps a point count to the draws' :class:`~fliptosee.prior.PreparedClouds`: every
     checkpoint encodes them, so their FPS / ball-query indices and hull faces are computed once.
     """
@@ -227,8 +229,10 @@ def _propose(config: EvalConfig, variant: Variant, checkpoint: str | None, draws
             # The views are sampled as the training views are (FPS, random order): used in their order.
             prepared[prior.n_points] = PreparedClouds([d.observation.points_C for d in draws], prior.n_points,
                                                       seed=config.seed, keep_order=True)
-        encoded[checkpoint] = prior.encode(prepared[prior.n_points])
-    batch = prior.propose_encoded(encoded[checkpoint], k, variant.ranking, hull=variant.method.hull)
+        mirror = any(m.mirror and checkpoint in m.checkpoints for m in config.methods)
+        encoded[checkpoint] = prior.encode(prepared[prior.n_points], mirror=mirror)
+    batch = prior.propose_encoded(encoded[checkpoint], k, variant.ranking, hull=variant.method.hull,
+                                  mirror=variant.method.mirror)
     return [np.array([p.normal_C for p in props], dtype=float).reshape(-1, 3) for props in batch]
 
 
@@ -336,7 +340,8 @@ def _summarise(config: EvalConfig, set_index: int, variant: Variant, objects: li
     return {"schema": RESULT_SCHEMA, "set": s.name, "table": s.table, "split": s.split,
             "table_digest": table.header["config_digest"], "variant": variant.id,
             "method": variant.method.name, "label": variant.method.label, "learned": variant.method.learned,
-            "ranking": variant.ranking, "head": variant.head, "hull": variant.method.hull, "k": list(config.ks),
+            "ranking": variant.ranking, "head": variant.head, "hull": variant.method.hull,
+            "mirror": variant.method.mirror, "k": list(config.ks),
             "n_checkpoints": n_ck, "n_objects": len(objects), "n_objects_in_split": n_total,
             "n_placements": len({(o["object_id"], r["placement"]) for o in objects
                                  for r in o["rows"][(variant.id, 0)]}),

@@ -182,6 +182,7 @@ class DemoConfig:
         k: proposals per step.  ranking: ``density|robustness|joint`` (``vmf`` only).
         hull: the observed hull check on the prior's proposals (``vmf`` only; see
             :meth:`fliptosee.prior.PlacementPrior.propose_batch`).
+        mirror: the mirror average of the prior's proposals (``vmf`` only; see there too).
         max_tries: proposals executed per step at most when execution fails.
         html: static Meshcat replay written here (None: no Meshcat at all).
         out_dir: PNGs of the cumulative cloud per step go here.  Both default under
@@ -200,6 +201,7 @@ class DemoConfig:
     k: int = 5
     ranking: str = "joint"
     hull: bool = False
+    mirror: bool = False
     max_tries: int = 3
     html: str | None = "runs/demo/demo.html"
     out_dir: str = "runs/demo"
@@ -223,8 +225,10 @@ class DemoConfig:
         known = ("vmf", "chsa", "bbf", "rpf", "flip", "random")
         if self.method not in known:
             raise ValueError(f"DemoConfig.method must be one of {'|'.join(known)}, got {self.method!r}")
-        if not isinstance(self.hull, bool) or (self.hull and self.method != "vmf"):
-            raise ValueError(f"DemoConfig.hull must be a bool, and true only with method vmf, "
-                             f"got hull={self.hull!r} with method {self.method!r}")
+        for f in ("hull", "mirror"):
+            v = getattr(self, f)
+            if not isinstance(v, bool) or (v and self.method != "vmf"):
+                raise ValueError(f"DemoConfig.{f} must be a bool, and true only with method vmf, "
+                                 f"got {f}={v!r} with method {self.method!r}")
         if self.weights is not None and (not isinstance(self.weights, str) or not self.weights):
             raise ValueError(f"DemoConfig.weights must be a checkpoint path or null, got {self.weights!r}")

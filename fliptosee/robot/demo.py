@@ -54,7 +54,7 @@ def run(config: DemoConfig, progress: bool = True) -> DemoResult:
     say = print if progress else (lambda *a, **k: None)
     # First, so a missing checkpoint fails before the station is built.
     prior = PlacementPriorSystem(config.method, config.k, config.ranking, config.weights, config.seed,
-                                 voxel=MERGE_VOXEL, hull=config.hull)
+                                 voxel=MERGE_VOXEL, hull=config.hull, mirror=config.mirror)
     meshcat = mc.make_meshcat() if (config.html or config.meshcat) else None
     if meshcat is not None and config.meshcat:
         say(f"meshcat: {meshcat.web_url()}")

@@ -51,10 +51,10 @@ Proposer = Callable[[np.ndarray], list[RankedNormal]]
 
 
 def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str | None = None,
-                  seed: int = 0, hull: bool = False) -> Proposer:
+                  seed: int = 0, hull: bool = False, mirror: bool = False) -> Proposer:
     """A function points_C (N, 3) -> ranked proposals, for ``method``.
 
-    ``hull`` (vmf only) applies the observed hull check of
+    ``hull`` and ``mirror`` (vmf only) apply the observed hull check and the mirror average of
     :meth:`fliptosee.prior.PlacementPrior.propose_batch` to the prior's candidates.
 
     A geometric method draws its rng from ``seed`` and the cloud's bytes, so a proposal is a
@@ -71,8 +71,9 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
     """
     from fliptosee.baselines.geometric import GEOMETRIC_METHODS
 
-    if hull and method in GEOMETRIC_METHODS:
-        raise ValueError(f"hull=True checks a learned prior's candidates; method {method!r} is geometric")
+    for name, on in (("hull", hull), ("mirror", mirror)):
+        if on and method in GEOMETRIC_METHODS:
+            raise ValueError(f"{name}=True rescores a learned prior's candidates; method {method!r} is geometric")
     if method == "vmf":
         from pathlib import Path
 
@@ -94,7 +95,7 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
             return [RankedNormal(np.asarray(p.normal_C, float), float(p.score), r, "vmf", float(p.density),
                                  p.robustness)
                     for r, p in enumerate(prior.propose(points_C, k=k, ranking=ranking, seed=seed,
-                                                                hull=hull))]
+                                                                hull=hull, mirror=mirror))]
 
         return propose_vmf
     if method not in GEOMETRIC_METHODS:
@@ -119,7 +120,7 @@ class PlacementPriorSystem(LeafSystem):
     rather than an error, so a failed capture never stops a simulation.
 
     Args:
-        method, k, ranking, weights, seed, hull: as :func:`make_proposer`.
+        method, k, ranking, weights, seed, hull, mirror: as :func:`make_proposer`.
         voxel: voxel-grid edge (m) to downsample the input with first; None: use it as is.
 
     Drake caches the output, so the proposer runs once per new input (per capture in
@@ -127,10 +128,10 @@ class PlacementPriorSystem(LeafSystem):
     """
 
     def __init__(self, method: str = "chsa", k: int = 5, ranking: str = "joint", weights: str | None = None,
-                 seed: int = 0, voxel: float | None = None, hull: bool = False):
+                 seed: int = 0, voxel: float | None = None, hull: bool = False, mirror: bool = False):
         super().__init__()
         self.method, self.voxel = method, voxel
-        self._propose = make_proposer(method, k, ranking, weights, seed, hull)
+        self._propose = make_proposer(method, k, ranking, weights, seed, hull, mirror)
         self._cloud = self.DeclareAbstractInputPort("point_cloud", AbstractValue.Make(PointCloud(0)))
         self.DeclareAbstractOutputPort("proposals", lambda: AbstractValue.Make([]), self._calc)
 
