@@ -254,14 +254,11 @@ def with_user_inputs(config: EvalConfig, checkpoints: tuple = (), name: str = "u
         methods = [m for m in methods if m.name not in (name, f"{name}_hull", f"{name}_mirror")]
         methods.append(MethodSpec(name=name, checkpoints=tuple(checkpoints), rankings=tuple(rankings),
                                   heads=tuple(heads)))
-        if hull:
-            methods.append(MethodSpec(name=f"{name}_hull", label=f"{name} + hull check",
-                                      checkpoints=tuple(checkpoints), rankings=tuple(rankings),
-                                      heads=tuple(heads), hull=True))
-        if mirror:
-            methods.append(MethodSpec(name=f"{name}_mirror", label=f"{name} + mirror average",
-                                      checkpoints=tuple(checkpoints), rankings=tuple(rankings),
-                                      heads=tuple(heads), mirror=True))
+        for option, on, what in (("hull", hull, "hull check"), ("mirror", mirror, "mirror average")):
+            if on:
+                methods.append(MethodSpec(name=f"{name}_{option}", label=f"{name} + {what}",
+                                          checkpoints=tuple(checkpoints), rankings=tuple(rankings),
+                                          heads=tuple(heads), **{option: True}))
     elif hull or mirror:
         raise ValueError(f"--{'hull' if hull else 'mirror'} applies to a user checkpoint: give --checkpoint too")
     if (table is None) != (split is None):
