@@ -4,15 +4,21 @@ Every artefact that a long job or a shared folder holds (ground-truth tables and
 shards, view and index caches, checkpoints, result files and figures) goes through
 :func:`atomic_open`: a unique temporary file beside the target, fsync, then a rename.
 Writers on several hosts sharing the folder (Ray on NFS) never share a temporary file.
+A writer killed mid-write (SIGKILL, OOM, a pool worker whose parent died) leaves its hidden
+temporary file behind; :func:`remove_stale_temporaries` clears them where a job resumes.
 """
 
 from __future__ import annotations
 
 import os
 import tempfile
+import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import BinaryIO, Iterator
+
+
+TMP_SUFFIX = ".tmp"
 
 
 @contextmanager
@@ -25,7 +31,7 @@ def atomic_open(path: str | Path) -> Iterator[BinaryIO]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             os.fchmod(f.fileno(), 0o644)
@@ -49,3 +55,25 @@ def save_png(fig, path: str | Path, dpi: int = 110) -> Path:
     with atomic_open(path) as f:
         fig.savefig(f, format="png", dpi=dpi)
     return Path(path)
+
+
+def remove_stale_temporaries(folder: str | Path, min_age_s: float = 3600.0) -> list[Path]:
+    """Remove the hidden temporary files that killed writers left in ``folder``; returns them.
+
+    Only :func:`atomic_open`'s own names (``.<target>.<random>.tmp``) untouched for
+    ``min_age_s`` go: a live writer on another host sharing the folder touches its file as
+    it writes (the largest, a checkpoint, takes seconds).  A missing folder has none.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    cutoff = time.time() - min_age_s
+    removed = []
+    for tmp in folder.glob(f".*{TMP_SUFFIX}"):
+        try:
+            if tmp.is_file() and tmp.stat().st_mtime < cutoff:
+                tmp.unlink()
+                removed.append(tmp)
+        except FileNotFoundError:   # another host's sweep or writer got there first
+            pass
+    return removed

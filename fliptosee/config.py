@@ -182,6 +182,16 @@ def to_dict(cfg) -> dict:
     return json.loads(json.dumps(d, default=list))
 
 
+def _number(cls, key: str, value) -> float:
+    # YAML 1.1 reads "2e-4" (no dot) as a string.
+    try:
+        if isinstance(value, bool):
+            raise ValueError
+        return float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{cls.__name__}.{key} must be a number, got {value!r}") from None
+
+
 def from_dict(cls, data: dict):
     """Build ``cls`` from a plain mapping, as :func:`to_dict` writes it (nested, lists for
     tuples); a field the mapping lacks (one added since it was written) takes its default."""
@@ -202,13 +212,10 @@ def from_dict(cls, data: dict):
         elif hint is dict and isinstance(value, dict):
             value = {int(k): int(v) for k, v in value.items()}
         elif hint is float:
-            # YAML 1.1 reads "2e-4" (no dot) as a string.
-            try:
-                if isinstance(value, bool):
-                    raise ValueError
-                value = float(value)
-            except (TypeError, ValueError):
-                raise ValueError(f"{cls.__name__}.{key} must be a number, got {value!r}") from None
+            value = _number(cls, key, value)
+        elif hint == float | tuple:   # one number, or a list of numbers
+            value = (tuple(_number(cls, key, v) for v in value) if isinstance(value, (list, tuple))
+                     else _number(cls, key, value))
         elif hint is int and (isinstance(value, bool) or not isinstance(value, int)):
             raise ValueError(f"{cls.__name__}.{key} must be an integer, got {value!r}")
         elif hint is bool and not isinstance(value, bool):
@@ -278,10 +285,15 @@ class TrainConfig:
             ``restart_lr``; each cycle ends at 0 at the next restart or at ``max_epochs``.
             Resuming a finished cosine run with a larger ``max_epochs`` and its epoch count
             here continues it exactly.
-        restart_lr: the lr each restart starts from (0: the first cycle's starting lr).
+        restart_lr: the lr each restart starts from (0: the first cycle's starting lr); one
+            number for every restart, or a list of one per restart (a later restart can start
+            lower while the earlier ones stay what ran).
         early_stop_patience: epochs without val improvement before stopping.
         max_epochs: hard cap.  time_budget_min: wall-clock cap (0: none).
         jitter_sigma: Gaussian point jitter (cloud units).
+        mirror_from_epoch: from this epoch on, half the training clouds (a fair coin each) are
+            mirrored through a vertical plane, their targets alike (-1: never).  Physics is
+            mirror-symmetric and the network is not (BUILD-NOTES, "The mirror average").
         robustness_heads: train both robustness heads after the prior (false: prior only,
             as the prior ablations do; such a checkpoint ranks by density alone).
         head_epochs, head_lr, head_patience: robustness-head training (prior frozen).
@@ -314,11 +326,12 @@ class TrainConfig:
     plateau_patience: int = 50
     cosine_from_epoch: int = -1
     cosine_restarts: tuple = ()
-    restart_lr: float = 0.0
+    restart_lr: float | tuple = 0.0
     early_stop_patience: int = 150
     max_epochs: int = 2000
     time_budget_min: float = 0.0
     jitter_sigma: float = 0.01
+    mirror_from_epoch: int = -1
     robustness_heads: bool = True
     head_epochs: int = 200
     head_lr: float = 2e-4
@@ -356,8 +369,14 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.cosine_restarts must rise strictly between cosine_from_epoch "
                              f"({self.cosine_from_epoch}, which must be >= 0) and max_epochs ({self.max_epochs}), "
                              f"got {list(self.cosine_restarts)}")
-        if self.restart_lr < 0:
-            raise ValueError(f"TrainConfig.restart_lr must be >= 0, got {self.restart_lr}")
+        per_restart = isinstance(self.restart_lr, (list, tuple))
+        if (min(self.restart_lr, default=0.0) if per_restart else self.restart_lr) < 0 \
+                or (per_restart and len(self.restart_lr) != len(self.cosine_restarts)):
+            raise ValueError(f"TrainConfig.restart_lr must be >= 0: one number, or one per restart "
+                             f"({len(self.cosine_restarts)}), got {self.restart_lr!r}")
+        if not -1 <= self.mirror_from_epoch < self.max_epochs:
+            raise ValueError(f"TrainConfig.mirror_from_epoch must be -1 (off) or in [0, max_epochs = "
+                             f"{self.max_epochs}), got {self.mirror_from_epoch}")
         if self.val_clouds < 0:
             raise ValueError(f"TrainConfig.val_clouds must be >= 0, got {self.val_clouds}")
         if self.time_budget_min < 0 or self.warmup_steps < 0 or self.weight_decay < 0 or self.jitter_sigma < 0:
@@ -369,3 +388,9 @@ class TrainConfig:
         """The epochs where the cosine cycles start and end: ``cosine_from_epoch``, each of
         ``cosine_restarts``, ``max_epochs``."""
         return [self.cosine_from_epoch, *self.cosine_restarts, self.max_epochs]
+
+    def restart_lrs(self) -> tuple[float, ...]:
+        """The starting lr of each restart (``restart_lr`` spread over them if one number)."""
+        if isinstance(self.restart_lr, (list, tuple)):
+            return tuple(self.restart_lr)
+        return (self.restart_lr,) * len(self.cosine_restarts)

@@ -41,6 +41,20 @@ def test_checks_at_k_rank_and_cap():
     assert metrics.checks_at_k(np.zeros(0, bool), 4) == 4
 
 
+def test_outcome_table_is_the_per_view_rule_by_brute_force():
+    """Ragged views (0-7 proposals, some shorter than k): each cell is the first-success rule
+    written out by hand."""
+    rng = np.random.default_rng(0)
+    views = [rng.random(rng.integers(0, 8)) < 0.3 for _ in range(300)]
+    ks = [1, 2, 3, 5, 7]
+    success, checks = metrics.outcome_table(views, ks)
+    for v, s in enumerate(views):
+        for c, k in enumerate(ks):
+            first = next((r + 1 for r, ok in enumerate(s[:k]) if ok), None)
+            assert success[v, c] == (first is not None)
+            assert checks[v, c] == (first if first is not None else k)
+
+
 @pytest.mark.parametrize("bad", [np.array([0, 1, 1]), np.zeros((2, 3), bool)])
 def test_success_must_be_1d_bool(bad):
     with pytest.raises(ValueError, match="success"):

@@ -4,8 +4,10 @@ the committed weights' configs."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+import time
 
 import torch
 
@@ -48,7 +50,11 @@ def test_resume_continues_where_it_stopped(tmp_path):
     run(load_config(TrainConfig, *base, over + ["max_epochs=1"]), progress=False)
     assert torch.equal(torch.random.get_rng_state(), caller_rng)   # the run seeds itself, not the caller
     first = load_checkpoint(tmp_path / "runs/tiny_vmf/last.pt")
+    stale = tmp_path / "runs/tiny_vmf/.last.pt.k1ll3d.tmp"   # as a leg killed mid-save leaves it
+    stale.write_bytes(b"half a checkpoint")
+    os.utime(stale, (time.time() - 7200,) * 2)
     run(load_config(TrainConfig, *base, over + ["max_epochs=2"]), progress=False)
+    assert not stale.exists()
     second = load_checkpoint(tmp_path / "runs/tiny_vmf/last.pt")
     assert first["epoch"] == 0 and second["epoch"] == 1
     # The resumed run kept the first epoch's log row and continued the step count.
@@ -195,12 +201,14 @@ def test_prior_only_run_has_no_heads_and_ranks_by_density(tmp_path):
 
 def test_cosine_decay_and_its_restart_resume_exactly(tmp_path):
     """A constant-lr run resumed with ``cosine_from_epoch`` = its length, then that finished
-    cosine run resumed with a restart at its length, train what one run would."""
+    cosine run resumed with a restart (and the mirror augmentation) at its length, train what
+    one run would."""
     import math
 
     base = ["configs/train_tiny.yaml"]
     over = [f"cache_dir={tmp_path}/cache", "robustness_heads=false", "warmup_steps=0", "lr=1e-3"]
-    restart = ["max_epochs=4", "cosine_from_epoch=1", "cosine_restarts=[3]", "restart_lr=5e-4"]
+    restart = ["max_epochs=4", "cosine_from_epoch=1", "cosine_restarts=[3]", "restart_lr=[5e-4]",
+               "mirror_from_epoch=3"]
     run(load_config(TrainConfig, *base, over + [f"out_dir={tmp_path}/one"] + restart), progress=False)
     legs = over + [f"out_dir={tmp_path}/legs"]
     run(load_config(TrainConfig, *base, legs + ["max_epochs=1"]), progress=False)
@@ -241,6 +249,46 @@ def test_cosine_lr_cycles():
             dataclasses.replace(cfg, **bad)
     with pytest.raises(ValueError, match="restart_lr"):
         dataclasses.replace(cfg, restart_lr=-1.0)
+    # One lr per restart: a later restart can start lower while the earlier ones stay what ran.
+    two = dataclasses.replace(cfg, cosine_restarts=(6, 8), restart_lr=(5e-4, 2e-4))
+    assert two.restart_lrs() == (5e-4, 2e-4)
+    assert cosine_lr(two, 1e-3, 6, 0, 4) == 5e-4 and cosine_lr(two, 1e-3, 8, 0, 4) == 2e-4
+    assert dataclasses.replace(cfg, cosine_restarts=(6, 8)).restart_lrs() == (5e-4, 5e-4)
+    with pytest.raises(ValueError, match=r"one per restart \(2\)"):
+        dataclasses.replace(two, restart_lr=(5e-4,))
+    # YAML writes them as a list, numbers without a dot as strings; both are read.
+    assert load_config(TrainConfig, None, ["max_epochs=10", "cosine_from_epoch=2", "cosine_restarts=[6,8]",
+                                           "restart_lr=[5e-4, 2e-4]"]).restart_lr == (5e-4, 2e-4)
+    with pytest.raises(ValueError, match="restart_lr must be a number"):
+        load_config(TrainConfig, None, ["max_epochs=10", "cosine_from_epoch=2", "cosine_restarts=[6]",
+                                        "restart_lr=[fast]"])
+
+
+def test_yaw_batch_mirrors_on_a_fair_coin_and_otherwise_draws_what_it_did():
+    """Each sample's map is a yaw, or with ``mirror`` on a coin a yaw after x -> -x: points and
+    targets alike, z kept; the angles are drawn first, so the unmirrored samples equal the
+    ``mirror=False`` batch of the same seed."""
+    from fliptosee.models.train import yaw_batch
+
+    g = torch.Generator().manual_seed(3)
+    points, targets = torch.randn(400, 6, 3, generator=g), torch.randn(400, 2, 3, generator=g)
+    both = torch.cat([points, targets], 1)
+
+    def maps(mirror):   # (B, 3, 3) Q with out = both @ Q, from one seed
+        out = yaw_batch(points, targets, torch.Generator().manual_seed(0), jitter=0.0, mirror=mirror)
+        return torch.linalg.lstsq(both, torch.cat(out, 1)).solution
+
+    plain, mirrored = maps(False), maps(True)
+    eye, up = torch.eye(3).expand(400, 3, 3), torch.tensor([0.0, 0.0, 1.0]).expand(400, 3)
+    for Q in (plain, mirrored):
+        torch.testing.assert_close(Q @ Q.transpose(1, 2), eye, atol=1e-5, rtol=0)   # orthogonal
+        torch.testing.assert_close(Q[:, :, 2], up, atol=1e-5, rtol=0)               # z kept
+    assert torch.allclose(torch.linalg.det(plain), torch.ones(400), atol=1e-4)      # yaws only
+    flipped = torch.linalg.det(mirrored) < 0
+    assert 160 < int(flipped.sum()) < 240                     # a fair coin: 200 +- 4 sigma
+    torch.testing.assert_close(mirrored[~flipped], plain[~flipped], atol=1e-5, rtol=0)
+    M = torch.diag(torch.tensor([-1.0, 1.0, 1.0]))            # the flipped ones: x -> -x, then the same yaw
+    torch.testing.assert_close(mirrored[flipped], M @ plain[flipped], atol=1e-5, rtol=0)
 
 
 def test_bf16_setting_resolves_against_the_cpu(monkeypatch):

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from fliptosee.atomic import write_atomic
+from fliptosee.atomic import remove_stale_temporaries, write_atomic
 from fliptosee.config import DatasetConfig, to_dict
 from fliptosee.data.table import SCHEMA, TABLE_NAME, TIMINGS_NAME, build_object, dumps_table
 from fliptosee.executors import map_unordered
@@ -116,6 +116,7 @@ def generate(config: DatasetConfig, progress: bool = True, executor: str = "loca
     :func:`~fliptosee.executors.map_unordered`); the table does not depend on them.
     """
     specs = object_specs(config)
+    remove_stale_temporaries(Path(config.out_dir) / "shards")   # a killed driver's half-written shard
     todo = [s for s in specs if _read_shard(config, s["id"]) is None]
     if todo:
         bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc=f"ground truth {config.name}",

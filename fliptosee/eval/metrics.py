@@ -61,7 +61,7 @@ def success_at_k(success: np.ndarray, k: int) -> bool:
     Args:
         success: (K,) bool, in proposal rank order; K may be smaller than k.
     """
-    return bool(_check_success(success)[: _check_k(k)].any())
+    return bool(outcome_table([success], [k])[0][0, 0])
 
 
 def checks_at_k(success: np.ndarray, k: int) -> int:
@@ -70,9 +70,27 @@ def checks_at_k(success: np.ndarray, k: int) -> int:
     Args:
         success: (K,) bool, in proposal rank order; K may be smaller than k.
     """
-    k = _check_k(k)
-    hits = np.flatnonzero(_check_success(success)[:k])
-    return int(hits[0]) + 1 if len(hits) else k
+    return int(outcome_table([success], [k])[1][0, 0])
+
+
+def outcome_table(successes: Sequence[np.ndarray], ks: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`success_at_k` and :func:`checks_at_k` of many views at several k, in one pass.
+
+    Args:
+        successes: (K_v,) bool outcomes per view, in rank order (K_v may differ, and be < k).
+        ks: the k of each column.
+    Returns:
+        (success, checks), each (V, len(ks)) float.
+    """
+    ks = np.array([_check_k(k) for k in ks])
+    rows = [_check_success(s) for s in successes]
+    width = max([int(ks.max()), *map(len, rows)])
+    padded = np.zeros((len(rows), width), dtype=bool)   # never-proposed ranks fail
+    for v, s in enumerate(rows):
+        padded[v, :len(s)] = s
+    first = np.where(padded.any(1), padded.argmax(1) + 1, width + 1)   # 1-based rank of the first success
+    hit = first[:, None] <= ks[None, :]
+    return hit.astype(float), np.where(hit, first[:, None], ks[None, :]).astype(float)
 
 
 def _adjacency(proposals_C: np.ndarray, targets_C: np.ndarray, eps_rad: float) -> np.ndarray:
@@ -89,7 +107,7 @@ def recall_table(views: Sequence[tuple[np.ndarray, np.ndarray]], ks: Sequence[in
     maximum matching of every view, and its size per view is each view's recall.
     A matching per view and k, mostly spent building small sparse matrices, was most of
     the parent's time after a warm Table I evaluation; this is ~10x faster
-    (``benchmarks/recall_matching.py``).
+    (``benchmarks/view_metrics.py``).
 
     Args:
         views: (proposals_C (K_v, 3) ranked, normalised here; targets_C (T_v, 3)) per view.
@@ -235,11 +253,9 @@ def evaluate_views(records: Sequence[ViewRecord], ks: Sequence[int] = KS,
     if len(records) == 0:
         raise ValueError("no view records to evaluate")
     ks = [_check_k(k) for k in ks]
-    per_view = {
-        "success": np.array([[success_at_k(r.success, k) for k in ks] for r in records], dtype=float),
-        "checks": np.array([[checks_at_k(r.success, k) for k in ks] for r in records], dtype=float),
-        "recall": recall_table([(r.proposals_C, r.targets_C) for r in records], ks, eps_rad),
-    }
+    success, checks = outcome_table([r.success for r in records], ks)
+    per_view = {"success": success, "checks": checks,
+                "recall": recall_table([(r.proposals_C, r.targets_C) for r in records], ks, eps_rad)}
     obj = [r.object_id for r in records]
     plc = [r.placement_id for r in records]
     out = {"k": np.array(ks)}

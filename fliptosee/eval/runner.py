@@ -46,12 +46,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from fliptosee.atomic import write_atomic
+from fliptosee.atomic import remove_stale_temporaries, write_atomic
 from fliptosee.config import PhysicsConfig, SettleCriteria, from_dict, to_dict
 from fliptosee.data.table import GroundTruthTable
 from fliptosee.eval.config import EvalConfig, MethodSpec
 from fliptosee.eval.metrics import ViewRecord, evaluate_views
-from fliptosee.eval.verify_cache import ObjectVerifyCache, quantise_normal
+from fliptosee.eval.verify_cache import ObjectVerifyCache, quantise_normal, table_folder
 from fliptosee.executors import map_unordered
 
 RESULT_SCHEMA = "fliptosee.eval_result/1"
@@ -374,6 +374,8 @@ def run(config: EvalConfig, progress: bool = True, executor: str = "local", addr
     totals = {}
     for si, s in enumerate(config.sets):
         table = tables[s.name]
+        if config.cache_dir:   # what workers killed mid-write left (a rerun redoes their drops)
+            remove_stale_temporaries(table_folder(config.cache_dir, table.header["config_digest"]))
         chosen = select_objects(config, table, s.split)
         totals[si] = len(select_objects(dataclasses.replace(config, max_objects=0), table, s.split))
         if not chosen:

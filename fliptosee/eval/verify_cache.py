@@ -51,6 +51,11 @@ VERSION = 1     # bump when verify_proposal's protocol changes
 DECIMALS = 3    # quantisation grid of the cached normal: <= ~0.05 deg from the proposal
 
 
+def table_folder(root: str | Path, table_digest: str) -> Path:
+    """The folder of one table's object files under the cache ``root``."""
+    return Path(root) / f"{table_digest}-v{VERSION}"
+
+
 def quantise_normal(n_C: np.ndarray) -> tuple[str, np.ndarray]:
     """Snap a proposal onto the cache lattice.
 
@@ -104,7 +109,7 @@ class ObjectVerifyCache:
             raise ValueError(f"object {object_id!r}: geometry must be a non-empty digest, got {geometry!r}")
         self.table_digest, self.object_id, self.geometry = table_digest, object_id, geometry
         name = f"{object_id}-{geometry}"
-        self.path = None if root is None else Path(root) / f"{table_digest}-v{VERSION}" / f"{_safe_name(name)}.json"
+        self.path = None if root is None else table_folder(root, table_digest) / f"{_safe_name(name)}.json"
         self.entries: dict[str, list] = self._read()
         self._dirty = False
         self.hits = 0

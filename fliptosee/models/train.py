@@ -2,12 +2,13 @@
 
 1. Render caches (train: ``train_views`` views per placement; val: the 4 eval views),
    then the FPS / ball-query indices of every cached cloud, once.  Both depend on
-   distances only, so they stay valid under the yaw augmentation; the jitter is
+   distances only, so they stay valid under the yaw and mirror augmentations; the jitter is
    applied after them (it perturbs the points, not the neighbourhoods).
 2. Prior: Adam + linear warm-up + ReduceLROnPlateau (x0.5 on val loss), optionally
    a cosine decay to 0 over the last epochs (``cosine_from_epoch``; warm restarts at
    ``cosine_restarts``), + early stopping; one epoch = one random cached view of every training placement,
-   yawed about gravity and jittered, with targets yawed identically.  The encoder
+   yawed about gravity (and, from ``mirror_from_epoch``, mirrored on a fair coin) and
+   jittered, with targets yawed identically.  The encoder
    may run compiled and under bf16 autocast (``bf16: auto``: where the CPU has native
    bf16, :mod:`~fliptosee.models.precision`); heads and losses stay float32.
 3. Robustness heads (vMF and GMM priors only), the prior frozen: its float32
@@ -34,7 +35,7 @@ import torch
 from torch import Tensor, nn
 from tqdm import tqdm
 
-from fliptosee.atomic import atomic_open, save_png, write_atomic
+from fliptosee.atomic import atomic_open, remove_stale_temporaries, save_png, write_atomic
 from fliptosee.config import TrainConfig, to_dict
 from fliptosee.data.cache import ViewCache, build_view_cache
 from fliptosee.data.table import GroundTruthTable
@@ -66,8 +67,14 @@ def build_net(args: dict) -> nn.Module:
     return PlacementPriorNet(PriorConfig.from_dict(args["prior"]))
 
 
-def yaw_batch(points: Tensor, targets: Tensor, gen: torch.Generator, jitter: float) -> tuple[Tensor, Tensor]:
+def yaw_batch(points: Tensor, targets: Tensor, gen: torch.Generator, jitter: float,
+              mirror: bool = False) -> tuple[Tensor, Tensor]:
     """Rotate each sample by a random yaw about +z (points and targets alike) and jitter the points.
+
+    With ``mirror``, each sample is first mirrored (x -> -x) on a fair coin, so with the yaw
+    it is reflected through a random vertical plane; gravity is unchanged, and the mirror
+    image of a resting object rests on the mirrored faces.  The coins are drawn after the
+    angles, so ``mirror=False`` draws what it always did.
 
     Args:
         points: (B, N, 3).  targets: (B, T, 3).
@@ -75,8 +82,9 @@ def yaw_batch(points: Tensor, targets: Tensor, gen: torch.Generator, jitter: flo
     B = points.shape[0]
     a = torch.rand(B, generator=gen) * (2 * math.pi)
     c, s = torch.cos(a), torch.sin(a)
-    R = torch.zeros(B, 3, 3)
-    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
+    flip = torch.where(torch.rand(B, generator=gen) < 0.5, -1.0, 1.0) if mirror else torch.ones(B)
+    R = torch.zeros(B, 3, 3)   # yaw(a) @ diag(flip, 1, 1)
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = flip * c, -s, flip * s, c, 1.0
     points = points @ R.transpose(1, 2)
     if jitter > 0:
         points = points + jitter * torch.randn(points.shape, generator=gen)
@@ -253,16 +261,16 @@ def cosine_lr(cfg: TrainConfig, start_lr: float, epoch: int, i: int, steps_per_e
     """
     bounds = cfg.cosine_bounds()
     c = max(j for j in range(len(bounds) - 1) if bounds[j] <= epoch)
-    peak = cfg.restart_lr if c and cfg.restart_lr else start_lr
+    peak = (cfg.restart_lrs()[c - 1] or start_lr) if c else start_lr
     done = ((epoch - bounds[c]) * steps_per_epoch + i) / ((bounds[c + 1] - bounds[c]) * steps_per_epoch)
     return peak * 0.5 * (1 + math.cos(math.pi * done))
 
 
-# What a resumed run may change: the run's place, its machine settings, the schedule from here on,
+# What a resumed run may change: the run's place, its machine settings, the schedule (lr, mirroring) from here on,
 # when to stop and the heads.  Anything else (data, model, optimiser, sampling) must be the checkpoint's.
 RESUMABLE_CHANGES = frozenset({
     "name", "out_dir", "cache_dir", "threads", "workers", "compile", "bf16", "max_epochs", "cosine_from_epoch",
-    "cosine_restarts", "restart_lr", "time_budget_min", "early_stop_patience", "plateau_patience",
+    "cosine_restarts", "restart_lr", "mirror_from_epoch", "time_budget_min", "early_stop_patience", "plateau_patience",
     "robustness_heads", "head_epochs", "head_lr", "head_patience", "top_k"})   # top_k: not for LSG (below)
 
 
@@ -302,6 +310,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
     elapsed0 = 0.0   # training seconds of the earlier legs (the time budget spans them)
     decay_lr = None   # the lr the cosine starts from (set when it starts)
     last = run_dir / "last.pt"
+    remove_stale_temporaries(run_dir)   # a checkpoint a killed leg was writing
     if last.is_file():
         ck = load_checkpoint(last)
         _check_resume(ck, cfg, table_digest, last)
@@ -341,7 +350,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
                     g["lr"] = cosine_lr(cfg, decay_lr, epoch, i, steps_per_epoch)
             s = pick[idx]
             points, targets = yaw_batch(torch.from_numpy(train.points_C[s]), torch.from_numpy(train.targets_C[idx]),
-                                        gen, cfg.jitter_sigma)
+                                        gen, cfg.jitter_sigma, mirror=0 <= cfg.mirror_from_epoch <= epoch)
             mask = torch.from_numpy(train.target_mask[idx])
             out = forward(net, encoder, points, take_indices(train_idx, s), cfg.bf16)
             loss = net.nll(out, targets, mask)
