@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -309,8 +311,14 @@ def test_box_flip_and_bbf_succeed_at_rank_one(box_table, tmp_path):
     # 6 flip drops (one per placement, shared by its 4 views) + 12 new BBF rank-1 drops (BBF stops
     # at its first success); the other 30 of the 48 checks are cache hits.
     assert (out["drops"], out["cache_misses"], out["cache_hits"]) == (18, 18, 30)
-    # A rerun is all cache hits, simulates nothing and writes the same numbers.
+    # A rerun is all cache hits, simulates nothing and writes the same numbers; it sweeps what a
+    # worker killed while saving the object's cache file left.
+    (cache_file,) = (tmp_path / "verify").glob("*/*.json")
+    half = cache_file.parent / f".{cache_file.name}.k1ll3d.tmp"
+    half.write_text('{"schema": ')
+    os.utime(half, (time.time() - 7200,) * 2)
     again = run(cfg, progress=False)
+    assert not half.exists()
     assert again["drops"] == 0 and again["hit_rate"] == 1.0
     assert json.loads((tmp_path / "results" / "box__bbf.json").read_text()) == bbf
 

@@ -4,9 +4,11 @@ tiny table (golden), resumability, worker-count independence and the table loade
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -177,6 +179,9 @@ def test_resume_after_losing_shards_and_table(tiny_regenerated, tmp_path):
     for p in lost:
         p.unlink()
     (work / TABLE_NAME).unlink()
+    half = work / "shards" / f".{lost[0].name}.x7q2.tmp"   # the driver was killed writing it
+    half.write_text('{"config_digest": ')
+    os.utime(half, (time.time() - 7200,) * 2)
     # The first run used the pool; redo the lost objects serially (cheaper, and shows a
     # serial shard merges byte-identically with pool-made ones).
     path = generate(tiny(out_dir=str(work), workers=1), progress=False)
@@ -184,6 +189,7 @@ def test_resume_after_losing_shards_and_table(tiny_regenerated, tmp_path):
     assert path.read_bytes() == reference
     for p in lost:
         assert p.is_file()
+    assert not half.exists()
     for p, (mtime, data) in kept.items():  # finished shards were skipped, not redone
         assert p.stat().st_mtime_ns == mtime and p.read_bytes() == data
     timings = json.loads((work / "timings.json").read_text())["wall_time_s"]
