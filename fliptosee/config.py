@@ -370,8 +370,8 @@ class TrainConfig:
                              f"({self.cosine_from_epoch}, which must be >= 0) and max_epochs ({self.max_epochs}), "
                              f"got {list(self.cosine_restarts)}")
         per_restart = isinstance(self.restart_lr, (list, tuple))
-        if (min(self.restart_lr, default=0.0) if per_restart else self.restart_lr) < 0 \
-                or (per_restart and len(self.restart_lr) != len(self.cosine_restarts)):
+        if min(self.restart_lrs() if per_restart else (self.restart_lr,), default=0.0) < 0 \
+                or len(self.restart_lrs()) != len(self.cosine_restarts):
             raise ValueError(f"TrainConfig.restart_lr must be >= 0: one number, or one per restart "
                              f"({len(self.cosine_restarts)}), got {self.restart_lr!r}")
         if not -1 <= self.mirror_from_epoch < self.max_epochs:

@@ -370,12 +370,13 @@ def run(config: EvalConfig, progress: bool = True, executor: str = "local", addr
     """
     t0 = time.perf_counter()
     tables = check_inputs(config)
+    if config.cache_dir:   # what workers killed mid-write left (a rerun redoes their drops); sets may share a table
+        for digest in {t.header["config_digest"] for t in tables.values()}:
+            remove_stale_temporaries(table_folder(config.cache_dir, digest))
     tasks = []
     totals = {}
     for si, s in enumerate(config.sets):
         table = tables[s.name]
-        if config.cache_dir:   # what workers killed mid-write left (a rerun redoes their drops)
-            remove_stale_temporaries(table_folder(config.cache_dir, table.header["config_digest"]))
         chosen = select_objects(config, table, s.split)
         totals[si] = len(select_objects(dataclasses.replace(config, max_objects=0), table, s.split))
         if not chosen:

@@ -339,6 +339,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
         pick = _pick_views(views_of, np_rng)
         total, count = 0.0, 0
         cosine = 0 <= cfg.cosine_from_epoch <= epoch
+        mirror = 0 <= cfg.mirror_from_epoch <= epoch
         if cosine and decay_lr is None:   # the plateau rule's lr, or the peak if still warming up
             decay_lr = opt.param_groups[0]["lr"] if step >= cfg.warmup_steps else cfg.lr
         for i, idx in enumerate(_train_batches(n_entries, cfg.batch_size, np_rng)):
@@ -350,7 +351,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
                     g["lr"] = cosine_lr(cfg, decay_lr, epoch, i, steps_per_epoch)
             s = pick[idx]
             points, targets = yaw_batch(torch.from_numpy(train.points_C[s]), torch.from_numpy(train.targets_C[idx]),
-                                        gen, cfg.jitter_sigma, mirror=0 <= cfg.mirror_from_epoch <= epoch)
+                                        gen, cfg.jitter_sigma, mirror)
             mask = torch.from_numpy(train.target_mask[idx])
             out = forward(net, encoder, points, take_indices(train_idx, s), cfg.bf16)
             loss = net.nll(out, targets, mask)
