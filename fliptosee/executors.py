@@ -19,6 +19,8 @@ pool workers with it: each exits as soon as the parent is gone, mid-unit if need
 be, rather than running on as an orphan.
 
 Ray is optional (``pip install -e '.[ray]'``) and imported only by the Ray executor.
+A local Ray instance started here runs its workers at the caller's priority, not at
+Ray's default niceness 15 (:func:`init_local_ray`).
 """
 
 from __future__ import annotations
@@ -163,12 +165,26 @@ def _import_ray():
     return ray
 
 
+def init_local_ray(num_cpus: int) -> None:
+    """Start a local Ray instance whose workers run at the caller's priority.
+
+    Ray starts workers at niceness 15 so that they yield to its own daemons; here the
+    workers *are* the job, and at 15 any other busy process starves them (beside an
+    evaluation on both cores they got ~4 % of a core each and a Ray test stalled past
+    10 minutes).  At niceness 0 they share the CPU as the local pool's processes do.
+    A cluster (``ray start``) keeps its own setting: start it with ``RAY_worker_niceness=0``
+    in the environment for the same.
+    """
+    _import_ray().init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False,
+                       _system_config={"worker_niceness": 0})
+
+
 def _map_ray(fn, items, workers, address, initializer, initargs, cpus_per_unit):
     ray = _import_ray()
     owned = not ray.is_initialized()
     if owned:
         if address is None:
-            ray.init(num_cpus=math.ceil(workers * cpus_per_unit), include_dashboard=False, log_to_driver=False)
+            init_local_ray(math.ceil(workers * cpus_per_unit))
         else:
             ray.init(address=address, log_to_driver=False)
     try:

@@ -19,7 +19,7 @@ from fliptosee.config import DatasetConfig, load_config
 from fliptosee.data import generate as generate_module
 from fliptosee.data.generate import generate
 from fliptosee.data.table import TABLE_NAME
-from fliptosee.executors import map_unordered
+from fliptosee.executors import init_local_ray, map_unordered
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_YAML = ROOT / "configs" / "tiny.yaml"
@@ -72,7 +72,7 @@ def test_bad_arguments_and_missing_ray(monkeypatch):
 KILLED_PARENT = """
 import os, sys, time
 from pathlib import Path
-from fliptosee.executors import map_unordered
+from fliptosee.executors import init_local_ray, map_unordered
 
 def unit(i):
     Path(sys.argv[1], f"{os.getpid()}.pid").touch()
@@ -132,9 +132,29 @@ def test_pool_workers_exit_when_the_parent_is_killed(tmp_path):
 def ray_local():
     """One local Ray instance (2 CPUs) for the module; map_unordered uses it rather than its own."""
     ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    init_local_ray(2)
     yield ray
     ray.shutdown()
+
+
+def test_local_ray_workers_run_unniced(ray_local):
+    """Workers at the caller's niceness (0 here), not Ray's 15: at 15 they starve under load."""
+    def niceness(_):
+        import os
+        return os.nice(0)
+
+    assert [r for _, r in map_unordered(niceness, range(4), workers=2, executor="ray")] == [os.nice(0)] * 4
+
+
+def test_a_ray_instance_map_unordered_starts_runs_unniced():
+    """The instance map_unordered starts itself (no caller's ray.init), in a fresh interpreter."""
+    pytest.importorskip("ray")
+    code = ("import os\nfrom fliptosee.executors import map_unordered\n"
+            "def niceness(_):\n    import os\n    return os.nice(0)\n"
+            "print(sorted(r for _, r in map_unordered(niceness, range(2), workers=2, executor='ray')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == str([os.nice(0)] * 2)
 
 
 def test_ray_map_runs_every_unit_then_raises_the_first_error(ray_local):
