@@ -204,6 +204,30 @@ def test_shard_from_another_config_raises(tiny_regenerated, tmp_path):
         generate(tiny(out_dir=str(work), n_drops=41), progress=False)
 
 
+def test_shard_from_another_mesh_raises(tmp_path):
+    """A scan's shard remembers its mesh file: other meshes under the same id are refused, not reused."""
+    import trimesh
+
+    from fliptosee.geometry.ycb import MESH_FILENAME
+
+    def write_box(root, extents):
+        (root / "box").mkdir(parents=True, exist_ok=True)
+        trimesh.creation.box(extents=extents).export(root / "box" / MESH_FILENAME)
+
+    write_box(tmp_path / "meshes", (0.04, 0.06, 0.10))
+    config = DatasetConfig(name="scan", kind="ycb", ycb_dir=str(tmp_path / "meshes"), ycb_ids=("box",),
+                           out_dir=str(tmp_path / "table"), n_drops=6, tilts_deg=(5.0,), n_tilt_dirs=1, workers=1)
+    first = generate(config, progress=False).read_bytes()
+    shard_path = tmp_path / "table" / "shards" / "box.json"
+    assert len(json.loads(shard_path.read_text())["mesh_digest"]) == 16
+    written = shard_path.stat().st_mtime_ns
+    assert generate(config, progress=False).read_bytes() == first      # the same mesh: the shard is reused
+    assert shard_path.stat().st_mtime_ns == written
+    write_box(tmp_path / "meshes", (0.04, 0.06, 0.12))
+    with pytest.raises(ValueError, match="another mesh of 'box'"):
+        generate(config, progress=False)
+
+
 def test_workers_1_and_2_give_identical_bytes(tmp_path):
     p1 = generate(mini(tmp_path / "w1", workers=1), progress=False)
     p2 = generate(mini(tmp_path / "w2", workers=2), progress=False)

@@ -3,8 +3,9 @@
 The work unit is one object, run by :func:`fliptosee.executors.map_unordered`
 (a local process pool, or Ray tasks with ``executor="ray"``).  Each finished
 object is written atomically, by this process as its result arrives, to
-``<out_dir>/shards/<id>.json`` together with the config digest; a rerun skips
-finished shards, so a killed run loses at most the objects in flight, and an
+``<out_dir>/shards/<id>.json`` together with the config digest (and, for a scan,
+its mesh file's digest: the config names the mesh folder, not its contents); a
+rerun skips finished shards, so a killed run loses at most the objects in flight, and an
 object that raises loses only itself (a worker that dies breaks a local pool:
 see :mod:`fliptosee.executors`).  Workers write nothing, so Ray workers on other
 machines need no shared file system (YCB meshes excepted).  When
@@ -14,6 +15,7 @@ every shard is present they are merged, in a fixed order, into
 
 from __future__ import annotations
 
+import hashlib
 import json
 import zlib
 from functools import partial
@@ -29,7 +31,7 @@ from fliptosee.executors import map_unordered
 from fliptosee.geometry.objects import RigidObject
 from fliptosee.geometry.polycubes import split_counts, unique_polycubes
 from fliptosee.geometry.stable_faces import support_area
-from fliptosee.geometry.ycb import list_ycb_ids, resolve_ycb_dir
+from fliptosee.geometry.ycb import list_ycb_ids, mesh_file, resolve_ycb_dir
 
 
 def object_specs(config: DatasetConfig) -> list[dict]:
@@ -69,14 +71,28 @@ def _shard_path(config: DatasetConfig, object_id: str) -> Path:
     return Path(config.out_dir) / "shards" / f"{object_id}.json"
 
 
-def _read_shard(config: DatasetConfig, object_id: str) -> dict | None:
-    path = _shard_path(config, object_id)
+def mesh_digest(config: DatasetConfig, spec: dict) -> str | None:
+    """16 hex digits of the SHA-256 of a scan's mesh file; None for a polycube.
+
+    The config digest leaves out ``ycb_dir`` (a path, not what it holds), so this is
+    what tells a shard made from other meshes under the same ids.
+    """
+    if spec["kind"] != "ycb":
+        return None
+    return hashlib.sha256(mesh_file(spec["id"], config.ycb_dir).read_bytes()).hexdigest()[:16]
+
+
+def _read_shard(config: DatasetConfig, spec: dict) -> dict | None:
+    path = _shard_path(config, spec["id"])
     if not path.is_file():
         return None
     shard = json.loads(path.read_text())
     if shard["config_digest"] != config.digest():
         raise ValueError(f"{path} was made with another config (digest {shard['config_digest']}, "
                          f"now {config.digest()}); use a fresh out_dir or delete the shards")
+    if shard.get("mesh_digest") != (now := mesh_digest(config, spec)):
+        raise ValueError(f"{path} was made from another mesh of {spec['id']!r} (mesh digest "
+                         f"{shard.get('mesh_digest')}, now {now}); use a fresh out_dir or delete the shards")
     return shard
 
 
@@ -86,7 +102,8 @@ def _run_unit(config: DatasetConfig, spec: dict) -> str:
 
     obj = build_object(spec, to_dict(config), config.ycb_dir)
     record, wall = object_ground_truth(obj, config, object_seed(config, spec["id"]))
-    shard = {"config_digest": config.digest(), "wall_time_s": wall, "record": {**spec, **record}}
+    shard = {"config_digest": config.digest(), "mesh_digest": mesh_digest(config, spec),
+             "wall_time_s": wall, "record": {**spec, **record}}
     return json.dumps(shard, sort_keys=True)
 
 
@@ -117,7 +134,7 @@ def generate(config: DatasetConfig, progress: bool = True, executor: str = "loca
     """
     specs = object_specs(config)
     remove_stale_temporaries(Path(config.out_dir) / "shards")   # a killed driver's half-written shard
-    todo = [s for s in specs if _read_shard(config, s["id"]) is None]
+    todo = [s for s in specs if _read_shard(config, s) is None]
     if todo:
         bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc=f"ground truth {config.name}",
                    unit="obj", disable=not progress)
@@ -132,7 +149,7 @@ def merge(config: DatasetConfig, specs: list[dict]) -> Path:
     """Merge all shards, in spec order, into the table and the timings file."""
     records, timings = [], {}
     for spec in specs:
-        shard = _read_shard(config, spec["id"])
+        shard = _read_shard(config, spec)
         if shard is None:
             raise RuntimeError(f"shard for {spec['id']} is missing; rerun `fliptosee dataset generate`")
         record = shard["record"]

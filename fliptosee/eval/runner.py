@@ -158,9 +158,9 @@ def _object_digest(record, ycb_dir: str | None) -> str:
     and modes, so placement i is one pose) and, for a scan, its mesh file (the verification cache key)."""
     h = hashlib.sha256(json.dumps(record.raw, sort_keys=True, separators=(",", ":")).encode())
     if record.kind == "ycb":
-        from fliptosee.geometry.ycb import MESH_FILENAME
+        from fliptosee.geometry.ycb import mesh_file
 
-        h.update((Path(ycb_dir) / record.id / MESH_FILENAME).read_bytes())
+        h.update(mesh_file(record.id, ycb_dir).read_bytes())
     return h.hexdigest()[:12]
 
 

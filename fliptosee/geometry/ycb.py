@@ -66,6 +66,22 @@ def list_ycb_ids(root: str | Path | None = None) -> list[str]:
     return sorted(p.name for p in root.iterdir() if (p / MESH_FILENAME).is_file())
 
 
+def mesh_file(ycb_id: str, root: str | Path | None = None) -> Path:
+    """The mesh file of one YCB id (``<root>/<ycb_id>/textured.obj``).
+
+    Raises:
+        FileNotFoundError: if the folder (see :func:`resolve_ycb_dir`) or the id is missing.
+    """
+    root = resolve_ycb_dir(root)
+    path = root / ycb_id / MESH_FILENAME
+    if not path.is_file():
+        available = list_ycb_ids(root)
+        raise FileNotFoundError(
+            f"unknown YCB id {ycb_id!r}: no {path}; "
+            f"{len(available)} ids available, e.g. {', '.join(available[:5])}")
+    return path
+
+
 def load_ycb_mesh(ycb_id: str, root: str | Path | None = None,
                   min_body_fraction: float = MIN_BODY_FACE_FRACTION) -> trimesh.Trimesh:
     """Load one YCB scan as a watertight, outward-oriented surface (metres, scan frame).
@@ -91,13 +107,7 @@ def load_ycb_mesh(ycb_id: str, root: str | Path | None = None,
     """
     if not 0 < min_body_fraction <= 1:
         raise ValueError(f"min_body_fraction must be in (0, 1], got {min_body_fraction}")
-    root = resolve_ycb_dir(root)
-    available = list_ycb_ids(root)
-    if ycb_id not in available:
-        raise FileNotFoundError(
-            f"unknown YCB id {ycb_id!r}: no {root / ycb_id / MESH_FILENAME}; "
-            f"{len(available)} ids available, e.g. {', '.join(available[:5])}")
-    loaded = trimesh.load(root / ycb_id / MESH_FILENAME, force="mesh", process=False)
+    loaded = trimesh.load(mesh_file(ycb_id, root), force="mesh", process=False)
     loaded.merge_vertices(merge_tex=True, merge_norm=True)
     mesh = trimesh.Trimesh(vertices=loaded.vertices, faces=loaded.faces, process=False)
     mesh.update_faces(mesh.nondegenerate_faces())
