@@ -143,6 +143,36 @@ def test_cli_demo_runs_and_rejects_a_bad_object(tmp_path):
     assert "method vmf: weights not found" in missing.stderr and "--method chsa" in missing.stderr
 
 
+def test_cli_demo_serves_meshcat_live_until_ctrl_c(tmp_path):
+    """``--meshcat``: the replay is served on localhost (the page loads) until SIGINT, then a clean exit."""
+    import signal
+    import urllib.request
+
+    cmd = [sys.executable, "-u", "-m", "fliptosee.cli", "demo", "--config", str(TINY), "--regrasps", "0",
+           "--out-dir", str(tmp_path), "--meshcat"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        lines = []
+        for line in proc.stdout:             # ends at EOF if the demo dies first
+            lines.append(line)
+            if "meshcat is serving the replay at " in line:
+                break
+        assert "meshcat is serving the replay at " in lines[-1], "".join(lines) + proc.stderr.read()
+        url = lines[-1].split(" at ")[1].split(";")[0].strip()
+        assert url.startswith("http://") and url == lines[0].split("meshcat: ")[1].strip()
+        with urllib.request.urlopen(url, timeout=30) as page:
+            assert page.status == 200 and b"meshcat" in page.read().lower()
+        assert proc.poll() is None           # still serving after the request
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
+        assert "demo: 0 regrasp steps in " in out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
 @pytest.mark.skipif(chromium() is None, reason="chromium is not installed (setup.sh installs Debian's "
                                                "'chromium' when run as root)")
 def test_static_html_replay_renders_the_robot_in_headless_chromium(tmp_path):
