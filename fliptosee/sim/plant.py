@@ -45,32 +45,49 @@ class DropScene:
 def make_drop_scene(obj: RigidObject, config: PhysicsConfig = PhysicsConfig()) -> DropScene:
     """Build the plant: a half-space table at z = 0 and ``obj`` as a free body."""
     builder = DiagramBuilder()
-    plant, scene_graph = AddMultibodyPlant(
-        MultibodyPlantConfig(time_step=config.time_step,
-                             discrete_contact_approximation=config.contact_approximation,
-                             contact_model="point"),
-        builder)
-    friction = CoulombFriction(config.friction, config.friction)
-
-    table_props = ProximityProperties()
-    AddContactMaterial(dissipation=config.dissipation, point_stiffness=config.point_stiffness,
-                       friction=friction, properties=table_props)
-    plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform(), HalfSpace(), "table", table_props)
-
-    I = obj.I_SScm_O
-    I_SScm_O = RotationalInertia(I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2])
-    body = plant.AddRigidBody(obj.name, SpatialInertia.MakeFromCentralInertia(obj.mass, np.zeros(3), I_SScm_O))
-    hull_O = obj.contact_points_O(config.max_contact_points)
-    sphere_props = ProximityProperties()
-    AddContactMaterial(dissipation=config.dissipation, point_stiffness=config.point_stiffness,
-                       friction=friction, properties=sphere_props)
-    for k, p_OV in enumerate(hull_O):
-        plant.RegisterCollisionGeometry(body, RigidTransform(p_OV), Sphere(config.sphere_radius),
-                                        f"hull_{k}", sphere_props)
+    plant = add_table_plant(builder, config)
+    body, hull_O = add_drop_body(plant, obj, config)
     plant.Finalize()
     diagram = builder.Build()
     simulator = Simulator(diagram)
     return DropScene(diagram, plant, simulator, body, hull_O, config)
+
+
+def add_table_plant(builder: DiagramBuilder, config: PhysicsConfig):
+    """A discrete point-contact plant (and its scene graph) in ``builder``, with the half-space table."""
+    plant, _ = AddMultibodyPlant(
+        MultibodyPlantConfig(time_step=config.time_step,
+                             discrete_contact_approximation=config.contact_approximation,
+                             contact_model="point"),
+        builder)
+    plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform(), HalfSpace(), "table",
+                                    _contact_properties(config))
+    return plant
+
+
+def add_drop_body(plant, obj: RigidObject, config: PhysicsConfig, prefix: str = "") -> tuple[RigidBody, np.ndarray]:
+    """``obj`` as a free body whose contact geometry is spheres at its hull vertices.
+
+    Returns:
+        The body and the (H, 3) sphere centres in O.  ``prefix`` keeps geometry names
+        unique when a plant holds several bodies.
+    """
+    I = obj.I_SScm_O
+    I_SScm_O = RotationalInertia(I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2])
+    body = plant.AddRigidBody(obj.name, SpatialInertia.MakeFromCentralInertia(obj.mass, np.zeros(3), I_SScm_O))
+    hull_O = obj.contact_points_O(config.max_contact_points)
+    sphere_props = _contact_properties(config)
+    for k, p_OV in enumerate(hull_O):
+        plant.RegisterCollisionGeometry(body, RigidTransform(p_OV), Sphere(config.sphere_radius),
+                                        f"{prefix}hull_{k}", sphere_props)
+    return body, hull_O
+
+
+def _contact_properties(config: PhysicsConfig) -> ProximityProperties:
+    props = ProximityProperties()
+    AddContactMaterial(dissipation=config.dissipation, point_stiffness=config.point_stiffness,
+                       friction=CoulombFriction(config.friction, config.friction), properties=props)
+    return props
 
 
 def set_object_pose(scene: DropScene, X_WO: RigidTransform) -> None:
