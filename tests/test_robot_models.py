@@ -218,6 +218,26 @@ def test_station_grip_force_is_the_finger_actuator_effort_limit_and_a_bad_crop_b
 
 
 
+def test_station_objects_are_the_embedded_blocks_or_any_ycb_id_variant_letters_included(tmp_path):
+    """'065-a_cups'-style ids are YCB ids too (they were refused as unknown); other names are refused."""
+    import trimesh
+
+    from fliptosee.geometry.ycb import MESH_FILENAME
+    from fliptosee.robot.config import StationConfig
+    from fliptosee.robot.station import make_object
+
+    for ycb_id in ("004_sugar_box", "065-a_cups"):
+        (tmp_path / ycb_id).mkdir()
+        trimesh.creation.box(extents=(0.05, 0.06, 0.08)).export(tmp_path / ycb_id / MESH_FILENAME)
+        obj = make_object(StationConfig(object=ycb_id, ycb_dir=str(tmp_path)))
+        assert obj.mass == pytest.approx(500.0 * 0.05 * 0.06 * 0.08)      # the YCB density, 500 kg/m^3
+    station = StationConfig(object="l_small")
+    assert make_object(station).mass == pytest.approx(3 * station.density * station.voxel_edge ** 3)
+    for name in ("no_such_thing", "65_cups", "065-ab_cups"):
+        with pytest.raises(ValueError, match=f"unknown object '{name}'"):
+            make_object(StationConfig(object=name, ycb_dir=str(tmp_path)))
+
+
 def test_station_contact_is_damped_by_the_configured_relaxation_time():
     """SAP reads the relaxation time, not Hunt-Crossley dissipation: the station sets it on the
     object and the finger pads; the model files' geometry (table top, arm and gripper links)
