@@ -150,7 +150,10 @@ def test_cli_demo_serves_meshcat_live_until_ctrl_c(tmp_path):
 
     cmd = [sys.executable, "-u", "-m", "fliptosee.cli", "demo", "--config", str(TINY), "--regrasps", "0",
            "--out-dir", str(tmp_path), "--meshcat"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    # A shell without job control starts background jobs with SIGINT ignored, and Python then
+    # installs no KeyboardInterrupt handler: give the demo the terminal's default, as a user has.
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         lines = []
         for line in proc.stdout:             # ends at EOF if the demo dies first
