@@ -29,11 +29,12 @@ from scipy.spatial.transform import Rotation
 
 from fliptosee.config import DatasetConfig, PhysicsConfig, SettleCriteria
 from fliptosee.geometry.polycubes import polycube_object, unique_polycubes
+from fliptosee.sim.drops import release_height
 from fliptosee.sim.plant import add_drop_body, add_table_plant
 
 
 def batch_step_cost(objects: list, physics: PhysicsConfig, seconds: float, check_dt: float,
-                    repeats: int, seed: int) -> list[float]:
+                    repeats: int, seed: int, clearance: float) -> list[float]:
     """Wall seconds per body per step, one value per repeat (each a fresh release, after an untimed one)."""
     builder = DiagramBuilder()
     plant = add_table_plant(builder, physics)
@@ -48,7 +49,7 @@ def batch_step_cost(objects: list, physics: PhysicsConfig, seconds: float, check
         rng = np.random.default_rng(np.random.SeedSequence([seed, r]))
         for k, (body, hull_O) in enumerate(bodies):
             R_WO = Rotation.random(random_state=rng).as_matrix()
-            z = physics.sphere_radius + 0.01 - (hull_O @ R_WO.T)[:, 2].min()
+            z = release_height(hull_O, R_WO, physics.sphere_radius, clearance)
             plant.SetFreeBodyPose(plant_context, body, RigidTransform(RotationMatrix(R_WO), [1.0 * k, 0.0, z]))
         plant.SetVelocities(plant_context, np.zeros(plant.num_velocities()))
         context.SetTime(0.0)
@@ -77,7 +78,8 @@ def main() -> None:
     print(f"bodies  us per body-step  vs {args.bodies[0]} bodies")
     base = None
     for n in args.bodies:
-        cost = statistics.median(batch_step_cost(objects[:n], physics, args.seconds, check_dt, args.repeats, args.seed))
+        cost = statistics.median(batch_step_cost(objects[:n], physics, args.seconds, check_dt, args.repeats, args.seed,
+                                                   dataset.clearance))
         base = cost if base is None else base
         print(f"{n:6d}  {cost * 1e6:16.1f}  {base / cost:8.2f}x")
 

@@ -369,9 +369,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.cosine_restarts must rise strictly between cosine_from_epoch "
                              f"({self.cosine_from_epoch}, which must be >= 0) and max_epochs ({self.max_epochs}), "
                              f"got {list(self.cosine_restarts)}")
-        per_restart = isinstance(self.restart_lr, (list, tuple))
-        if min(self.restart_lrs() if per_restart else (self.restart_lr,), default=0.0) < 0 \
-                or len(self.restart_lrs()) != len(self.cosine_restarts):
+        lrs = tuple(self.restart_lr) if isinstance(self.restart_lr, (list, tuple)) else (self.restart_lr,)
+        if min(lrs, default=0.0) < 0 or len(self.restart_lrs()) != len(self.cosine_restarts):
             raise ValueError(f"TrainConfig.restart_lr must be >= 0: one number, or one per restart "
                              f"({len(self.cosine_restarts)}), got {self.restart_lr!r}")
         if not -1 <= self.mirror_from_epoch < self.max_epochs:

@@ -82,7 +82,8 @@ def mesh_digest(config: DatasetConfig, spec: dict) -> str | None:
     return hashlib.sha256(mesh_file(spec["id"], config.ycb_dir).read_bytes()).hexdigest()[:16]
 
 
-def _read_shard(config: DatasetConfig, spec: dict) -> dict | None:
+def _read_shard(config: DatasetConfig, spec: dict, mesh: str | None) -> dict | None:
+    """The object's shard, or None if not written yet; ``mesh``: its :func:`mesh_digest` now."""
     path = _shard_path(config, spec["id"])
     if not path.is_file():
         return None
@@ -90,9 +91,9 @@ def _read_shard(config: DatasetConfig, spec: dict) -> dict | None:
     if shard["config_digest"] != config.digest():
         raise ValueError(f"{path} was made with another config (digest {shard['config_digest']}, "
                          f"now {config.digest()}); use a fresh out_dir or delete the shards")
-    if shard.get("mesh_digest") != (now := mesh_digest(config, spec)):
+    if shard.get("mesh_digest") != mesh:
         raise ValueError(f"{path} was made from another mesh of {spec['id']!r} (mesh digest "
-                         f"{shard.get('mesh_digest')}, now {now}); use a fresh out_dir or delete the shards")
+                         f"{shard.get('mesh_digest')}, now {mesh}); use a fresh out_dir or delete the shards")
     return shard
 
 
@@ -134,7 +135,8 @@ def generate(config: DatasetConfig, progress: bool = True, executor: str = "loca
     """
     specs = object_specs(config)
     remove_stale_temporaries(Path(config.out_dir) / "shards")   # a killed driver's half-written shard
-    todo = [s for s in specs if _read_shard(config, s) is None]
+    meshes = {s["id"]: mesh_digest(config, s) for s in specs}    # each scan read once
+    todo = [s for s in specs if _read_shard(config, s, meshes[s["id"]]) is None]
     if todo:
         bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc=f"ground truth {config.name}",
                    unit="obj", disable=not progress)
@@ -142,14 +144,15 @@ def generate(config: DatasetConfig, progress: bool = True, executor: str = "loca
             write_atomic(_shard_path(config, spec["id"]), shard)
             bar.update()
         bar.close()
-    return merge(config, specs)
+    return merge(config, specs, meshes)
 
 
-def merge(config: DatasetConfig, specs: list[dict]) -> Path:
-    """Merge all shards, in spec order, into the table and the timings file."""
+def merge(config: DatasetConfig, specs: list[dict], meshes: dict[str, str | None]) -> Path:
+    """Merge all shards, in spec order, into the table and the timings file (``meshes``: each
+    object's :func:`mesh_digest`, by id)."""
     records, timings = [], {}
     for spec in specs:
-        shard = _read_shard(config, spec)
+        shard = _read_shard(config, spec, meshes[spec["id"]])
         if shard is None:
             raise RuntimeError(f"shard for {spec['id']} is missing; rerun `fliptosee dataset generate`")
         record = shard["record"]

@@ -15,6 +15,7 @@ surface for all 78.
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import trimesh
@@ -23,6 +24,8 @@ from fliptosee.geometry.objects import RigidObject, rigid_object_from_mesh
 
 YCB_DIR_ENV = "FLIPTOSEE_YCB_DIR"
 MESH_FILENAME = "textured.obj"
+# A YCB id: three digits, an optional variant letter, then the name ("004_sugar_box", "065-a_cups").
+YCB_ID = re.compile(r"\d{3}(-[a-z])?_[a-z0-9_]+")
 
 # A body survives if it has at least this fraction of the largest body's faces.
 # Slivers are 1 face each after de-duplication (< 1e-4 of the largest body), while

@@ -26,7 +26,6 @@ W is world-aligned with +z against gravity: the frame the prior expects.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,8 +100,6 @@ FINGER_KP, FINGER_KD = 5000.0, 60.0   # N/m, N s/m: the finger PD (SAP implicit)
 # Closing targets this far (m) beyond the saturation point (see GripperCommand), so the PD force
 # stays above the effort limit down to a closed gripper: grip_force + 10 N at width 0.
 SQUEEZE_MARGIN = 0.002
-# A YCB id: three digits, an optional variant letter, then the name ("004_sugar_box", "065-a_cups").
-YCB_ID = re.compile(r"\d{3}(-[a-z])?_[a-z0-9_]+")
 # The dataset config whose hull-face merging (coplanar_tol_deg, face_margin) the start face uses.
 DATASET_CONFIGS = {"blocks": MODELS_DIR.parent / "configs" / "blocks.yaml",
                    "ycb": MODELS_DIR.parent / "configs" / "ycb.yaml"}
@@ -118,11 +115,11 @@ def make_object(config: StationConfig) -> RigidObject:
     if config.object in EMBEDDED_BLOCKS:
         return polycube_object(EMBEDDED_BLOCKS[config.object], config.voxel_edge, config.density,
                                config.object)
+    from fliptosee.geometry.ycb import YCB_ID, ycb_object
+
     if not YCB_ID.fullmatch(config.object):
         raise ValueError(f"unknown object {config.object!r}: use one of {sorted(EMBEDDED_BLOCKS)} "
                          f"or a YCB id such as '004_sugar_box'")
-    from fliptosee.geometry.ycb import ycb_object
-
     return ycb_object(config.object, config.ycb_dir)
 
 

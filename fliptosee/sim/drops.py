@@ -34,10 +34,16 @@ class SettleResult:
     time: float
 
 
+def release_height(hull_O: np.ndarray, R_WO: np.ndarray, sphere_radius: float, clearance: float) -> float:
+    """The height of O at which, turned by ``R_WO``, the lowest of the contact spheres at
+    ``hull_O`` (H, 3) is ``clearance`` above the table."""
+    return clearance - ((hull_O @ R_WO.T)[:, 2].min() - sphere_radius)   # this order: the tables' drops, bit for bit
+
+
 def release_pose(scene: DropScene, R_WO: np.ndarray, clearance: float) -> RigidTransform:
     """Pose with orientation ``R_WO`` whose lowest contact sphere is ``clearance`` above the table."""
-    z_low = (scene.hull_O @ R_WO.T)[:, 2].min() - scene.config.sphere_radius
-    return RigidTransform(RotationMatrix(R_WO), [0.0, 0.0, clearance - z_low])
+    z = release_height(scene.hull_O, R_WO, scene.config.sphere_radius, clearance)
+    return RigidTransform(RotationMatrix(R_WO), [0.0, 0.0, z])
 
 
 def simulate_until_settled(scene: DropScene, X_WO: RigidTransform, criteria: SettleCriteria) -> SettleResult:
