@@ -226,6 +226,11 @@ def test_shard_from_another_mesh_raises(tmp_path):
     write_box(tmp_path / "meshes", (0.04, 0.06, 0.12))
     with pytest.raises(ValueError, match="another mesh of 'box'"):
         generate(config, progress=False)
+    shard = json.loads(shard_path.read_text())
+    del shard["mesh_digest"]                     # a shard from before the digests were kept
+    shard_path.write_text(json.dumps(shard))
+    with pytest.raises(ValueError, match="records no mesh digest"):
+        generate(config, progress=False)
 
 
 def test_workers_1_and_2_give_identical_bytes(tmp_path):

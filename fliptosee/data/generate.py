@@ -92,8 +92,9 @@ def _read_shard(config: DatasetConfig, spec: dict, mesh: str | None) -> dict | N
         raise ValueError(f"{path} was made with another config (digest {shard['config_digest']}, "
                          f"now {config.digest()}); use a fresh out_dir or delete the shards")
     if shard.get("mesh_digest") != mesh:
-        raise ValueError(f"{path} was made from another mesh of {spec['id']!r} (mesh digest "
-                         f"{shard.get('mesh_digest')}, now {mesh}); use a fresh out_dir or delete the shards")
+        was = "records no mesh digest (written before they were kept)" if "mesh_digest" not in shard \
+            else f"was made from another mesh of {spec['id']!r} (mesh digest {shard['mesh_digest']}, now {mesh})"
+        raise ValueError(f"{path} {was}; use a fresh out_dir or delete the shards")
     return shard
 
 
