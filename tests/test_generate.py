@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -17,7 +18,7 @@ import pytest
 
 from fliptosee.cli import main as cli_main
 from fliptosee.config import DatasetConfig, PhysicsConfig, SettleCriteria, load_config
-from fliptosee.data.generate import generate, object_seed, object_specs
+from fliptosee.data.generate import check_replaces, generate, object_seed, object_specs
 from fliptosee.data.table import SCHEMA, TABLE_NAME, GroundTruthTable, dumps_table
 from fliptosee.geometry.polycubes import canonical_form
 from fliptosee.geometry.rotations import resting_rotation, support_normal_for_placement
@@ -231,6 +232,167 @@ def test_shard_from_another_mesh_raises(tmp_path):
     shard_path.write_text(json.dumps(shard))
     with pytest.raises(ValueError, match="records no mesh digest"):
         generate(config, progress=False)
+
+
+def _box_scan(path: Path, extents=(0.04, 0.06, 0.10)) -> None:
+    import trimesh
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    trimesh.creation.box(extents=extents).export(path)
+
+
+def test_ycb_table_from_the_google_16k_layout(tmp_path):
+    """The YCB download's layout is read, and gives the table that ours gives (shards reused)."""
+    from fliptosee.geometry.ycb import MESH_FILENAME
+
+    _box_scan(tmp_path / "download" / "box" / "google_16k" / MESH_FILENAME)
+    config = DatasetConfig(name="scan", kind="ycb", ycb_dir=str(tmp_path / "download"),
+                           out_dir=str(tmp_path / "table"), n_drops=6, tilts_deg=(5.0,), n_tilt_dirs=1, workers=1)
+    path = generate(config, progress=False)
+    table = GroundTruthTable.load(path)
+    assert [o.id for o in table.objects] == ["box"] and table.splits() == {"ycb": 1}
+    first, shard = path.read_bytes(), path.parent / "shards" / "box.json"
+    written = shard.stat().st_mtime_ns
+    (tmp_path / "ours" / "box").mkdir(parents=True)
+    shutil.copy(tmp_path / "download" / "box" / "google_16k" / MESH_FILENAME, tmp_path / "ours" / "box")
+    assert generate(replace(config, ycb_dir=str(tmp_path / "ours")), progress=False).read_bytes() == first
+    assert shard.stat().st_mtime_ns == written   # same mesh bytes, same shard: nothing redone
+
+
+def _fake_table(path: Path, digest: str, ids: list[str]) -> bytes:
+    """A table file with the given digest and object ids (nothing else is read before replacing)."""
+    text = dumps_table({"schema": SCHEMA, "dataset": "old", "config_digest": digest}, [{"id": i} for i in ids])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    return path.read_bytes()
+
+
+def test_ycb_folder_without_meshes_is_an_error_and_the_table_stands(tmp_path, monkeypatch, capsys):
+    """The README's command with a folder holding no mesh in a known layout: exit 2, one line
+    naming the folder and the layouts, the table untouched (it used to be replaced by 0 objects)."""
+    wrong = tmp_path / "ycb"
+    (wrong / "003_cracker_box" / "poisson").mkdir(parents=True)
+    _box_scan(wrong / "003_cracker_box" / "poisson" / "textured.obj")
+    monkeypatch.setenv("FLIPTOSEE_YCB_DIR", str(wrong))
+    out = tmp_path / "out"
+    before = _fake_table(out / TABLE_NAME, "4f93ac5e88d43780", ["003_cracker_box", "004_sugar_box"])
+    rc = cli_main(["dataset", "generate", "--config", str(ROOT / "configs" / "ycb.yaml"),
+                   "--set", f"out_dir={out}", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err == (f"fliptosee: error: no YCB meshes in {wrong}: none of its 1 sub-folders is laid out as "
+                   f"<ycb_id>/textured.obj or <ycb_id>/google_16k/textured.obj\n")
+    assert (out / TABLE_NAME).read_bytes() == before and not (out / "shards").exists()
+
+
+def test_google_16k_layout_of_the_real_scans_lists_the_committed_ycb_table(ycb_root, tmp_path):
+    """The 78 scans laid out as the YCB download unpacks give the committed table's ids and
+    digest, so regenerating data/ycb from such a folder is allowed (and from ours, too)."""
+    from fliptosee.geometry.ycb import list_ycb_ids, mesh_file
+
+    committed = ROOT / "data" / "ycb" / TABLE_NAME
+    if not committed.is_file():
+        pytest.skip(f"{committed} not present")
+    for ycb_id in list_ycb_ids(ycb_root):
+        (tmp_path / ycb_id / "google_16k").mkdir(parents=True)
+        (tmp_path / ycb_id / "google_16k" / "textured.obj").symlink_to(mesh_file(ycb_id, ycb_root))
+    for root in (tmp_path, ycb_root):
+        config = load_config(DatasetConfig, ROOT / "configs" / "ycb.yaml", [f"ycb_dir={root}"])
+        specs = object_specs(config)
+        assert [s["id"] for s in specs] == [o.id for o in GroundTruthTable.load(committed).objects]
+        check_replaces(committed, config, specs)   # raises if it would refuse
+
+
+def test_generate_refuses_to_replace_a_table_it_would_shrink_or_change(tmp_path):
+    """Before anything runs, and naming the table, what differs and --force."""
+    config = mini(tmp_path)
+    ids = [s["id"] for s in object_specs(config)]
+    table = tmp_path / TABLE_NAME
+    cases = [
+        (config.digest(), ids + ["b5_0002"],
+         f"{table} holds 4 objects and this run would write 3, without 1 of them (e.g. b5_0002)"),
+        (config.digest(), ids[:2] + ["b9_0000"], "without 1 of them (e.g. b9_0000)"),  # as many, one other
+        ("0123456789abcdef", ids,
+         f"{table} was made with config digest 0123456789abcdef and this run's is {config.digest()}"),
+    ]
+    for digest, old_ids, message in cases:
+        before = _fake_table(table, digest, old_ids)
+        with pytest.raises(ValueError, match=re.escape(message) + ".*--force"):
+            generate(config, progress=False)
+        assert table.read_bytes() == before and not (tmp_path / "shards").exists()
+    table.write_text('{"schema": ')
+    with pytest.raises(ValueError, match=re.escape(f"{table} exists but is not a readable table") + ".*--force"):
+        generate(config, progress=False)
+
+
+def test_cli_force_replaces_the_table(tmp_path, capsys):
+    yaml = tmp_path / "mini.yaml"
+    yaml.write_text("name: mini\nkind: blocks\nid_counts: {5: 2}\nood_counts: {6: 1}\n"
+                    "split_fractions: [0.5, 0.5, 0.0]\nn_drops: 6\ntilts_deg: [5.0]\nn_tilt_dirs: 1\nworkers: 1\n")
+    out = tmp_path / "out"
+    config = load_config(DatasetConfig, yaml, [f"out_dir={out}"])
+    before = _fake_table(out / TABLE_NAME, "0123456789abcdef", ["b5_0000"])
+    argv = ["dataset", "generate", "--config", str(yaml), "--set", f"out_dir={out}", "--quiet"]
+    assert cli_main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"fliptosee: error: {out / TABLE_NAME} was made with config digest 0123456789abcdef")
+    assert err.count("\n") == 1 and "--force" in err
+    assert (out / TABLE_NAME).read_bytes() == before
+    assert cli_main(argv + ["--force"]) == 0
+    assert capsys.readouterr().out.strip() == str(out / TABLE_NAME)
+    table = GroundTruthTable.load(out)
+    assert table.header["config_digest"] == config.digest() and len(table) == 3
+
+
+def _shard(config: DatasetConfig, record) -> dict:
+    return {"config_digest": config.digest(), "mesh_digest": None, "wall_time_s": 1.5, "record": record}
+
+
+GROUND_TRUTH = {"mass": 0.3, "drops": {"n": 6, "settled": 6, "mean_settle_time": 1.0}, "modes": [],
+                "analytic_faces": [], "disagreements": {"modes_without_face": [], "faces_without_mode": []}}
+# (a shard's bytes from the config and its object specs, what the error says is wrong)
+BAD_SHARDS = {
+    "empty object": (lambda c, specs: b"{}", "no config_digest, record, wall_time_s"),
+    "truncated": (lambda c, specs: b'{"config_digest": "', "not JSON (Unterminated string"),
+    "not UTF-8": (lambda c, specs: b'{"config_digest": "\xff"}', "not JSON ('utf-8' codec can't decode"),
+    "a list": (lambda c, specs: b"[1, 2]", "a JSON list, not an object"),
+    "wrong keys": (lambda c, specs: b'{"digest": "x", "record": {}, "wall_time_s": 1.0}', "no config_digest"),
+    "record not an object": (lambda c, specs: json.dumps(_shard(c, [])).encode(), "its record is not a JSON object"),
+    "another object's record": (lambda c, specs: json.dumps(_shard(c, {**specs[1], **GROUND_TRUTH})).encode(),
+                                "its record's id, split, voxels differ from the object's"),
+    "spec only": (lambda c, specs: json.dumps(_shard(c, specs[0])).encode(),
+                  "its record has no analytic_faces, disagreements, drops, mass, modes"),
+    "wall time a string": (lambda c, specs: json.dumps({**_shard(c, {**specs[0], **GROUND_TRUTH}),
+                                                         "wall_time_s": "soon"}).encode(),
+                           "wall_time_s is 'soon', not a number"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_SHARDS))
+def test_unusable_shard_is_named_before_anything_runs(tmp_path, case):
+    make, problem = BAD_SHARDS[case]
+    config = mini(tmp_path)
+    specs = object_specs(config)
+    shard = tmp_path / "shards" / f"{specs[0]['id']}.json"
+    shard.parent.mkdir()
+    shard.write_bytes(make(config, specs))
+    with pytest.raises(ValueError) as err:
+        generate(config, progress=False)
+    assert str(err.value).startswith(f"{shard} is not a shard of {specs[0]['id']}: {problem}")
+    assert str(err.value).endswith("; delete it and rerun to redo that object")
+    assert sorted(p.name for p in shard.parent.iterdir()) == [shard.name]   # nothing ran
+    assert not (tmp_path / TABLE_NAME).exists()
+
+
+def test_cli_empty_shard_is_one_line(tmp_path, capsys):
+    shard = tmp_path / "shards" / f"{object_specs(tiny())[0]['id']}.json"
+    shard.parent.mkdir()
+    shard.write_text("{}")
+    rc = cli_main(["dataset", "generate", "--config", str(TINY_YAML), "--set", f"out_dir={tmp_path}", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err == (f"fliptosee: error: {shard} is not a shard of {shard.stem}: no config_digest, record, "
+                   f"wall_time_s; delete it and rerun to redo that object\n")
 
 
 def test_workers_1_and_2_give_identical_bytes(tmp_path):

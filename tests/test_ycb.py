@@ -16,7 +16,7 @@ import trimesh
 
 from fliptosee.geometry.objects import rigid_object_from_mesh
 from fliptosee.geometry.ycb import (
-    DEFAULT_DENSITY, MESH_FILENAME, YCB_DIR_ENV, list_ycb_ids, load_ycb_mesh,
+    DEFAULT_DENSITY, MESH_FILENAME, YCB_DIR_ENV, list_ycb_ids, load_ycb_mesh, mesh_file,
     resolve_ycb_dir, ycb_object)
 
 # Sorted bounding-box extents (m) from /work/shared/ycb/SOURCES.md.
@@ -94,6 +94,43 @@ def test_list_ids_only_folders_with_a_mesh(tmp_path):
     assert list_ycb_ids(_fake_root(tmp_path)) == ["a", "c"]
 
 
+def test_google_16k_layout_is_found(tmp_path):
+    """The YCB download's layout (<id>/google_16k/textured.obj) beside ours (<id>/textured.obj)."""
+    box = trimesh.creation.box(extents=(0.1, 0.2, 0.3))
+    _write_triangle_soup(tmp_path / "g" / "google_16k" / MESH_FILENAME, box.triangles)
+    _write_triangle_soup(tmp_path / "c" / MESH_FILENAME, box.triangles)
+    _write_triangle_soup(tmp_path / "both" / MESH_FILENAME, box.triangles)
+    _write_triangle_soup(tmp_path / "both" / "google_16k" / MESH_FILENAME, box.triangles[:4])
+    (tmp_path / "p" / "poisson").mkdir(parents=True)  # another scan type of the download: no mesh
+    (tmp_path / "p" / "poisson" / MESH_FILENAME).write_text("v 0 0 0\n")
+    assert list_ycb_ids(tmp_path) == ["both", "c", "g"]
+    assert mesh_file("g", tmp_path) == tmp_path / "g" / "google_16k" / MESH_FILENAME
+    assert mesh_file("both", tmp_path) == tmp_path / "both" / MESH_FILENAME  # ours first
+    assert load_ycb_mesh("g", tmp_path).volume == pytest.approx(0.1 * 0.2 * 0.3, rel=1e-9)  # round-off
+    with pytest.raises(FileNotFoundError, match=r"'p'.*3 ids available"):
+        mesh_file("p", tmp_path)
+
+
+@pytest.mark.parametrize("layout", ["empty", "other files", "poisson only"])
+def test_no_mesh_in_any_layout_names_folder_and_layouts(tmp_path, layout):
+    root = tmp_path / "ycb"
+    root.mkdir()
+    if layout == "other files":
+        (root / "003_cracker_box").mkdir()
+        (root / "003_cracker_box" / "nontextured.ply").write_text("ply\n")
+        (root / "textured.obj").write_text("v 0 0 0\n")  # one object's folder, not a root
+    elif layout == "poisson only":
+        (root / "003_cracker_box" / "poisson").mkdir(parents=True)
+        (root / "003_cracker_box" / "poisson" / MESH_FILENAME).write_text("v 0 0 0\n")
+    with pytest.raises(FileNotFoundError) as err:
+        list_ycb_ids(root)
+    message = str(err.value)
+    assert f"no YCB meshes in {root}:" in message
+    assert "<ycb_id>/textured.obj or <ycb_id>/google_16k/textured.obj" in message
+    with pytest.raises(FileNotFoundError, match="no YCB meshes in"):  # an id lookup says the same
+        mesh_file("003_cracker_box", root)
+
+
 def test_unknown_id_lists_available(tmp_path):
     with pytest.raises(FileNotFoundError, match=r"'zz'.*2 ids available, e\.g\. a, c"):
         load_ycb_mesh("zz", _fake_root(tmp_path))
@@ -123,7 +160,7 @@ def test_rigid_object_rejects_empty_and_open_meshes():
 
 
 def test_raw_scan_is_open_and_rejected(ycb_root):
-    raw = trimesh.load(ycb_root / "005_tomato_soup_can" / MESH_FILENAME, force="mesh", process=False)
+    raw = trimesh.load(mesh_file("005_tomato_soup_can", ycb_root), force="mesh", process=False)
     raw.merge_vertices(merge_tex=True, merge_norm=True)
     assert not raw.is_watertight  # slivers are still there: the cleaning is needed
     with pytest.raises(ValueError, match="not watertight"):

@@ -10,7 +10,9 @@ object that raises loses only itself (a worker that dies breaks a local pool:
 see :mod:`fliptosee.executors`).  Workers write nothing, so Ray workers on other
 machines need no shared file system (YCB meshes excepted).  When
 every shard is present they are merged, in a fixed order, into
-``ground_truth.json``, which is byte-identical for the same config.
+``ground_truth.json``, which is byte-identical for the same config.  An existing table
+is never replaced by one that lacks any of its objects or has another config digest
+(a wrong mesh folder, a stray ``--set``) unless ``force`` is given.
 """
 
 from __future__ import annotations
@@ -82,20 +84,66 @@ def mesh_digest(config: DatasetConfig, spec: dict) -> str | None:
     return hashlib.sha256(mesh_file(spec["id"], config.ycb_dir).read_bytes()).hexdigest()[:16]
 
 
+# What every shard holds (mesh_digest aside: shards from before it was kept lack it), and
+# the keys object_ground_truth adds to a record beside the object's spec.
+SHARD_KEYS = ("config_digest", "record", "wall_time_s")
+GROUND_TRUTH_KEYS = ("analytic_faces", "disagreements", "drops", "mass", "modes")
+
+
 def _read_shard(config: DatasetConfig, spec: dict, mesh: str | None) -> dict | None:
-    """The object's shard, or None if not written yet; ``mesh``: its :func:`mesh_digest` now."""
+    """The object's shard, or None if not written yet; ``mesh``: its :func:`mesh_digest` now.
+
+    Raises:
+        ValueError: naming the shard file, if it is not a shard of this object (not JSON,
+            keys missing, another object's record) or was made from another config or mesh.
+    """
     path = _shard_path(config, spec["id"])
     if not path.is_file():
         return None
-    shard = json.loads(path.read_text())
-    if shard["config_digest"] != config.digest():
-        raise ValueError(f"{path} was made with another config (digest {shard['config_digest']}, "
-                         f"now {config.digest()}); use a fresh out_dir or delete the shards")
-    if shard.get("mesh_digest") != mesh:
-        was = "records no mesh digest (written before they were kept)" if "mesh_digest" not in shard \
-            else f"was made from another mesh of {spec['id']!r} (mesh digest {shard['mesh_digest']}, now {mesh})"
-        raise ValueError(f"{path} {was}; use a fresh out_dir or delete the shards")
+    try:
+        shard = json.loads(path.read_bytes())
+    except ValueError as err:   # JSONDecodeError, UnicodeDecodeError
+        problem = f"not JSON ({err})"
+    else:
+        problem = _shard_problem(shard)
+    if problem is None:
+        if shard["config_digest"] != config.digest():
+            raise ValueError(f"{path} was made with another config (digest {shard['config_digest']}, "
+                             f"now {config.digest()}); use a fresh out_dir or delete the shards")
+        if shard.get("mesh_digest") != mesh:
+            was = "records no mesh digest (written before they were kept)" if "mesh_digest" not in shard \
+                else f"was made from another mesh of {spec['id']!r} (mesh digest {shard['mesh_digest']}, now {mesh})"
+            raise ValueError(f"{path} {was}; use a fresh out_dir or delete the shards")
+        problem = _record_problem(shard["record"], spec)
+    if problem is not None:
+        raise ValueError(f"{path} is not a shard of {spec['id']}: {problem}; "
+                         f"delete it and rerun to redo that object")
     return shard
+
+
+def _shard_problem(shard) -> str | None:
+    """What is wrong with a parsed shard's top level; None if nothing is."""
+    if not isinstance(shard, dict):
+        return f"a JSON {type(shard).__name__}, not an object"
+    missing = [k for k in SHARD_KEYS if k not in shard]
+    if missing:
+        return f"no {', '.join(missing)}"
+    if isinstance(shard["wall_time_s"], bool) or not isinstance(shard["wall_time_s"], (int, float)):
+        return f"wall_time_s is {shard['wall_time_s']!r}, not a number"
+    return None
+
+
+def _record_problem(record, spec: dict) -> str | None:
+    """What is wrong with a shard's record for ``spec``; None if nothing is."""
+    if not isinstance(record, dict):
+        return "its record is not a JSON object"
+    wrong = [k for k in spec if k not in record or record[k] != spec[k]]
+    if wrong:
+        return f"its record's {', '.join(wrong)} differ from the object's"
+    missing = [k for k in GROUND_TRUTH_KEYS if k not in record]
+    if missing:
+        return f"its record has no {', '.join(missing)}"
+    return None
 
 
 def _run_unit(config: DatasetConfig, spec: dict) -> str:
@@ -128,13 +176,21 @@ def ycb_filter(record: dict, config: DatasetConfig, obj: RigidObject) -> dict:
 
 
 def generate(config: DatasetConfig, progress: bool = True, executor: str = "local",
-             address: str | None = None) -> Path:
+             address: str | None = None, force: bool = False) -> Path:
     """Generate (or finish) the table for ``config``; returns the path of ``ground_truth.json``.
 
     ``executor`` and ``address`` pick where the objects run (see
     :func:`~fliptosee.executors.map_unordered`); the table does not depend on them.
+    ``force``: replace an existing table even by one lacking some of its objects or with
+    another config digest (shards from another config are still refused).
+
+    Raises:
+        ValueError: before any simulation, if the existing table would be replaced without
+            ``force`` (see :func:`check_replaces`) or a shard is unusable (see ``_read_shard``).
     """
     specs = object_specs(config)
+    if not force:
+        check_replaces(Path(config.out_dir) / TABLE_NAME, config, specs)
     remove_stale_temporaries(Path(config.out_dir) / "shards")   # a killed driver's half-written shard
     meshes = {s["id"]: mesh_digest(config, s) for s in specs}    # each scan read once
     todo = [s for s in specs if _read_shard(config, s, meshes[s["id"]]) is None]
@@ -146,6 +202,33 @@ def generate(config: DatasetConfig, progress: bool = True, executor: str = "loca
             bar.update()
         bar.close()
     return merge(config, specs, meshes)
+
+
+def check_replaces(table: Path, config: DatasetConfig, specs: list[dict]) -> None:
+    """Refuse to replace ``table`` by the one ``config`` makes if it would lack any of its
+    objects (so also if it would hold fewer) or carry another config digest, or if the file
+    there cannot be read as a table.
+
+    Raises:
+        ValueError: naming the table file and what differs, and saying ``--force``.
+    """
+    if not table.is_file():
+        return
+    try:
+        old = json.loads(table.read_bytes())
+        old_digest, old_ids = old["config_digest"], [o["id"] for o in old["objects"]]
+    except (ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"{table} exists but is not a readable table ({type(err).__name__}: {err}); "
+                         f"pass --force to replace it") from None
+    new_ids = {s["id"] for s in specs}
+    lost = [i for i in old_ids if i not in new_ids]
+    if lost:
+        raise ValueError(f"{table} holds {len(old_ids)} objects and this run would write {len(specs)}, "
+                         f"without {len(lost)} of them (e.g. {', '.join(lost[:5])}); check the config "
+                         f"and ycb_dir, or pass --force to replace it")
+    if old_digest != config.digest():
+        raise ValueError(f"{table} was made with config digest {old_digest} and this run's is "
+                         f"{config.digest()}; use another out_dir, or pass --force to replace it")
 
 
 def merge(config: DatasetConfig, specs: list[dict], meshes: dict[str, str | None]) -> Path:

@@ -1,9 +1,10 @@
 """YCB objects: find the Google-16k scans, load one as a closed mesh, make a RigidObject.
 
-Each object is ``<root>/<ycb_id>/textured.obj`` (16,384 triangles, metres, in the
-scan's own frame: not centred, not gravity-aligned).  ``root`` is an argument or
-the ``FLIPTOSEE_YCB_DIR`` environment variable.  Meshes are read in place and
-never copied into the repository.
+Each object is ``<root>/<ycb_id>/textured.obj`` or, as the YCB download unpacks,
+``<root>/<ycb_id>/google_16k/textured.obj`` (16,384 triangles, metres, in the scan's
+own frame: not centred, not gravity-aligned); :func:`mesh_file` is the one place that
+finds it.  ``root`` is an argument or the ``FLIPTOSEE_YCB_DIR`` environment variable.
+Meshes are read in place and never copied into the repository.
 
 As stored, the OBJ vertices are split at UV seams, so no file is watertight as
 loaded.  After merging coincident vertices 58 of the 78 are watertight; the other
@@ -24,6 +25,10 @@ from fliptosee.geometry.objects import RigidObject, rigid_object_from_mesh
 
 YCB_DIR_ENV = "FLIPTOSEE_YCB_DIR"
 MESH_FILENAME = "textured.obj"
+# Where a mesh may sit under <root>/<ycb_id>/, in the order tried: ours (../shared/ycb),
+# then the layout of the YCB google_16k download.
+MESH_LAYOUTS = (MESH_FILENAME, f"google_16k/{MESH_FILENAME}")
+LAYOUT_HINT = " or ".join(f"<ycb_id>/{rel}" for rel in MESH_LAYOUTS)
 # A YCB id: three digits, an optional variant letter, then the name ("004_sugar_box", "065-a_cups").
 YCB_ID = re.compile(r"\d{3}(-[a-z])?_[a-z0-9_]+")
 
@@ -52,37 +57,56 @@ def resolve_ycb_dir(path: str | Path | None = None) -> Path:
         if not env:
             raise FileNotFoundError(
                 f"YCB meshes not found: no path was given and {YCB_DIR_ENV} is not set; "
-                f"set {YCB_DIR_ENV} to the folder holding <ycb_id>/{MESH_FILENAME}")
+                f"set {YCB_DIR_ENV} to the folder holding {LAYOUT_HINT}")
         root, source = Path(env), f"{YCB_DIR_ENV}={env!r}"
     else:
         root, source = Path(path), f"argument {str(path)!r}"
     if not root.is_dir():
         raise FileNotFoundError(
             f"YCB meshes not found: {root} (from {source}) is not a directory; "
-            f"pass a path or set {YCB_DIR_ENV} to the folder holding <ycb_id>/{MESH_FILENAME}")
+            f"pass a path or set {YCB_DIR_ENV} to the folder holding {LAYOUT_HINT}")
     return root
 
 
 def list_ycb_ids(root: str | Path | None = None) -> list[str]:
-    """Sorted ids (e.g. ``"003_cracker_box"``) of the sub-folders of ``root`` that hold a mesh."""
+    """Sorted ids (e.g. ``"003_cracker_box"``) of the sub-folders of ``root`` that hold a mesh.
+
+    Raises:
+        FileNotFoundError: if the folder is missing (see :func:`resolve_ycb_dir`) or no
+            sub-folder holds a mesh in a known layout (:data:`MESH_LAYOUTS`).
+    """
     root = resolve_ycb_dir(root)
-    return sorted(p.name for p in root.iterdir() if (p / MESH_FILENAME).is_file())
+    folders = [p for p in root.iterdir() if p.is_dir()]
+    ids = sorted(p.name for p in folders if _find_mesh(p) is not None)
+    if not ids:
+        raise FileNotFoundError(
+            f"no YCB meshes in {root}: none of its {len(folders)} sub-folders is laid out as "
+            f"{LAYOUT_HINT}")
+    return ids
 
 
 def mesh_file(ycb_id: str, root: str | Path | None = None) -> Path:
-    """The mesh file of one YCB id (``<root>/<ycb_id>/textured.obj``).
+    """The mesh file of one YCB id: the first of :data:`MESH_LAYOUTS` under ``<root>/<ycb_id>/``.
 
     Raises:
         FileNotFoundError: if the folder (see :func:`resolve_ycb_dir`) or the id is missing.
     """
     root = resolve_ycb_dir(root)
-    path = root / ycb_id / MESH_FILENAME
-    if not path.is_file():
+    path = _find_mesh(root / ycb_id)
+    if path is None:
         available = list_ycb_ids(root)
         raise FileNotFoundError(
-            f"unknown YCB id {ycb_id!r}: no {path}; "
+            f"unknown YCB id {ycb_id!r}: no {' or '.join(str(root / ycb_id / rel) for rel in MESH_LAYOUTS)}; "
             f"{len(available)} ids available, e.g. {', '.join(available[:5])}")
     return path
+
+
+def _find_mesh(folder: Path) -> Path | None:
+    """The mesh of one id folder in the first layout that has it; None if none does."""
+    for rel in MESH_LAYOUTS:
+        if (folder / rel).is_file():
+            return folder / rel
+    return None
 
 
 def load_ycb_mesh(ycb_id: str, root: str | Path | None = None,
