@@ -1,6 +1,6 @@
 # lsg on Block ID train (val for early stopping), on 2 CPU cores: lite encoder (width 0.5)
 # with 256/64 FPS centres, bf16 autocast (where native) + torch.compile, cached indices; see BUILD-NOTES
-# "Training on 2 CPU cores" for the accuracy-versus-compute study behind these settings.
+# "Training on 2 CPU cores" and "Committed weights" for the accuracy-versus-compute study behind these settings.
 # Paper settings except lr and the epoch cap: Adam 1e-3 (paper 2e-4), batch 16, plateau x0.5,
 # patience 50 (plateau) / 150 (early stop), no robustness heads; 12 epochs (paper: up to 2000), the last 9 on a
 # cosine decay to 0; ~18 min on 2 cores (an epoch cap, not a time budget, so the same command

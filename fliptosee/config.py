@@ -1,7 +1,21 @@
 """Typed, validated configs loaded from YAML (``configs/*.yaml``) with CLI overrides.
 
-Each stage has one dataclass.  ``__post_init__`` raises ``ValueError`` naming
-the bad field and value.  Nested dataclasses are built from nested mappings.
+Each stage has one dataclass.  :func:`from_dict` checks every value against its
+field's type hint before the dataclass is built (``tuple[float, float]`` is a list
+of two numbers, ``tuple[str, ...]`` a list of strings, ``dict[int, int]`` a mapping,
+a nested dataclass a mapping of its fields) and names the key, dotted, in the error;
+``__post_init__`` then raises ``ValueError`` naming a bad value.
+
+Paths (:func:`load_config`): a relative path that a run *reads* (a field with
+``metadata=INPUT_PATH``: tables, checkpoints, training data, mesh folders) written
+in a config file is read from that file's folder, else from the repository root
+the file lives in (the nearest folder above it with a ``pyproject.toml``): the
+first that exists, else the repository root (the file's folder outside a
+repository).  Paths a run *writes* (``out_dir``, ``results_dir``, ``cache_dir``,
+``html``) stay relative to the working directory, so a run started elsewhere never
+writes into the repository, and so do the values of ``--set``, typed on a command
+line.  A resolved path inside the working directory stays relative, so from the
+repository root every committed config loads as it is written.
 """
 
 from __future__ import annotations
@@ -9,6 +23,8 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
+import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,6 +32,9 @@ from pathlib import Path
 import yaml
 
 from fliptosee.geometry.modes import EPS_DEG
+
+INPUT_PATH = {"path": "input"}
+"""Field metadata of a path the run reads: :func:`load_config` resolves it against the config file."""
 
 
 @dataclass(frozen=True)
@@ -116,15 +135,15 @@ class DatasetConfig:
     out_dir: str = "data/tiny"
     voxel_edge: float = 0.04
     density: float = 1000.0
-    id_counts: dict = field(default_factory=lambda: {7: 400, 8: 400, 9: 400})
-    ood_counts: dict = field(default_factory=lambda: {10: 60})
-    split_fractions: tuple = (0.70, 0.15, 0.15)
-    ycb_dir: str | None = None
-    ycb_ids: tuple = ()
+    id_counts: dict[int, int] = field(default_factory=lambda: {7: 400, 8: 400, 9: 400})
+    ood_counts: dict[int, int] = field(default_factory=lambda: {10: 60})
+    split_fractions: tuple[float, float, float] = (0.70, 0.15, 0.15)
+    ycb_dir: str | None = field(default=None, metadata=INPUT_PATH)
+    ycb_ids: tuple[str, ...] = ()
     n_drops: int = 1000
     clearance: float = 0.01
     eps_deg: float = EPS_DEG
-    tilts_deg: tuple = (2.5, 5.0, 7.5, 10.0)
+    tilts_deg: tuple[float, ...] = (2.5, 5.0, 7.5, 10.0)
     n_tilt_dirs: int = 4
     perturb_clearance: float = 0.001
     face_margin: float = 1e-3
@@ -146,6 +165,9 @@ class DatasetConfig:
             counts = getattr(self, name)
             if any(int(k) < 1 or int(v) < 0 for k, v in counts.items()):
                 raise ValueError(f"DatasetConfig.{name} must map voxel counts >= 1 to counts >= 0, got {counts}")
+        if not self.tilts_deg or min(self.tilts_deg) <= 0:
+            raise ValueError(f"DatasetConfig.tilts_deg must be a non-empty list of positive angles, "
+                             f"got {list(self.tilts_deg)}")
         if len(self.split_fractions) != 3 or abs(sum(self.split_fractions) - 1.0) > 1e-9 \
                 or min(self.split_fractions) < 0:
             raise ValueError(f"DatasetConfig.split_fractions must be 3 non-negative numbers summing to 1, "
@@ -182,76 +204,287 @@ def to_dict(cfg) -> dict:
     return json.loads(json.dumps(d, default=list))
 
 
-def _number(cls, key: str, value) -> float:
-    # YAML 1.1 reads "2e-4" (no dot) as a string.
+class _Mismatch(ValueError):
+    """A value of the wrong type or shape for its field's hint (caught by union hints)."""
+
+
+def _describe(hint, plural: bool = False) -> str:
+    """What a value of ``hint`` looks like in YAML: ``a list of 2 numbers``, ``a string or null``."""
+    words = {float: ("a number", "numbers"), int: ("an integer", "integers"), str: ("a string", "strings"),
+             bool: ("true or false", "booleans"), type(None): ("null", "nulls"), tuple: ("a list", "lists"),
+             dict: ("a mapping", "mappings")}
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if hint in words:
+        return words[hint][plural]
+    if dataclasses.is_dataclass(hint):
+        return f"{'mappings' if plural else 'a mapping'} of {hint.__name__} fields"
+    if origin is types.UnionType:
+        return " or ".join(_describe(a, plural) for a in args)
+    if origin is dict:
+        return f"{'mappings' if plural else 'a mapping'} of {_describe(args[0], True)} to {_describe(args[1], True)}"
+    if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            inner = _describe(args[0], True)
+        elif len(set(args)) == 1:
+            inner = f"{len(args)} {_describe(args[0], True)}"
+        else:
+            inner = ", ".join(_describe(a) for a in args)
+        return f"{'lists' if plural else 'a list'} of {inner}"
+    return getattr(hint, "__name__", str(hint))
+
+
+def _coerce(hint, value, key: str):
+    """``value`` (as YAML or :func:`to_dict` writes it) as the type ``hint`` says, e.g. a list as a
+    tuple; raises :class:`_Mismatch` naming ``key`` (``DemoConfig.station.object_xy``)."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    bad = _Mismatch(f"{key} must be {_describe(hint)}, got {value!r}")
+    is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if dataclasses.is_dataclass(hint):
+        return _build(hint, value, key)
+    if origin is types.UnionType:   # the first member that fits
+        for member in args:
+            try:
+                return _coerce(member, value, key)
+            except _Mismatch:
+                pass
+        raise bad
+    if hint is float:
+        if is_number:
+            return float(value)
+        if isinstance(value, str):
+            try:   # YAML 1.1 reads "2e-4" (no dot) as a string
+                return float(value)
+            except ValueError:
+                pass
+        raise bad
+    if hint is int:
+        if not (is_number and isinstance(value, int)):
+            raise bad
+        return value
+    if hint is bool or hint is type(None):
+        if type(value) is not hint:
+            raise bad
+        return value
+    if hint is str:
+        if not (isinstance(value, str) or is_number):
+            raise bad
+        return str(value)   # e.g. --set name=2024
+    if hint is tuple or origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise bad
+        if not args:
+            return tuple(value)
+        if len(args) == 2 and args[1] is Ellipsis:
+            args = (args[0],) * len(value)
+        elif len(value) != len(args):
+            raise bad
+        return tuple(_coerce(a, v, f"{key}.{i}") for i, (a, v) in enumerate(zip(args, value)))
+    if hint is dict or origin is dict:
+        if not isinstance(value, dict):
+            raise bad
+        if not args:
+            return dict(value)
+        out = {}
+        for k, v in value.items():
+            if args[0] is int and isinstance(k, str) and k.strip().lstrip("+-").isdigit():
+                k = int(k)   # JSON (to_dict) writes integer keys as strings
+            try:
+                k = _coerce(args[0], k, key)
+            except _Mismatch:
+                raise bad from None
+            out[k] = _coerce(args[1], v, f"{key}.{k}")
+        return out
+    return value
+
+
+def _required(cls) -> list[str]:
+    return [f.name for f in dataclasses.fields(cls)
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+
+
+def _build(cls, data, key: str):
+    """``cls`` from a mapping; a ``ValueError`` of a nested config is prefixed by its ``key``."""
+    if isinstance(data, cls):
+        return data
+    if not isinstance(data, dict):
+        raise _Mismatch(f"{key} must be {_describe(cls)}, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    unknown = [k for k in data if k not in hints]
+    if unknown:
+        raise ValueError(f"{key}: unknown field(s) {sorted(map(str, unknown))}; valid: {sorted(hints)}")
+    missing = [name for name in _required(cls) if name not in data]
+    if missing:
+        raise ValueError(f"{key}: missing field(s) {missing}")
+    kwargs = {k: _coerce(hints[k], v, f"{key}.{k}") for k, v in data.items()}
     try:
-        if isinstance(value, bool):
-            raise ValueError
-        return float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{cls.__name__}.{key} must be a number, got {value!r}") from None
+        return cls(**kwargs)
+    except ValueError as exc:
+        if key == cls.__name__:   # the top level: its message names the class already
+            raise
+        raise ValueError(f"{key}: {exc}") from exc
 
 
 def from_dict(cls, data: dict):
-    """Build ``cls`` from a plain mapping, as :func:`to_dict` writes it (nested, lists for
-    tuples); a field the mapping lacks (one added since it was written) takes its default."""
-    if not isinstance(data, dict):
-        raise ValueError(f"{cls.__name__}: expected a mapping, got {data!r}")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(data) - names
-    if unknown:
-        raise ValueError(f"{cls.__name__}: unknown field(s) {sorted(unknown)}; valid: {sorted(names)}")
-    kwargs = {}
-    for key, value in data.items():
-        hint = hints[key]
-        if dataclasses.is_dataclass(hint):
-            value = from_dict(hint, value)
-        elif hint is tuple and isinstance(value, list):
-            value = tuple(value)
-        elif hint is dict and isinstance(value, dict):
-            value = {int(k): int(v) for k, v in value.items()}
-        elif hint is float:
-            value = _number(cls, key, value)
-        elif hint == float | tuple:   # one number, or a list of numbers
-            value = (tuple(_number(cls, key, v) for v in value) if isinstance(value, (list, tuple))
-                     else _number(cls, key, value))
-        elif hint is int and (isinstance(value, bool) or not isinstance(value, int)):
-            raise ValueError(f"{cls.__name__}.{key} must be an integer, got {value!r}")
-        elif hint is bool and not isinstance(value, bool):
-            raise ValueError(f"{cls.__name__}.{key} must be true or false, got {value!r}")
-        elif hint is str and isinstance(value, (int, float)) and not isinstance(value, bool):
-            value = str(value)   # e.g. --set name=2024
-        elif hint is str and not isinstance(value, str):
-            raise ValueError(f"{cls.__name__}.{key} must be a string, got {value!r}")
-        kwargs[key] = value
-    return cls(**kwargs)
+    """Build ``cls`` from a plain mapping, as :func:`to_dict` or YAML writes it (nested mappings,
+    lists for tuples); a field the mapping lacks (one added since it was written) takes its default.
+
+    Raises:
+        ValueError: a value does not fit its field's type hint (the message names the key,
+            e.g. ``DemoConfig.station.object_xy``), an unknown or missing field, a bad value.
+    """
+    return _build(cls, data, cls.__name__)
 
 
-def _set_dotted(data: dict, dotted: str, value) -> None:
+def _child_hint(hint, key):
+    """The type hint of ``hint``'s entry ``key`` (field name, list index or mapping key), or None."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if dataclasses.is_dataclass(hint):
+        return typing.get_type_hints(hint).get(key)
+    if origin is types.UnionType:
+        return next((h for h in (_child_hint(a, key) for a in args) if h is not None), None)
+    if origin is tuple and len(args) == 2 and args[1] is Ellipsis:
+        return args[0]
+    if origin is tuple and isinstance(key, int) and key < len(args):
+        return args[key]
+    if origin is dict and args:
+        return args[1]
+    return None
+
+
+def _field_default(hint, key):
+    """The default of field ``key`` of dataclass ``hint`` as :func:`to_dict` writes it, else ``{}``."""
+    fields = {f.name: f for f in dataclasses.fields(hint)} if dataclasses.is_dataclass(hint) else {}
+    f = fields.get(key)
+    if f is None or (f.default_factory is dataclasses.MISSING and f.default is dataclasses.MISSING):
+        return {}
+    value = f.default if f.default_factory is dataclasses.MISSING else f.default_factory()
+    return json.loads(json.dumps(dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value,
+                                 default=list))
+
+
+def _set_dotted(cls, data: dict, dotted: str, value) -> None:
+    """``data[a][b]... = value`` for ``dotted`` = ``a.b...``: a number indexes a list
+    (``sets.0.table``); a mapping the data lacks starts from the field's default, so
+    ``station.object_xy.0`` or ``id_counts.11`` change one entry and keep the rest."""
     keys = dotted.split(".")
-    for k in keys[:-1]:
-        data = data.setdefault(k, {})
-    data[keys[-1]] = value
+    if not all(keys):
+        raise ValueError(f"--set {dotted}=...: empty key")
+    node, hint = data, cls
+    for depth, key in enumerate(keys):
+        above = ".".join(keys[:depth]) or cls.__name__
+        if isinstance(node, list):
+            if not (key.isdigit() and int(key) < len(node)):
+                indices = f"an index 0..{len(node) - 1}" if node else "an index, but the list is empty"
+                raise ValueError(f"--set {dotted}: {above} is a list of {len(node)}, so {key!r} must be {indices}")
+            key = int(key)
+        elif isinstance(node, dict):
+            key = next((k for k in node if str(k) == key), key)   # a YAML mapping's integer keys
+            if key not in node and depth < len(keys) - 1:
+                node[key] = _field_default(hint, key)
+        else:
+            raise ValueError(f"--set {dotted}: {above} is {node!r}, which has no entry {key!r}")
+        hint = _child_hint(hint, key)
+        if depth == len(keys) - 1:
+            node[key] = value
+        else:
+            node = node[key]
+
+
+def _unshared(node):
+    """A copy of YAML data with fresh containers: YAML anchors (``*vmf_seeds``) share one list."""
+    if isinstance(node, dict):
+        return {k: _unshared(v) for k, v in node.items()}
+    if isinstance(node, list):
+        return [_unshared(v) for v in node]
+    return node
+
+
+def _repository_root(folder: Path) -> Path | None:
+    return next((d for d in (folder, *folder.parents) if (d / "pyproject.toml").is_file()), None)
+
+
+def _resolved(value, bases: list[Path]):
+    """A relative path string (or list of them) found against ``bases``, in order: the first that
+    exists, else the last base; relative to the working directory if inside it, else absolute."""
+    if isinstance(value, list):
+        return [_resolved(v, bases) for v in value]
+    if not isinstance(value, str) or not value or os.path.isabs(value):
+        return value
+    candidates = [Path(os.path.abspath(base / value)) for base in bases]
+    path = next((c for c in candidates if c.exists()), candidates[-1])
+    cwd = Path.cwd()
+    return str(path.relative_to(cwd)) if path.is_relative_to(cwd) else str(path)
+
+
+def _resolve_input_paths(hint, node, bases: list[Path]) -> None:
+    """Resolve in place every ``INPUT_PATH`` field of the YAML data ``node`` of type ``hint``."""
+    if dataclasses.is_dataclass(hint) and isinstance(node, dict):
+        paths = {f.name for f in dataclasses.fields(hint) if f.metadata.get("path") == "input"}
+        for key, value in node.items():
+            if key in paths:
+                node[key] = _resolved(value, bases)
+            else:
+                _resolve_input_paths(_child_hint(hint, key), value, bases)
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            _resolve_input_paths(_child_hint(hint, i), value, bases)
+
+
+def _yaml_problem(exc: yaml.YAMLError) -> str:
+    """PyYAML's message on one line, without its "<unicode string>" marks."""
+    context, mark = getattr(exc, "context", None), getattr(exc, "context_mark", None)
+    if context and mark is not None:
+        context += f" from line {mark.line + 1}, column {mark.column + 1}"
+    parts = [context, getattr(exc, "problem", None)]
+    return ": ".join(p for p in parts if p) or type(exc).__name__
+
+
+def _read_yaml(path: Path) -> dict:
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark is not None else str(path)
+        raise ValueError(f"{where}: invalid YAML ({_yaml_problem(exc)})") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a mapping of config keys, got {type(data).__name__} {data!r}")
+    return data
 
 
 def load_config(cls, path: str | Path | None = None, overrides: typing.Sequence[str] = ()):
-    """Build ``cls`` from a YAML file plus ``key=value`` overrides (dotted keys nest; values are YAML).
+    """Build ``cls`` from a YAML file plus ``key=value`` overrides (dotted keys nest, and a number
+    indexes a list: ``sets.0.table=x``; values are YAML).
+
+    A relative input path in the file (``INPUT_PATH`` fields) is read from the file's folder,
+    else from its repository's root; output paths and override values stay relative to the
+    working directory (the module docstring has the rule).
 
     Raises:
-        FileNotFoundError: the YAML file is missing.  ValueError: a bad field or value.
+        FileNotFoundError: the YAML file is missing.  ValueError: malformed YAML (naming the file
+            and line), a bad override, or a bad field or value (naming the key).
     """
     data: dict = {}
     if path is not None:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"config file not found: {path}")
-        data = yaml.safe_load(path.read_text()) or {}
+        data = _unshared(_read_yaml(path))
+        folder = Path(os.path.abspath(path.parent))
+        root = _repository_root(folder)
+        _resolve_input_paths(cls, data, [folder] if root in (None, folder) else [folder, root])
     for item in overrides:
         if "=" not in item:
             raise ValueError(f"override {item!r} must look like key=value")
-        key, raw = item.split("=", 1)
-        _set_dotted(data, key.strip(), yaml.safe_load(raw))
+        key, raw = (s.strip() for s in item.split("=", 1))
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError as exc:
+            raise ValueError(f"--set {key}: invalid YAML value {raw!r} ({_yaml_problem(exc)})") from None
+        _set_dotted(cls, data, key, value)
     return from_dict(cls, data)
 
 
@@ -261,12 +494,12 @@ class TrainConfig:
 
     Attributes:
         name: run name; checkpoint and logs go to ``out_dir/name``.
-        data: ground-truth table directory.
+        data: ground-truth table directory (an input path: see the module docstring).
         method: ``vmf`` (the paper's vMF-MDN), ``gmm``, ``mlp`` or ``lsg``.
         width: encoder width multiplier (1.0 = PointNet++ SSG; 0.5 = lite).
         npoint, nsample: FPS centres and ball neighbours of the two sampled encoder layers.
         fused_batchnorm: PyTorch's built-in BatchNorm (faster in training) instead of the
-            exact two-pass one of ``models/batchnorm.py``; see BUILD-NOTES "Prior and training".
+            exact two-pass one of ``models/batchnorm.py``; see BUILD-NOTES "Encoder and heads".
         compile: ``torch.compile`` the encoder for training steps (compiled once per run).
         bf16: run the encoder under bfloat16 autocast in training (the heads and losses stay
             float32): ``true``, ``false``, or ``auto``: bf16 where the CPU has native bf16
@@ -306,12 +539,12 @@ class TrainConfig:
     """
 
     name: str = "tiny_vmf"
-    data: str = "data/tiny"
+    data: str = field(default="data/tiny", metadata=INPUT_PATH)
     out_dir: str = "runs"
     method: str = "vmf"
     width: float = 0.5
-    npoint: tuple = (512, 128)
-    nsample: tuple = (32, 64)
+    npoint: tuple[int, int] = (512, 128)
+    nsample: tuple[int, int] = (32, 64)
     fused_batchnorm: bool = True
     compile: bool = False
     bf16: bool | str = False
@@ -325,8 +558,8 @@ class TrainConfig:
     warmup_steps: int = 0
     plateau_patience: int = 50
     cosine_from_epoch: int = -1
-    cosine_restarts: tuple = ()
-    restart_lr: float | tuple = 0.0
+    cosine_restarts: tuple[int, ...] = ()
+    restart_lr: float | tuple[float, ...] = 0.0
     early_stop_patience: int = 150
     max_epochs: int = 2000
     time_budget_min: float = 0.0

@@ -3,8 +3,12 @@
 Kept in the eval package (not ``fliptosee/config.py``) so that the evaluation
 stage is self-contained; it is loaded with the shared
 :func:`fliptosee.config.load_config`, so ``--set key=value`` overrides work as
-for every other stage.  Lists of sets and methods are read as tuples of
-mappings and turned into :class:`EvalSet` / :class:`MethodSpec` here.
+for every other stage (``--set sets.0.table=DIR`` indexes a list).  The lists of
+sets and methods are mappings of :class:`EvalSet` / :class:`MethodSpec` fields.
+Relative tables, mesh folders and checkpoints in a config file are read from its
+folder or its repository's root (the rule is in :mod:`fliptosee.config`), so
+``fliptosee evaluate --config <repo>/configs/eval_tiny.yaml`` runs from anywhere;
+``results_dir`` and ``cache_dir`` stay relative to the working directory.
 
 Example (``configs/eval_blocks.yaml``)::
 
@@ -22,9 +26,10 @@ from __future__ import annotations
 
 import dataclasses
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from fliptosee.baselines.geometric import GEOMETRIC_METHODS
+from fliptosee.config import INPUT_PATH, from_dict
 
 RANKINGS = ("density", "robustness", "joint")          # fliptosee.models.robustness.RANKINGS
 HEADS = ("candidate_aligned", "mode_supervised")       # robustness heads in a model.pt
@@ -45,9 +50,9 @@ class EvalSet:
     """
 
     name: str
-    table: str
+    table: str = field(metadata=INPUT_PATH)
     split: str
-    ycb_dir: str | None = None
+    ycb_dir: str | None = field(default=None, metadata=INPUT_PATH)
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not _NAME.match(self.name):
@@ -87,9 +92,9 @@ class MethodSpec:
 
     name: str
     label: str = ""
-    checkpoints: tuple = ()
-    rankings: tuple = ("density",)
-    heads: tuple = ("candidate_aligned",)
+    checkpoints: tuple[str, ...] = field(default=(), metadata=INPUT_PATH)
+    rankings: tuple[str, ...] = ("density",)
+    heads: tuple[str, ...] = ("candidate_aligned",)
     hull: bool = False
     mirror: bool = False
 
@@ -144,18 +149,6 @@ class MethodSpec:
         return out
 
 
-def _as(cls, value):
-    if isinstance(value, cls):
-        return value
-    if not isinstance(value, dict):
-        raise ValueError(f"{cls.__name__}: expected a mapping, got {value!r}")
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(value) - names
-    if unknown:
-        raise ValueError(f"{cls.__name__}: unknown field(s) {sorted(unknown)}; valid: {sorted(names)}")
-    return cls(**value)
-
-
 @dataclass(frozen=True)
 class EvalConfig:
     """An evaluation run (``fliptosee evaluate``).
@@ -182,9 +175,9 @@ class EvalConfig:
     """
 
     name: str = "eval"
-    sets: tuple = ()
-    methods: tuple = ()
-    ks: tuple = (1, 2, 3, 4, 5)
+    sets: tuple[EvalSet, ...] = ()
+    methods: tuple[MethodSpec, ...] = ()
+    ks: tuple[int, ...] = (1, 2, 3, 4, 5)
     workers: int = 2
     threads: int = 1
     cache_dir: str = "cache/verify"
@@ -196,8 +189,9 @@ class EvalConfig:
     max_targets: int = 0
 
     def __post_init__(self):
-        object.__setattr__(self, "sets", tuple(_as(EvalSet, s) for s in self.sets))
-        object.__setattr__(self, "methods", tuple(_as(MethodSpec, m) for m in self.methods))
+        # Mappings, as EvalConfig(sets=[{...}]) gives them (load_config gives EvalSets already).
+        object.__setattr__(self, "sets", tuple(from_dict(EvalSet, s) for s in self.sets))
+        object.__setattr__(self, "methods", tuple(from_dict(MethodSpec, m) for m in self.methods))
         if not isinstance(self.name, str) or not _NAME.match(self.name) or self.name in ("table1", "table2"):
             raise ValueError(f"EvalConfig.name must match {_NAME.pattern} and not be table1 or table2 "
                              f"(the tables' own files), got {self.name!r}")

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fliptosee.config import INPUT_PATH
+
 
 def _positive(cfg, *names: str) -> None:
     for name in names:
@@ -43,8 +45,8 @@ class CameraConfig:
     width: int = 486
     height: int = 300
     fov_y_deg: float = 37.0
-    position_W: tuple = (1.10, 0.26, 0.50)
-    target_W: tuple = (0.65, 0.0, 0.03)
+    position_W: tuple[float, float, float] = (1.10, 0.26, 0.50)
+    target_W: tuple[float, float, float] = (0.65, 0.0, 0.03)
     depth_min: float = 0.25
     depth_max: float = 1.5
 
@@ -81,10 +83,10 @@ class StationConfig:
     """
 
     object: str = "l_block"
-    ycb_dir: str | None = None
+    ycb_dir: str | None = field(default=None, metadata=INPUT_PATH)
     voxel_edge: float = 0.04
     density: float = 500.0
-    object_xy: tuple = (0.65, 0.0)
+    object_xy: tuple[float, float] = (0.65, 0.0)
     start_yaw_deg: float = 20.0
     start_face: int = 0
     time_step: float = 0.002
@@ -95,8 +97,8 @@ class StationConfig:
     arm_kp: float = 4000.0
     arm_kd: float = 300.0
     grip_force: float = 60.0
-    crop_min_W: tuple = (0.30, -0.40, 0.004)
-    crop_max_W: tuple = (1.00, 0.40, 0.40)
+    crop_min_W: tuple[float, float, float] = (0.30, -0.40, 0.004)
+    crop_max_W: tuple[float, float, float] = (1.00, 0.40, 0.40)
     camera: CameraConfig = field(default_factory=CameraConfig)
 
     def __post_init__(self):
@@ -138,8 +140,8 @@ class PlannerConfig:
         max_grasps: best-scored antipodal grasps kept.
     """
 
-    place_region_min: tuple = (0.55, -0.12)
-    place_region_max: tuple = (0.72, 0.12)
+    place_region_min: tuple[float, float] = (0.55, -0.12)
+    place_region_max: tuple[float, float] = (0.72, 0.12)
     placement_samples: int = 6
     max_attempts: int = 4
     ik_starts: int = 2
@@ -176,7 +178,8 @@ class DemoConfig:
         regrasps: exploratory regrasps to attempt.
         method: proposal method: ``vmf`` (the learned prior; the default) or a geometric
             baseline (``chsa``, ``bbf``, ``rpf``, ``flip``, ``random``).
-        weights: ``model.pt`` checkpoint for ``vmf``; None: the committed
+        weights: ``model.pt`` checkpoint for ``vmf`` (relative in a config file: read from the
+            file's folder or repository, :mod:`fliptosee.config`); None: the committed
             ``fliptosee/weights/vmf_blocks.pt`` (a missing file is a FileNotFoundError when
             the demo starts).  Ignored by the geometric methods.
         k: proposals per step.  ranking: ``density|robustness|joint`` (``vmf`` only).
@@ -197,7 +200,7 @@ class DemoConfig:
 
     regrasps: int = 2
     method: str = "vmf"
-    weights: str | None = None
+    weights: str | None = field(default=None, metadata=INPUT_PATH)
     k: int = 5
     ranking: str = "joint"
     hull: bool = False
