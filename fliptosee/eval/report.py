@@ -9,7 +9,8 @@
   is one number shown under both supervisions.
 - ``table2.png``: Table II as bars.
 - ``curves_<set>.png``: Success@k and Recall@k against k for every Table I row
-  (``curves_ycb.png`` is the paper's figure).
+  (``curves_ycb.png`` is the paper's figure), each in its own colour and marker, the
+  paper's values as hollow markers, the legend beside the panels.
 - ``<run name>.md``: every variant of the run's sets, all k.
 
 Every result file in ``results_dir`` is used, so a blocks run and a YCB run
@@ -42,6 +43,17 @@ LABELS = {"chsa": "CHSA", "bbf": "BBF", "rpf": "RPF", "mlp": "MLP", "lsg": "LSG"
           "vmf": "vMF-MDN", FLIPTOSEE: "FlipToSee (vMF, joint, cand.-aligned)",
           HULL: "FlipToSee + hull check (ours)", "vmf_mirror": "vMF-MDN + mirror average (ours)",
           MIRROR: "FlipToSee + mirror average (ours)", "flip": "flip (+z)", "random": "random"}
+# Curve figures: every Table I row has its own colour and its own marker (a test checks the rows
+# of every eval config); colours from Trubetskoy's 20 distinct colours, FlipToSee in black.
+CURVE_STYLES: dict[str, tuple[str, str]] = {
+    "chsa": ("#4363d8", "o"), "bbf": ("#f58231", "s"), "rpf": ("#3cb44b", "^"), "mlp": ("#e6194b", "v"),
+    "lsg": ("#911eb4", "D"), "gmm": ("#9a6324", "P"), "vmf": ("#f032e6", "X"), FLIPTOSEE: ("#000000", "*"),
+    HULL: ("#808000", "h"), "vmf_mirror": ("#42d4f4", "<"), MIRROR: ("#469990", ">"),
+    "flip": ("#a9a9a9", "p"), "random": ("#800000", "d"),
+}
+# Any other density-ranked method: line markers that no known row uses, in three more colours.
+EXTRA_STYLES: list[tuple[str, str]] = [(c, m) for m in ("1", "2", "3", "4", "+", "x")
+                                       for c in ("#000075", "#bfef45", "#ffe119")]
 GEOMETRIC_ROWS = ("chsa", "bbf", "rpf")
 LEARNED_ROWS = ("mlp", "lsg", "gmm", "vmf", FLIPTOSEE, HULL, "vmf_mirror", MIRROR)
 FLOOR_ROWS = ("flip", "random")
@@ -211,34 +223,62 @@ def summary_table(results: dict, set_names) -> str:
     return "\n".join(lines)
 
 
-def plot_curves(results: dict, set_name: str, path: str | Path) -> Path | None:
-    """Success@k and Recall@k against k for every Table I row of one set (PNG); None if no results."""
+def curve_styles(rows) -> dict[str, tuple[str, str]]:
+    """(colour, marker) of each Table I row in a curve figure: :data:`CURVE_STYLES` for the
+    known rows, then :data:`EXTRA_STYLES` in turn for any other (cycling past its 18)."""
+    extras = iter(EXTRA_STYLES * (1 + len(rows) // len(EXTRA_STYLES)))
+    return {v: CURVE_STYLES[v] if v in CURVE_STYLES else next(extras) for v in rows}
+
+
+def curves_figure(results: dict, set_name: str):
+    """The figure of :func:`plot_curves` (a matplotlib ``Figure``), or None without results.
+
+    Panels: Success@k, Recall@k, and the legend in a third column of its own, so it hides no
+    curve.  Each row has its own colour and marker (:func:`curve_styles`); the paper's values
+    (:data:`PAPER`, Success@k and Recall@k only) are the row's marker, hollow and larger.
+    """
     rows = [v for v in _table_one_rows(results) if (set_name, v) in results]
     if not rows:
         return None
-    from matplotlib import colormaps
     from matplotlib.figure import Figure   # no pyplot: never touches the caller's backend
 
-    fig = Figure(figsize=(10, 4.2))
-    axes = fig.subplots(1, 2, sharex=True)
-    for i, v in enumerate(rows):
-        d = results[(set_name, v)]
+    fig = Figure(figsize=(11.5, 4.6))
+    *axes, legend_ax = fig.subplots(1, 3, gridspec_kw={"width_ratios": (1, 1, 0.6)})
+    panels = (("success", "Success@k (%)"), ("recall", "Recall@k (%)"))
+    legend = {}   # label -> handle, in plot order: each row, then its paper values (on either panel)
+    for v, (colour, marker) in curve_styles(rows).items():
+        d, label = results[(set_name, v)], _label(results, v)
         k = np.array(d["k"])
-        style = {"linestyle": "--" if v in FLOOR_ROWS else "-", "marker": "o", "markersize": 3,
-                 "color": colormaps["tab10"](i % 10), "label": _label(results, v), "capsize": 2}
-        for ax, name in zip(axes, ("success", "recall")):
-            ax.errorbar(k, 100 * np.array(d[name]["mean"]), yerr=100 * np.array(d[name]["std"]), **style)
-    for ax, name in zip(axes, ("Success@k (%)", "Recall@k (%)")):
+        for ax, (name, _) in zip(axes, panels):
+            legend.setdefault(label, ax.errorbar(
+                k, 100 * np.array(d[name]["mean"]), yerr=100 * np.array(d[name]["std"]),
+                linestyle="--" if v in FLOOR_ROWS else "-", color=colour, marker=marker, markersize=5, capsize=2))
+            paper = [(kk, PAPER[(v, set_name, f"{name}@{kk}")]) for kk in d["k"]
+                     if (v, set_name, f"{name}@{kk}") in PAPER]
+            if paper:
+                legend.setdefault(f"{label}: paper", ax.plot(
+                    *np.array(paper).T, linestyle="none", marker=marker, markersize=11, markerfacecolor="none",
+                    color=colour, markeredgewidth=1.6, zorder=5)[0])
+    for ax, (_, ylabel) in zip(axes, panels):
         ax.set_xlabel("k")
-        ax.set_ylabel(name)
+        ax.set_ylabel(ylabel)
         ax.set_xticks(k)
         ax.grid(alpha=0.3)
+    legend_ax.axis("off")
+    legend_ax.legend(legend.values(), legend.keys(), loc="center left", fontsize=8, frameon=False)
     d = results[(set_name, rows[0])]
     subset = "" if d["n_objects"] == d["n_objects_in_split"] else \
         f" (subset: {d['n_objects']}/{d['n_objects_in_split']} objects)"
     fig.suptitle(f"{set_name}: {d['table']} split {d['split']}{subset}")
-    axes[1].legend(fontsize=7, loc="best")
-    return _save_figure(fig, path)
+    fig.tight_layout()
+    return fig
+
+
+def plot_curves(results: dict, set_name: str, path: str | Path) -> Path | None:
+    """Success@k and Recall@k against k for every Table I row of one set (PNG; see
+    :func:`curves_figure`); None if no results."""
+    fig = curves_figure(results, set_name)
+    return None if fig is None else save_png(fig, path)   # atomic: two runs may share a results folder
 
 
 def plot_table_two(results: dict, path: str | Path) -> Path | None:

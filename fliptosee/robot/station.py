@@ -3,8 +3,11 @@
     diagram = make_station(config, meshcat=None)
     parts = StationParts.of(diagram)        # plant, commands, object body, ...
 
-``make_station`` follows parse -> Finalize -> controllers -> visualisation ->
-export ports -> Build; the caller owns the Simulator.
+``make_station`` builds in named steps, as manipulation's ``MakeHardwareStation``
+does: parse the fixed models (robot, table, camera body) -> add the object -> the
+finger pads -> Finalize -> collision filters -> controllers (PD gains and command
+sources) -> default state -> camera and segmenter -> prior -> visualisation ->
+export ports -> Build.  The caller owns the Simulator.
 
 Contact (SAP, point contact throughout):
   * object-table: 1 mm spheres at the object's hull vertices against the table box,
@@ -375,34 +378,70 @@ def make_station(config: StationConfig, meshcat=None, prior: LeafSystem | None =
     for :class:`StationParts`.
     """
     obj = make_object(config)
+    X_WK = camera_pose_W(config.camera)
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(time_step=config.time_step, discrete_contact_approximation="sap",
                              contact_model="point"), builder)
+    arm, gripper, table, camera = _add_fixed_models(plant, X_WK)
+    body, pieces, spheres = _add_object(plant, obj, config)
+    _add_finger_pads(plant, gripper, config)
+    plant.set_gravity_enabled(arm, False)        # ideal gravity compensation; the object keeps gravity
+    plant.set_gravity_enabled(gripper, False)
+    plant.Finalize()
+
+    _apply_collision_filters(plant, scene_graph, arm, gripper, table, pieces, spheres)
+    _apply_controllers(builder, plant, arm, gripper, config)
+    _set_default_state(plant, arm, gripper, body, start_pose_W(obj, config))
+    sensor, segmenter = _add_camera(builder, plant, scene_graph, camera, X_WK, config)
+    if prior is not None:
+        builder.AddNamedSystem("placement_prior", prior)
+        builder.Connect(segmenter.get_output_port(), prior.GetInputPort("point_cloud"))
+    if meshcat is not None:
+        _add_visualisation(builder, scene_graph, meshcat)
+    _export_ports(builder, plant, sensor, segmenter, prior)
+    diagram = builder.Build()
+    diagram.set_name("regrasp_station")
+    diagram.station_object = obj
+    diagram.station_config = config
+    return diagram
+
+
+def _add_fixed_models(plant, X_WK: RigidTransform) -> tuple[object, object, object, object]:
+    """Parse the robot (:func:`add_robot`), the table (top face at z = 0) and the camera body
+    (its optical frame welded at ``X_WK``); returns the model instances (arm, gripper, table, camera)."""
     parser = Parser(plant)
     arm, gripper = add_robot(plant, parser)
     table = parser.AddModels(url=TABLE_URL)[0]
     camera = parser.AddModels(url=CAMERA_URL)[0]
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("table_top", table),
                      RigidTransform([0.45, 0.0, -0.025]))
-    X_WK = camera_pose_W(config.camera)
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("optical_frame", camera), X_WK)
+    return arm, gripper, table, camera
 
-    # The object: mass properties from the RigidObject, visual mesh, two collision sets.
+
+def _add_object(plant, obj: RigidObject, config: StationConfig) -> tuple[object, list, list]:
+    """The object body: mass properties from ``obj``, its visual mesh and two collision sets.
+
+    Returns:
+        (body, piece ids, sphere ids): the convex pieces (:func:`convex_pieces_O`, which touch
+        the fingers) and the hull-vertex spheres (which touch the table).
+    """
     I = obj.I_SScm_O
     body = plant.AddRigidBody("object", plant.AddModelInstance("object"), SpatialInertia.MakeFromCentralInertia(
         obj.mass, np.zeros(3), RotationalInertia(I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2])))
     plant.RegisterVisualGeometry(body, RigidTransform(), mesh_shape(obj.mesh_O, obj.name), "object_visual",
                                  np.array([0.90, 0.50, 0.10, 1.0]))
-    pieces = []
-    for k, (X_OP, shape) in enumerate(convex_pieces_O(obj, config)):
-        pieces.append(plant.RegisterCollisionGeometry(body, X_OP, shape, f"piece_{k}",
-                                                      _contact(config, config.pad_friction)))
-    spheres = []
-    for k, p_OV in enumerate(obj.contact_points_O(OBJECT_CONTACT_POINTS)):
-        spheres.append(plant.RegisterCollisionGeometry(body, RigidTransform(p_OV), Sphere(CONTACT_SPHERE_RADIUS),
-                                                       f"hull_{k}", _contact(config, config.friction)))
-    # Finger pads: a 3 x 3 sphere grid on each inner face.
+    pieces = [plant.RegisterCollisionGeometry(body, X_OP, shape, f"piece_{k}", _contact(config, config.pad_friction))
+              for k, (X_OP, shape) in enumerate(convex_pieces_O(obj, config))]
+    spheres = [plant.RegisterCollisionGeometry(body, RigidTransform(p_OV), Sphere(CONTACT_SPHERE_RADIUS),
+                                               f"hull_{k}", _contact(config, config.friction))
+               for k, p_OV in enumerate(obj.contact_points_O(OBJECT_CONTACT_POINTS))]
+    return body, pieces, spheres
+
+
+def _add_finger_pads(plant, gripper, config: StationConfig) -> None:
+    """A 3 x 3 grid of ``PAD_SPHERE_RADIUS`` spheres on each finger's inner face."""
     for side, sign in (("left", 1.0), ("right", -1.0)):
         finger = plant.GetBodyByName(f"{side}_finger", gripper)
         for i, x in enumerate(PAD_GRID_X):
@@ -410,12 +449,11 @@ def make_station(config: StationConfig, meshcat=None, prior: LeafSystem | None =
                 plant.RegisterCollisionGeometry(
                     finger, RigidTransform([x, sign * (PAD_SPHERE_RADIUS - 0.001), z]),
                     Sphere(PAD_SPHERE_RADIUS), f"{side}_pad_{i}{j}", _contact(config, config.pad_friction))
-    plant.set_gravity_enabled(arm, False)
-    plant.set_gravity_enabled(gripper, False)
-    plant.Finalize()
 
-    # Collision filters: the robot never checks itself (its motions are planned collision-free),
-    # the base stands on the table, object pieces leave table contact to the hull spheres.
+
+def _apply_collision_filters(plant, scene_graph, arm, gripper, table, pieces: list, spheres: list) -> None:
+    """The robot never checks itself (its motions are planned collision-free), the base stands on
+    the table, object pieces leave table contact to the hull spheres, spheres never touch each other."""
     robot_set = GeometrySet([g for m in (arm, gripper) for b in plant.GetBodyIndices(m)
                              for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))])
     table_ids = plant.GetCollisionGeometriesForBody(plant.GetBodyByName("table_top", table))
@@ -427,28 +465,44 @@ def make_station(config: StationConfig, meshcat=None, prior: LeafSystem | None =
     manager.Apply(CollisionFilterDeclaration().ExcludeBetween(GeometrySet(table_ids), GeometrySet(pieces)))
     manager.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(spheres)))
 
-    # Controllers: implicit PD (SAP) on every actuator; the arm and gripper float in no gravity.
+
+def _apply_controllers(builder: DiagramBuilder, plant, arm, gripper, config: StationConfig) -> None:
+    """Implicit PD (SAP) on every actuator, fed by ``arm_command`` and ``gripper_command``.
+
+    Closing drives the finger target through the object (:meth:`GripperCommand.close`); the effort
+    limit caps the force.  Through the coupler, each pad presses the object with half of it.
+    """
     for index in plant.GetJointActuatorIndices(arm):
         plant.get_joint_actuator(index).set_controller_gains(PdControllerGains(p=config.arm_kp, d=config.arm_kd))
     for index in plant.GetJointActuatorIndices(gripper):
         actuator = plant.get_joint_actuator(index)
-        # Closing drives the target through the object (GripperCommand.close); the effort limit caps
-        # the force.  Through the coupler, each pad presses the object with half of it.
         actuator.set_controller_gains(PdControllerGains(p=FINGER_KP, d=FINGER_KD))
         actuator.set_effort_limit(config.grip_force)
-    for name, q in zip(ARM_JOINTS, Q_HOME):
-        plant.GetJointByName(name, arm).set_default_angle(q)
-    for name in FINGER_JOINTS:
-        plant.GetJointByName(name, gripper).set_default_translation(0.07)
-    plant.SetDefaultFloatingBaseBodyPose(body, start_pose_W(obj, config))
-
     arm_command = builder.AddNamedSystem("arm_command", ArmTrajectorySource(Q_HOME))
     gripper_command = builder.AddNamedSystem("gripper_command", GripperCommand(
         0.14, squeeze_depth=config.grip_force / FINGER_KP + SQUEEZE_MARGIN))
     builder.Connect(arm_command.get_output_port(), plant.get_desired_state_input_port(arm))
     builder.Connect(gripper_command.get_output_port(), plant.get_desired_state_input_port(gripper))
 
-    # Depth camera -> world-frame cloud -> crop to the object.
+
+def _set_default_state(plant, arm, gripper, body, X_WO: RigidTransform) -> None:
+    """The arm at ``Q_HOME``, the gripper open (2 x 0.07 m), the object at ``X_WO``."""
+    for name, q in zip(ARM_JOINTS, Q_HOME):
+        plant.GetJointByName(name, arm).set_default_angle(q)
+    for name in FINGER_JOINTS:
+        plant.GetJointByName(name, gripper).set_default_translation(0.07)
+    plant.SetDefaultFloatingBaseBodyPose(body, X_WO)
+
+
+def _add_camera(builder: DiagramBuilder, plant, scene_graph, camera, X_WK: RigidTransform,
+                config: StationConfig) -> tuple[RgbdSensor, ObjectCloudSegmenter]:
+    """Depth camera on the ``camera`` body (at ``X_WK``) -> world-frame cloud -> crop to
+    ``config.crop_min_W``..``crop_max_W``.
+
+    Returns:
+        (sensor, segmenter): the ``camera`` RgbdSensor and the ``segmenter`` whose output is
+        the object's points in W.
+    """
     cam = config.camera
     scene_graph.AddRenderer("vtk", MakeRenderEngineVtk(RenderEngineVtkParams()))
     info = CameraInfo(width=cam.width, height=cam.height, fov_y=np.deg2rad(cam.fov_y_deg))
@@ -463,25 +517,25 @@ def make_station(config: StationConfig, meshcat=None, prior: LeafSystem | None =
     builder.Connect(pose.get_output_port(), to_cloud.camera_pose_input_port())
     segmenter = builder.AddNamedSystem("segmenter", ObjectCloudSegmenter(config.crop_min_W, config.crop_max_W))
     builder.Connect(to_cloud.point_cloud_output_port(), segmenter.get_input_port())
-    if prior is not None:
-        builder.AddNamedSystem("placement_prior", prior)
-        builder.Connect(segmenter.get_output_port(), prior.GetInputPort("point_cloud"))
+    return sensor, segmenter
 
-    if meshcat is not None:
-        from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
 
-        params = MeshcatVisualizerParams()
-        params.publish_period = 1.0 / 30.0
-        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params).set_name("meshcat_visualizer")
+def _add_visualisation(builder: DiagramBuilder, scene_graph, meshcat) -> None:
+    """A ``meshcat_visualizer`` publishing at 30 Hz."""
+    from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
 
+    params = MeshcatVisualizerParams()
+    params.publish_period = 1.0 / 30.0
+    MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params).set_name("meshcat_visualizer")
+
+
+def _export_ports(builder: DiagramBuilder, plant, sensor: RgbdSensor, segmenter: ObjectCloudSegmenter,
+                  prior: LeafSystem | None) -> None:
+    """The diagram's outputs, in this order: object_cloud, [proposals], color_image, depth_image,
+    plant_state."""
     builder.ExportOutput(segmenter.get_output_port(), "object_cloud")
     if prior is not None:
         builder.ExportOutput(prior.GetOutputPort("proposals"), "proposals")
     builder.ExportOutput(sensor.color_image_output_port(), "color_image")
     builder.ExportOutput(sensor.depth_image_32F_output_port(), "depth_image")
     builder.ExportOutput(plant.get_state_output_port(), "plant_state")
-    diagram = builder.Build()
-    diagram.set_name("regrasp_station")
-    diagram.station_object = obj
-    diagram.station_config = config
-    return diagram
