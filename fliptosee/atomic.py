@@ -77,3 +77,26 @@ def remove_stale_temporaries(folder: str | Path, min_age_s: float = 3600.0) -> l
         except FileNotFoundError:   # another host's sweep or writer got there first
             pass
     return removed
+
+
+def check_output_path(path: str | Path, what: str, folder: bool = False) -> Path:
+    """Refuse an output that could not be written, before the work that makes it.
+
+    ``path`` is a file to write (``folder`` False) or a folder to fill.  It need not exist,
+    but it must not exist as the other kind, and its nearest existing ancestor must be a
+    writable folder (:func:`fliptosee.atomic.atomic_open` creates the folders between).
+
+    Raises:
+        ValueError: naming ``what`` (the config key) and the path.
+    """
+    path = Path(path)
+    if path.exists() and path.is_dir() != folder:
+        raise ValueError(f"{what}: {path} is {'a file, not a directory' if folder else 'a directory, not a file'}")
+    base = path if folder else path.parent
+    while not base.exists():   # ends: "." and "/" exist
+        base = base.parent
+    if not base.is_dir():
+        raise ValueError(f"{what}: cannot create {path}: {base} is a file, not a directory")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise ValueError(f"{what}: cannot write {path}: {base} is not writable")
+    return path

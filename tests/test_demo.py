@@ -1,5 +1,7 @@
 """End-to-end smoke runs of the regrasp demo, its CLI, and the static Meshcat replay in Chromium."""
 
+import errno
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -141,6 +143,69 @@ def test_cli_demo_runs_and_rejects_a_bad_object(tmp_path):
                              text=True, cwd=REPO, timeout=300, check=False)
     assert missing.returncode == 2
     assert "method vmf: weights not found" in missing.stderr and "--method chsa" in missing.stderr
+
+
+# Each case: CLI flags (over --out-dir <tmp>/out) and the one error line, built from the test's folder.
+BAD_OUTPUTS = {
+    "html is a folder": lambda t: ({"--html": t / "folder"}, f"DemoConfig.html: {t / 'folder'} is a directory, not a file"),
+    "html under a file": lambda t: ({"--html": t / "file" / "replay.html"},
+                                    f"DemoConfig.html: cannot create {t / 'file' / 'replay.html'}: "
+                                    f"{t / 'file'} is a file, not a directory"),
+    "out_dir is a file": lambda t: ({"--out-dir": t / "file"}, f"DemoConfig.out_dir: {t / 'file'} is a file, not a directory"),
+    "a step PNG is a folder": lambda t: ({"--out-dir": t / "pngs"},
+                                         f"DemoConfig.out_dir: {t / 'pngs' / 'step1_cloud.png'} is a directory, not a file"),
+    "weights without vmf": lambda t: ({"--method": "chsa", "--weights": t / "model.pt"},
+                                      f"DemoConfig.weights is only for method vmf (the learned prior); method chsa "
+                                      f"takes none, got weights={t / 'model.pt'}"),
+}
+FLAG_KEYS = {"--html": "html", "--out-dir": "out_dir", "--method": "method", "--weights": "weights"}
+
+
+@pytest.mark.parametrize("case", list(BAD_OUTPUTS))
+def test_cli_demo_refuses_unwritable_outputs_and_stray_weights_before_simulating(tmp_path, monkeypatch, case):
+    """Issue 35: these were found after the whole simulation (a traceback, the step table lost) or
+    never (weights ignored).  Now: one line naming the path, exit 2, and nothing simulated: no step
+    line and no PNG from the CLI, and in-process the station is never built."""
+    from fliptosee.robot import station
+
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "file").write_text("not a folder")
+    (tmp_path / "pngs" / "step1_cloud.png").mkdir(parents=True)   # demo_tiny makes step0 and step1
+    flags, message = BAD_OUTPUTS[case](tmp_path)
+    flags = {"--out-dir": tmp_path / "out", **flags}
+    cmd = [sys.executable, "-m", "fliptosee.cli", "demo", "--config", str(TINY),
+           *[str(x) for flag, value in flags.items() for x in (flag, value)]]
+    bad = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=300, check=False)
+    assert bad.returncode == 2, bad.stderr
+    assert bad.stderr.splitlines() == [f"fliptosee: error: {message}"]
+    assert bad.stdout == ""                       # not even step 0's progress line
+    # No picture, whole or part (atomic_open's temporary), and no output folder: only what the test made.
+    assert [p for p in tmp_path.rglob("*") if p.is_file()] == [tmp_path / "file"]
+    assert {p.name for p in tmp_path.iterdir()} == {"folder", "file", "pngs"}
+
+    def never(*args, **kwargs):
+        raise AssertionError("the station was built")
+
+    monkeypatch.setattr(station, "make_station", never)
+    config = load_config(DemoConfig, TINY, [f"{FLAG_KEYS[f]}={v}" for f, v in flags.items()])
+    with pytest.raises(ValueError) as err:
+        run(config, progress=False)
+    assert str(err.value) == message
+
+
+def test_a_late_write_failure_loses_no_printed_result(tmp_path, monkeypatch, capsys):
+    """The step table is printed before any file is written, so a write that fails although the
+    paths were checked (a full disk) still leaves the user the run's result."""
+    from fliptosee.robot import meshcat
+
+    def full(cloud, path, *args):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(meshcat, "save_cloud_png", full)
+    with pytest.raises(OSError, match="No space left on device"):
+        run(load_config(DemoConfig, TINY, [f"out_dir={tmp_path}", "regrasps=0"]))
+    out = capsys.readouterr().out
+    assert re.search(r"^step 0: coverage +\d+\.\d % +points +\d+ +first view$", out, re.M), out
 
 
 def test_cli_demo_serves_meshcat_live_until_ctrl_c(tmp_path):

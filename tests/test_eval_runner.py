@@ -13,6 +13,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -428,6 +429,56 @@ def test_cli_evaluate_bad_inputs(tmp_path, tiny_mlp_checkpoint):
     assert bad.returncode == 2 and "--name, --ranking: options of --checkpoint, which is not given" in bad.stderr
     bad = evaluate("--config", "configs/eval_tiny.yaml", "--set", "ks=5")
     assert bad.returncode == 2 and "EvalConfig.ks must be a list" in bad.stderr
+
+
+# Each case: --set overrides (over results_dir and cache_dir in the test's folder) and the one error line.
+BAD_OUTPUTS = {
+    "results_dir is a file": lambda t: ({"results_dir": t / "file"},
+                                        f"EvalConfig.results_dir: {t / 'file'} is a file, not a directory"),
+    "results_dir under a file": lambda t: ({"results_dir": t / "file" / "results"},
+                                           f"EvalConfig.results_dir: cannot create {t / 'file' / 'results'}: "
+                                           f"{t / 'file'} is a file, not a directory"),
+    "a result file is a folder": lambda t: ({"results_dir": t / "taken"},
+                                            f"EvalConfig.results_dir: {t / 'taken' / 'ood__flip.json'} is a "
+                                            f"directory, not a file"),
+    "cache_dir is a file": lambda t: ({"cache_dir": t / "file"},
+                                      f"EvalConfig.cache_dir: {t / 'file'} is a file, not a directory"),
+}
+
+
+def _bad_output_case(tmp_path: Path, case: str) -> tuple[list[str], str]:
+    """The --set overrides of a BAD_OUTPUTS case (over results_dir and cache_dir in ``tmp_path``) and its message."""
+    (tmp_path / "file").write_text("not a folder")
+    (tmp_path / "taken" / "ood__flip.json").mkdir(parents=True)
+    overrides, message = BAD_OUTPUTS[case](tmp_path)
+    overrides = {"results_dir": tmp_path / "results", "cache_dir": tmp_path / "cache", **overrides}
+    return [f"{k}={v}" for k, v in overrides.items()], message
+
+
+@pytest.mark.parametrize("case", list(BAD_OUTPUTS))
+def test_unwritable_outputs_are_refused_before_any_object_is_evaluated(tmp_path, monkeypatch, case):
+    """Issue 35: an unwritable output failed only after every object was evaluated."""
+    sets, message = _bad_output_case(tmp_path, case)
+
+    def never(*args):
+        raise AssertionError("an object was evaluated")
+
+    monkeypatch.setattr(runner, "evaluate_object", never)
+    with pytest.raises(ValueError) as err:
+        run(load_config(EvalConfig, "configs/eval_tiny.yaml", sets), progress=False)
+    assert str(err.value) == message
+
+
+def test_cli_evaluate_refuses_a_results_dir_that_is_a_file_before_evaluating(tmp_path):
+    """Issue 35 as reported: a traceback after the whole run.  Now one line naming the path, exit 2,
+    and nothing written (no result, no verification cache: no object was evaluated)."""
+    sets, message = _bad_output_case(tmp_path, "results_dir is a file")
+    bad = subprocess.run([sys.executable, "-m", "fliptosee.cli", "evaluate", "--config", "configs/eval_tiny.yaml",
+                          "--quiet", "--set", *sets], check=False, capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2, bad.stderr
+    assert bad.stderr.splitlines() == [f"fliptosee: error: {message}"]
+    assert [p for p in tmp_path.rglob("*") if p.is_file()] == [tmp_path / "file"]
+    assert {p.name for p in tmp_path.iterdir()} == {"file", "taken"}
 
 
 def test_cli_evaluate_refuses_unreadable_checkpoints_and_ks_beyond_the_mixture(tmp_path, tiny_checkpoint):

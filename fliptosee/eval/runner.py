@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from fliptosee.atomic import remove_stale_temporaries, write_atomic
+from fliptosee.atomic import check_output_path, remove_stale_temporaries, write_atomic
 from fliptosee.config import PhysicsConfig, SettleCriteria, from_dict, to_dict
 from fliptosee.data.table import GroundTruthTable
 from fliptosee.eval.config import EvalConfig, MethodSpec
@@ -88,15 +88,23 @@ def _ycb_dir_for(eval_set, table: GroundTruthTable):
 
 
 def check_inputs(config: EvalConfig) -> dict[str, GroundTruthTable]:
-    """Fail fast, before any process starts: tables, splits, mesh folders and checkpoints.
+    """Fail fast, before any process starts: output folders and result files, tables, splits,
+    mesh folders and checkpoints.
 
     Returns:
         the loaded table of each set, by set name.
     Raises:
         FileNotFoundError: a missing table, mesh folder or checkpoint.
-        ValueError: an unknown split, a ranking the checkpoint cannot do, ks beyond a
-            mixture's component count, or the hull check on a regressor.
+        ValueError: ``results_dir``, a result file or ``cache_dir`` that cannot be written, an
+            unknown split, a ranking the checkpoint cannot do, ks beyond a mixture's component
+            count, or the hull check on a regressor.
     """
+    check_output_path(config.results_dir, "EvalConfig.results_dir", folder=True)
+    for s in config.sets:
+        for v in variants(config):
+            check_output_path(result_path(config.results_dir, s.name, v.id), "EvalConfig.results_dir")
+    if config.cache_dir:
+        check_output_path(config.cache_dir, "EvalConfig.cache_dir", folder=True)
     tables = {}
     for s in config.sets:
         if not Path(s.table).exists():

@@ -181,7 +181,7 @@ class DemoConfig:
         weights: ``model.pt`` checkpoint for ``vmf`` (relative in a config file: read from the
             file's folder or repository, :mod:`fliptosee.config`); None: the committed
             ``fliptosee/weights/vmf_blocks.pt`` (a missing file is a FileNotFoundError when
-            the demo starts).  Ignored by the geometric methods.
+            the demo starts).  Refused with a geometric method (they take none).
         k: proposals per step.  ranking: ``density|robustness|joint`` (``vmf`` only).
         hull: the observed hull check on the prior's proposals (``vmf`` only; see
             :meth:`fliptosee.prior.PlacementPrior.propose_batch`).

@@ -9,9 +9,10 @@
 (:class:`fliptosee.robot.prior_system.PlacementPriorSystem` on the segmented cloud), lets
 the object settle, takes the first view (step 0), then performs ``regrasps`` exploration
 steps (:class:`fliptosee.robot.regrasp.Explorer`, which reads the system's ``proposals``
-port after each capture), writes one PNG of the cumulative cloud per step and the
-static Meshcat replay, and returns the step reports.  A step with no feasible or no
-successful proposal is reported and the run goes on.
+port after each capture), prints the step table, then writes one PNG of the cumulative
+cloud per step and the static Meshcat replay, and returns the step reports.  A step with
+no feasible or no successful proposal is reported and the run goes on.  Its inputs and
+every output path are checked before the station is built (:func:`check_inputs`).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fliptosee.atomic import check_output_path
 from fliptosee.robot.config import DemoConfig
 
 
@@ -41,8 +43,10 @@ def run(config: DemoConfig, progress: bool = True) -> DemoResult:
     """Run the demo (see the module docstring).
 
     Raises:
-        ValueError / FileNotFoundError: bad object id, missing YCB folder or weights.
+        ValueError / FileNotFoundError: bad object id, missing YCB folder or weights, weights
+            for a geometric method, an output path that cannot be written (see :func:`check_inputs`).
     """
+    check_inputs(config)   # before the imports: pydrake alone takes seconds to load
     from pydrake.systems.analysis import Simulator
 
     from fliptosee.robot import meshcat as mc
@@ -68,26 +72,29 @@ def run(config: DemoConfig, progress: bool = True) -> DemoResult:
                         config.registration == "simulator")
 
     result = DemoResult()
-    out = Path(config.out_dir)
     first = StepReport(0, executed="first view")
     explorer.observe(first, np.eye(4))
     result.steps.append(first)
-    result.pngs.append(mc.save_cloud_png(explorer.cloud_M, out / "step0_cloud.png", "step 0", first.coverage))
+    clouds = [explorer.cloud_M]   # the cumulative cloud after each step (the explorer replaces it)
     say(f"step 0: {first.n_points} points, coverage {100 * first.coverage:.1f} %")
     for k in range(1, config.regrasps + 1):
         report = explorer.step(k)
         result.steps.append(report)
-        result.pngs.append(mc.save_cloud_png(explorer.cloud_M, out / f"step{k}_cloud.png", f"step {k}",
-                                             report.coverage if report.chosen is not None else None))
+        clouds.append(explorer.cloud_M)
         say(f"step {k}: {report.executed}; coverage {100 * report.coverage:.1f} % "
             f"(planning {report.plan_seconds:.2f} s)")
     if meshcat is not None:
         mc.publish_recording(diagram)
         mc.show_cloud(meshcat, "cumulative", explorer.cloud_M)
-        if config.html:
-            result.html = mc.save_html(meshcat, config.html)
-    result.seconds = time.perf_counter() - t_start
     say(step_table(result.steps))
+    # The files come last, so a write that fails anyway (a full disk) loses none of the lines above.
+    for step, cloud in zip(result.steps, clouds):
+        coverage = step.coverage if step.step == 0 or step.chosen is not None else None
+        result.pngs.append(mc.save_cloud_png(cloud, png_path(config.out_dir, step.step), f"step {step.step}",
+                                             coverage))
+    if meshcat is not None and config.html:
+        result.html = mc.save_html(meshcat, config.html)
+    result.seconds = time.perf_counter() - t_start
     if meshcat is not None and config.meshcat:
         say(f"meshcat is serving the replay at {meshcat.web_url()}; press Ctrl-C to exit")
         try:
@@ -96,6 +103,29 @@ def run(config: DemoConfig, progress: bool = True) -> DemoResult:
         except KeyboardInterrupt:
             pass
     return result
+
+
+def check_inputs(config: DemoConfig) -> None:
+    """Fail fast, before the station is built: what the demo would otherwise find out only at
+    the end of the simulation, or never.
+
+    Raises:
+        ValueError: ``weights`` with a geometric method (they would be ignored); ``html``, a
+            step PNG or ``out_dir`` that cannot be written (see :func:`fliptosee.atomic.check_output_path`).
+    """
+    if config.weights is not None and config.method != "vmf":
+        raise ValueError(f"DemoConfig.weights is only for method vmf (the learned prior); method "
+                         f"{config.method} takes none, got weights={config.weights}")
+    if config.html:
+        check_output_path(config.html, "DemoConfig.html")
+    check_output_path(config.out_dir, "DemoConfig.out_dir", folder=True)
+    for k in range(config.regrasps + 1):
+        check_output_path(png_path(config.out_dir, k), "DemoConfig.out_dir")
+
+
+def png_path(out_dir: str | Path, step: int) -> Path:
+    """Where the picture of the cumulative cloud after ``step`` goes."""
+    return Path(out_dir) / f"step{step}_cloud.png"
 
 
 def step_table(steps: list) -> str:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fliptosee.atomic import save_png
+from fliptosee.atomic import save_png, write_atomic
 
 # Where the cumulative clouds are drawn in the replay: beside the table, off the robot's path.
 CLOUD_DISPLAY_OFFSET_W = np.array([0.65, 0.75, 0.0])
@@ -53,10 +53,9 @@ def show_cloud(meshcat, name: str, cloud: np.ndarray, rgba=(0.10, 0.35, 0.90, 1.
 
 
 def save_html(meshcat, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(meshcat.StaticHtml())
-    return path
+    """Write the replay as one self-contained HTML file, atomically; returns the path."""
+    write_atomic(path, meshcat.StaticHtml())
+    return Path(path)
 
 
 def chromium() -> str | None:
