@@ -102,7 +102,8 @@ class DatasetConfig:
 
     Attributes:
         name: dataset name; the table goes to ``out_dir``.
-        kind: ``blocks`` (polycubes) or ``ycb`` (meshes from ``ycb_dir``).
+        kind: ``blocks`` (polycubes), ``ycb`` (meshes from ``ycb_dir``) or ``shapes`` (the
+            procedural training shapes of :mod:`fliptosee.geometry.shapes`, per ``shape_counts``).
         seed: base seed; every object and drop derives its own seed from it.
         out_dir: where ``ground_truth.json`` and the resumable shards are written.
         voxel_edge: polycube voxel edge length (m).  4 cm makes 7-10 voxel blocks
@@ -111,7 +112,9 @@ class DatasetConfig:
         density: kg/m^3 (uniform).  Scales mass only; stable poses do not depend on it.
         id_counts: voxel count -> number of Block-ID shapes (split train/val/test).
         ood_counts: voxel count -> number of Block-OOD shapes (all in split ``ood``).
-        split_fractions: train/val/test fractions of each Block-ID voxel count.
+        split_fractions: train/val/test fractions of each Block-ID voxel count (of each shape
+            family for ``shapes``).
+        shape_counts: shape family -> number of objects (``kind: shapes`` only).
         ycb_dir: YCB mesh root (else ``$FLIPTOSEE_YCB_DIR``); ``kind: ycb`` only.
         ycb_ids: the YCB objects to process (empty: all found).
         n_drops: random-orientation drops per object.
@@ -138,6 +141,7 @@ class DatasetConfig:
     id_counts: dict[int, int] = field(default_factory=lambda: {7: 400, 8: 400, 9: 400})
     ood_counts: dict[int, int] = field(default_factory=lambda: {10: 60})
     split_fractions: tuple[float, float, float] = (0.70, 0.15, 0.15)
+    shape_counts: dict[str, int] = field(default_factory=dict)
     ycb_dir: str | None = field(default=None, metadata=INPUT_PATH)
     ycb_ids: tuple[str, ...] = ()
     n_drops: int = 1000
@@ -157,8 +161,18 @@ class DatasetConfig:
     settle: SettleCriteria = field(default_factory=SettleCriteria)
 
     def __post_init__(self):
-        if self.kind not in ("blocks", "ycb"):
-            raise ValueError(f"DatasetConfig.kind must be 'blocks' or 'ycb', got {self.kind!r}")
+        if self.kind not in ("blocks", "ycb", "shapes"):
+            raise ValueError(f"DatasetConfig.kind must be 'blocks', 'ycb' or 'shapes', got {self.kind!r}")
+        if (self.kind == "shapes") != bool(self.shape_counts):
+            raise ValueError(f"DatasetConfig.shape_counts must be given for kind 'shapes' and only then, "
+                             f"got {self.shape_counts} for kind {self.kind!r}")
+        if self.shape_counts:
+            from fliptosee.geometry.shapes import FAMILIES   # here: the config module stays free of trimesh
+
+            unknown = sorted(set(self.shape_counts) - set(FAMILIES))
+            if unknown or min(self.shape_counts.values()) < 0:
+                raise ValueError(f"DatasetConfig.shape_counts must map families of {list(FAMILIES)} to counts "
+                                 f">= 0, got {self.shape_counts}")
         _require_positive(self, "voxel_edge", "density", "n_drops", "clearance", "eps_deg",
                           "n_tilt_dirs", "perturb_clearance", "workers")
         for name in ("id_counts", "ood_counts"):
@@ -181,6 +195,8 @@ class DatasetConfig:
         d = to_dict(self)
         for k in ("workers", "out_dir", "ycb_dir"):
             d.pop(k)
+        if not d["shape_counts"]:   # added with the shapes: the blocks and YCB tables keep their digests
+            d.pop("shape_counts")
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 

@@ -499,3 +499,34 @@ def test_cli_dataset_summary_counts_the_committed_tiny_table():
     assert f"drops {drops}, non-settling {unsettled} " in out
     alternatives = np.mean([len(o["modes"]) - 1 for o in objects for _ in o["modes"]])
     assert f"alternative modes per placement: mean {alternatives:.2f}," in out
+
+
+# ------------------------------------------------------------------ golden: the committed tiny shapes table
+def test_tiny_shapes_table_is_byte_identical_to_committed(tmp_path):
+    """Golden check: `configs/shapes_tiny.yaml` (one or two objects of every shape family) regenerates
+    data/shapes_tiny/ground_truth.json byte for byte.
+
+    Regenerate the committed file only when the shapes (fliptosee/geometry/shapes.py), the
+    physics or ground-truth code, or configs/shapes_tiny.yaml change on purpose, with
+    `python -m fliptosee.cli dataset generate --config configs/shapes_tiny.yaml --force`, and say
+    why in the change; a shapes change also invalidates data/shapes/shards.
+    """
+    out = tmp_path / "out"
+    assert cli_main(["dataset", "generate", "--config", str(ROOT / "configs" / "shapes_tiny.yaml"),
+                     "--set", f"out_dir={out}", "--quiet"]) == 0
+    committed = ROOT / "data" / "shapes_tiny" / TABLE_NAME
+    assert (out / TABLE_NAME).read_bytes() == committed.read_bytes()
+    table = GroundTruthTable.load(out)
+    families = {o.raw["family"] for o in table.objects}
+    assert len(families) == 9 and {o.split for o in table.objects} == {"train", "val"}
+
+
+def test_shapes_kind_needs_its_counts_and_keeps_the_other_digests():
+    with pytest.raises(ValueError, match="shape_counts"):
+        load_config(DatasetConfig, None, ["kind=shapes"])
+    with pytest.raises(ValueError, match="shape_counts"):
+        load_config(DatasetConfig, TINY_YAML, ["shape_counts={box: 2}"])
+    with pytest.raises(ValueError, match="shape_counts"):
+        load_config(DatasetConfig, None, ["kind=shapes", "shape_counts={teapot: 2}"])
+    # the field came after the blocks and YCB tables: their digests (and shards) stand
+    assert GroundTruthTable.load(COMMITTED).header["config_digest"] == tiny().digest()

@@ -58,6 +58,10 @@ def object_specs(config: DatasetConfig) -> list[dict]:
                 for k, (vox, split) in enumerate(zip(shapes, splits)):
                     specs.append({"id": f"b{n_vox}_{k:04d}", "kind": "polycube", "split": split,
                                   "voxels": vox.tolist()})
+    elif config.kind == "shapes":
+        from fliptosee.geometry.shapes import shape_specs, split_shapes
+
+        specs = split_shapes(shape_specs(config.seed, config.shape_counts), config.split_fractions, config.seed)
     else:
         ids = list(config.ycb_ids) or list_ycb_ids(resolve_ycb_dir(config.ycb_dir))
         specs = [{"id": i, "kind": "ycb", "split": "ycb", "voxels": None} for i in ids]

@@ -5,8 +5,9 @@ File ``<out_dir>/ground_truth.json`` (schema ``fliptosee.ground_truth/1``)::
     {"schema": "fliptosee.ground_truth/1",
      "dataset": "blocks", "config_digest": "...", "config": {...DatasetConfig...},
      "objects": [                                   # one object per line
-       {"id": "b7_0003", "kind": "polycube" | "ycb", "split": "train|val|test|ood|ycb",
+       {"id": "b7_0003", "kind": "polycube" | "ycb" | "shape", "split": "train|val|test|ood|ycb",
         "voxels": [[i, j, k], ...] | null,          # polycubes: integer voxel lattice
+        "source", "family", "params": {...},        # shapes only: geometry.shapes.shape_object's spec
         "mass": kg,
         "drops": {"n": int, "settled": int, "mean_settle_time": s},
         "modes": [{"normal_O": [x, y, z],           # support normal in object frame O
@@ -133,6 +134,10 @@ def build_object(spec: dict, config: dict, ycb_dir: str | Path | None = None) ->
     """The :class:`RigidObject` of a table entry (or generation spec) under a dataset config dict."""
     if spec["kind"] == "polycube":
         return polycube_object(np.array(spec["voxels"]), config["voxel_edge"], config["density"], spec["id"])
+    if spec["kind"] == "shape":
+        from fliptosee.geometry.shapes import shape_object
+
+        return shape_object(spec, spec["id"])
     if spec["kind"] == "ycb":
         return ycb_object(spec["id"], ycb_dir if ycb_dir is not None else config.get("ycb_dir"),
                           density=config["density"])
