@@ -1,5 +1,6 @@
-"""Tests for fliptosee.geometry.shapes: determinism, validity of every family, exact mass
-properties against trimesh and closed forms, analytic stable faces, splits.
+"""Tests for fliptosee.geometry.shapes (and its pybullet_data loader, geometry.random_urdfs):
+determinism, validity of every family, exact mass properties against trimesh and closed
+forms, analytic stable faces, splits.  The mesh builders are tested in test_primitives.py.
 
 No simulation: stable faces are the analytic ones of fliptosee.geometry.stable_faces.
 """
@@ -19,12 +20,13 @@ import numpy as np
 import pytest
 import trimesh
 
-from fliptosee.geometry import shapes
+from fliptosee.geometry import random_urdfs
 from fliptosee.geometry.polycubes import polycube_object
+from fliptosee.geometry.primitives import SECTIONS, Part, combined_mass_properties
+from fliptosee.geometry.random_urdfs import load_random_urdf, random_urdf_path
 from fliptosee.geometry.shapes import (
-    CONTACT_POINTS, EXTENT_RANGE, FAMILIES, MASS_RANGE, MIN_REST_MARGIN, POLYCUBE_VOXELS, SECTIONS, UNION_SHAPES,
-    Part, best_rest_margin, combined_mass_properties, load_random_urdf, random_urdf_path, shape_object, shape_parts,
-    shape_specs, split_shapes)
+    CONTACT_POINTS, EXTENT_RANGE, FAMILIES, MASS_RANGE, MIN_REST_MARGIN, POLYCUBE_VOXELS, UNION_SHAPES,
+    best_rest_margin, shape_object, shape_parts, shape_specs, split_shapes)
 from fliptosee.geometry.stable_faces import stable_faces
 
 HAVE_PYBULLET_DATA = importlib.util.find_spec("pybullet_data") is not None
@@ -339,7 +341,7 @@ def test_a_dense_piece_pulls_the_centre_of_mass_toward_it():
 
 
 def test_random_urdf_without_pybullet_data_says_what_to_install(monkeypatch):
-    monkeypatch.setattr(shapes.importlib.util, "find_spec", lambda name: None)
+    monkeypatch.setattr(random_urdfs.importlib.util, "find_spec", lambda name: None)
     with pytest.raises(FileNotFoundError, match="pip install pybullet"):
         shape_specs(0, {"random_urdf": 2})
 

@@ -10,7 +10,12 @@ import trimesh
 
 @dataclass(frozen=True)
 class RigidObject:
-    """A rigid body of uniform density.
+    """A rigid body: its surface and its mass properties, given, not derived from the mesh.
+
+    The mass and inertia need not be those of the mesh at one uniform density: a shape of
+    :mod:`fliptosee.geometry.shapes` sums parts of different densities (a dense hammer head,
+    a filled cup), so its centre of mass need not be the volume centroid.  Polycubes and
+    YCB scans are uniform (:func:`rigid_object_from_mesh`).
 
     Attributes:
         name: stable identifier (e.g. ``"b7_0012"`` or ``"003_cracker_box"``).

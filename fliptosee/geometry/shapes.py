@@ -10,9 +10,10 @@ function of the spec::
 
 Floats in ``params`` are rounded to 6 decimals (1 um for lengths), and the
 object is built from the rounded values only, so a seed gives the same specs and the
-same mesh bytes.  Each object is a set of :class:`Part` s, closed meshes of their own
-density that meet only on shared planes or not at all (never overlapping), so mass,
-centre of mass and inertia are the exact sum of the parts' (parallel-axis theorem).
+same mesh bytes.  Each object is a set of :class:`~fliptosee.geometry.primitives.Part` s,
+closed meshes of their own density built by :mod:`fliptosee.geometry.primitives`, that
+meet only on shared planes or not at all (never overlapping), so mass, centre of mass
+and inertia are the exact sum of the parts' (parallel-axis theorem).
 Its surface mesh is the parts' concatenation (watertight: every part is closed); only
 its convex hull touches a table, and a first ray hit from outside is always on the
 union's outer surface.  No boolean engine is needed (trimesh's needs manifold3d).
@@ -28,29 +29,26 @@ Nothing here derives from a YCB mesh: YCB stays zero-shot.
 
 from __future__ import annotations
 
-import hashlib
-import importlib.util
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import trimesh
 
 from fliptosee.geometry.objects import RigidObject
 from fliptosee.geometry.polycubes import split_counts, unique_polycubes, voxel_surface_mesh
+from fliptosee.geometry.primitives import (
+    SECTIONS, Part, box, combined_mass_properties, concatenate, cylinder, extrude, revolve, rotated_z_to_x, shell,
+    shifted, superquadric, tube_arc)
+from fliptosee.geometry.random_urdfs import RANDOM_URDF_COUNT, load_random_urdf, random_urdf_path
 from fliptosee.geometry.stable_faces import stable_faces
 
 EXTENT_RANGE = (0.03, 0.30)      # longest bounding-box side (m)
 MASS_RANGE = (0.005, 3.0)        # kg: a die to a full jug; 3 kg on one 2e4 N/m table contact point sinks 1.5 mm
 DENSITY_RANGE = (300.0, 1500.0)  # kg/m^3 of the base material (foam board to dense plastic), before MASS_RANGE
-# Facets round a revolved surface: 10 deg apart, the drop-mode tolerance, so a can's side
-# facets are separate rests, and wide enough (r sin 5 deg >= 1 mm for r >= 12 mm) to be stable.
-SECTIONS = 36
 POLYCUBE_VOXELS = (4, 5, 6)      # disjoint from Blocks (7-9 ID, 10 OOD): no Blocks test shape in training
 POLYCUBE_POOL = {4: 8, 5: 29, 6: 120}   # distinct shapes drawn per voxel count (all 166 of 6 take ~7 s)
-RANDOM_URDF_COUNT = 1000         # pybullet_data/random_urdfs/000..999
 # Every drawn shape must rest on a face of its contact hull (CONTACT_POINTS: PhysicsConfig's
 # default max_contact_points) with MIN_REST_MARGIN, twice DatasetConfig's default face_margin, or
 # it is redrawn (at most MAX_DRAWS times): the drop cross-check needs an analytic stable face,
@@ -58,194 +56,6 @@ RANDOM_URDF_COUNT = 1000         # pybullet_data/random_urdfs/000..999
 CONTACT_POINTS = 96
 MIN_REST_MARGIN = 2e-3
 MAX_DRAWS = 20
-
-
-@dataclass(frozen=True)
-class Part:
-    """One closed, outward-wound piece of a shape with its own uniform density.
-
-    Attributes:
-        mesh: closed surface, vertices in the shape's construction frame (m).  A hollow
-            piece is its outer surface plus its inverted inner surface.
-        density: kg/m^3.
-    """
-
-    mesh: trimesh.Trimesh
-    density: float
-
-
-# ---------------------------------------------------------------- mass properties
-def part_mass_properties(part: Part) -> tuple[float, np.ndarray, np.ndarray]:
-    """Mass (kg), centre of mass p_Scm (3,) and inertia about it (3, 3), in the construction frame."""
-    props = trimesh.triangles.mass_properties(part.mesh.triangles, density=part.density)
-    return float(props.mass), np.asarray(props.center_mass, dtype=float), np.asarray(props.inertia, dtype=float)
-
-
-def combined_mass_properties(parts: list[Part]) -> tuple[float, np.ndarray, np.ndarray]:
-    """Mass, centre of mass (3,) and inertia about it (3, 3) of rigidly joined, non-overlapping parts.
-
-    Each part's inertia about its own centre of mass is moved to the common one by the
-    parallel-axis theorem: I += m (|d|^2 E - d d^T), d = p_part - p_com.
-    """
-    props = [part_mass_properties(p) for p in parts]
-    mass = sum(m for m, _, _ in props)
-    com = sum(m * c for m, c, _ in props) / mass
-    inertia = np.zeros((3, 3))
-    for m, c, I in props:
-        d = c - com
-        inertia += I + m * (d @ d * np.eye(3) - np.outer(d, d))
-    return mass, com, inertia
-
-
-# ---------------------------------------------------------------- closed primitive meshes
-def _outward(vertices: np.ndarray, faces: np.ndarray) -> trimesh.Trimesh:
-    """The closed mesh, its winding flipped if it enclosed negative volume."""
-    mesh = trimesh.Trimesh(np.asarray(vertices, dtype=float), np.asarray(faces, dtype=np.int64), process=False)
-    if mesh.volume < 0:
-        mesh = trimesh.Trimesh(mesh.vertices, mesh.faces[:, ::-1], process=False)
-    return mesh
-
-
-def _polar_mesh(bottom: np.ndarray, rings: np.ndarray, top: np.ndarray) -> trimesh.Trimesh:
-    """Closed surface of a pole, R rings of S points (R, S, 3) and another pole: fans and quad strips."""
-    n_rings, n = rings.shape[:2]
-    verts = np.vstack([bottom[None], rings.reshape(-1, 3), top[None]])
-    k = np.arange(n)
-    ring = [1 + r * n + k for r in range(n_rings)]
-    faces = [np.stack([np.zeros(n, int), ring[0][(k + 1) % n], ring[0]], axis=1)]
-    for a, b in zip(ring[:-1], ring[1:]):
-        a1, b1 = a[(k + 1) % n], b[(k + 1) % n]
-        faces += [np.stack([a, a1, b1], axis=1), np.stack([a, b1, b], axis=1)]
-    faces.append(np.stack([ring[-1], ring[-1][(k + 1) % n], np.full(n, len(verts) - 1)], axis=1))
-    return _outward(verts, np.vstack(faces))
-
-
-def revolve(profile_rz: np.ndarray, sections: int = SECTIONS, phase: float = 0.0) -> trimesh.Trimesh:
-    """Closed surface of revolution of a profile about the z axis.
-
-    Args:
-        profile_rz: (P, 2) points (r, z) from an axis point (r = 0) to another, r > 0 in between;
-            the polyline and the axis bound the revolved cross-section.
-        sections: facets round the axis; ring point k sits at angle 2 pi (k + phase) / sections
-            (``phase`` 0.5 puts a facet's middle, not an edge, on +x).
-    """
-    p = np.asarray(profile_rz, dtype=float)
-    if p[0, 0] != 0 or p[-1, 0] != 0 or not np.all(p[1:-1, 0] > 0):
-        raise ValueError(f"a revolved profile must start and end on the axis, r > 0 between: {p.tolist()}")
-    theta = 2 * np.pi * (np.arange(sections) + phase) / sections
-    rings = np.stack([p[1:-1, :1] * np.cos(theta), p[1:-1, :1] * np.sin(theta),
-                      np.broadcast_to(p[1:-1, 1:], (len(p) - 2, sections))], axis=2)
-    return _polar_mesh(np.array([0.0, 0.0, p[0, 1]]), rings, np.array([0.0, 0.0, p[-1, 1]]))
-
-
-def cylinder(radius: float, z0: float, z1: float, phase: float = 0.0) -> trimesh.Trimesh:
-    """Closed prism of :data:`SECTIONS` sides round the z axis, z in [z0, z1]."""
-    return revolve([[0, z0], [radius, z0], [radius, z1], [0, z1]], phase=phase)
-
-
-def _triangulate(poly: np.ndarray) -> list[tuple[int, int, int]]:
-    """Ear-clipping triangles (indices) of a simple counter-clockwise polygon (P, 2)."""
-    def cross(o, a, b):
-        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
-    idx, tris = list(range(len(poly))), []
-    while len(idx) > 3:
-        for j in range(len(idx)):
-            a, b, c = idx[j - 1], idx[j], idx[(j + 1) % len(idx)]
-            if cross(poly[a], poly[b], poly[c]) <= 0:     # reflex or straight corner: no ear
-                continue
-            # An ear holds no other vertex, boundary included.
-            if any(min(cross(poly[a], poly[b], poly[q]), cross(poly[b], poly[c], poly[q]),
-                       cross(poly[c], poly[a], poly[q])) >= 0 for q in idx if q not in (a, b, c)):
-                continue
-            tris.append((a, b, c))
-            del idx[j]
-            break
-        else:
-            raise ValueError(f"polygon is not simple: {poly.tolist()}")
-    tris.append(tuple(idx))
-    return tris
-
-
-def extrude(polygon_xy: np.ndarray, depth: float) -> trimesh.Trimesh:
-    """Closed prism of a simple polygon (P, 2), z in [0, depth]."""
-    poly = np.asarray(polygon_xy, dtype=float)
-    if np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1]) < 0:
-        poly = poly[::-1]
-    n = len(poly)
-    verts = np.vstack([np.hstack([poly, np.zeros((n, 1))]), np.hstack([poly, np.full((n, 1), depth)])])
-    cap = np.array(_triangulate(poly))
-    k = np.arange(n)
-    k1 = (k + 1) % n
-    faces = np.vstack([cap[:, ::-1], cap + n, np.stack([k, k1, k1 + n], axis=1), np.stack([k, k1 + n, k + n], axis=1)])
-    return _outward(verts, faces)
-
-
-def box(lo: np.ndarray, hi: np.ndarray) -> trimesh.Trimesh:
-    """Closed axis-aligned box from corner ``lo`` (3,) to ``hi`` (3,)."""
-    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
-    mesh = extrude([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]], hi[2] - lo[2])
-    return trimesh.Trimesh(mesh.vertices + [0.0, 0.0, lo[2]], mesh.faces, process=False)
-
-
-def tube_arc(tube_radius: float, arc_radius: float, phi0: float, phi1: float,
-             n_arc: int = 16, n_ring: int = 12) -> trimesh.Trimesh:
-    """Closed torus segment: a circle of ``tube_radius`` swept along the arc of ``arc_radius``
-    round the origin in the xz plane, angles phi0..phi1 from +x towards +z; flat end caps."""
-    phi = np.linspace(phi0, phi1, n_arc + 1)
-    psi = 2 * np.pi * np.arange(n_ring) / n_ring
-    u = np.stack([np.cos(phi), np.zeros_like(phi), np.sin(phi)], axis=1)          # radial, in xz
-    centre = arc_radius * u
-    rings = (centre[:, None] + tube_radius * (np.cos(psi)[None, :, None] * u[:, None]
-                                              + np.sin(psi)[None, :, None] * np.array([0.0, 1.0, 0.0])))
-    return _polar_mesh(centre[0], rings, centre[-1])
-
-
-def superquadric(semi_axes: np.ndarray, e1: float, e2: float, cut_bottom: float, cut_top: float = 1.0,
-                 n_lat: int = 18, n_lon: int = SECTIONS) -> trimesh.Trimesh:
-    """Closed superellipsoid (|x/a|^(2/e2) + |y/b|^(2/e2))^(e2/e1) + |z/c|^(2/e1) = 1, cut flat at
-    z = -cut_bottom c and, if ``cut_top`` < 1, at z = cut_top c.
-
-    e1 shapes the profile in z and e2 the cross-section (1, 1: an ellipsoid; small: box-like;
-    2: a double cone).  A smooth solid has no hull face that holds the centre of mass (every
-    facet is a sliver), so the flat bottom cut gives at least one stable rest.
-    """
-    def spow(x, e):
-        return np.sign(x) * np.abs(x) ** e
-
-    eta_b, eta_t = -np.arcsin(cut_bottom ** (1 / e1)), np.arcsin(cut_top ** (1 / e1))
-    eta = np.linspace(eta_b, eta_t, n_lat + 1)
-    if cut_top >= 1:
-        eta = eta[:-1]                                    # the top is a pole, not a ring
-    omega = 2 * np.pi * np.arange(n_lon) / n_lon
-    ce, se = spow(np.cos(eta), e1)[:, None], spow(np.sin(eta), e1)[:, None]
-    a, b, c = semi_axes
-    rings = np.stack([a * ce * spow(np.cos(omega), e2), b * ce * spow(np.sin(omega), e2),
-                      np.broadcast_to(c * se, (len(eta), n_lon))], axis=2)
-    return _polar_mesh(np.array([0.0, 0.0, -cut_bottom * c]), rings, np.array([0.0, 0.0, min(cut_top, 1.0) * c]))
-
-
-def _shell(outer: trimesh.Trimesh, inner: trimesh.Trimesh) -> trimesh.Trimesh:
-    """Closed hollow solid: ``outer`` with the void ``inner`` (inside it) turned inside out."""
-    return trimesh.Trimesh(np.vstack([outer.vertices, inner.vertices]),
-                           np.vstack([outer.faces, inner.faces[:, ::-1] + len(outer.vertices)]), process=False)
-
-
-def _to_x(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
-    """The mesh rotated by +90 deg about y: its z axis onto +x, the +x direction onto -z."""
-    v = mesh.vertices
-    return trimesh.Trimesh(np.stack([v[:, 2], v[:, 1], -v[:, 0]], axis=1), mesh.faces, process=False)
-
-
-def _shifted(mesh: trimesh.Trimesh, offset) -> trimesh.Trimesh:
-    return trimesh.Trimesh(mesh.vertices + np.asarray(offset, dtype=float), mesh.faces, process=False)
-
-
-def _concatenate(meshes: list[trimesh.Trimesh]) -> trimesh.Trimesh:
-    """One mesh of all faces; vertices are not merged, so each piece stays closed on its own."""
-    offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
-    return trimesh.Trimesh(np.vstack([m.vertices for m in meshes]),
-                           np.vstack([m.faces + o for m, o in zip(meshes, offsets)]), process=False)
 
 
 # ---------------------------------------------------------------- family geometry: params -> parts
@@ -262,7 +72,7 @@ def _box_parts(p: dict) -> list[Part]:
     rho, mode = p["density"], p.get("mode", "solid")
     if mode == "hollow":
         t = p["wall"]
-        return [Part(_shell(box(-ext / 2, ext / 2), box(-ext / 2 + t, ext / 2 - t)), rho)]
+        return [Part(shell(box(-ext / 2, ext / 2), box(-ext / 2 + t, ext / 2 - t)), rho)]
     if mode == "heavy_base":     # cut across axis base_axis; the lower slab is base_ratio times denser
         axis = p["base_axis"]
         base_top, rest_bottom = ext / 2, -ext / 2
@@ -279,7 +89,7 @@ def _cylinder_parts(p: dict) -> list[Part]:
     r, h, rho, mode = p["radius"], p["height"], p["density"], p.get("mode", "solid")
     if mode == "hollow":           # a closed can: outer prism less the inner one
         t = p["wall"]
-        return [Part(_shell(cylinder(r, 0.0, h), cylinder(r - t, t, h - t)), rho)]
+        return [Part(shell(cylinder(r, 0.0, h), cylinder(r - t, t, h - t)), rho)]
     if mode == "heavy_base":
         return _stack_z(lambda a, b: [[0, a], [r, a], [r, b], [0, b]], 0.0, h, p["base_fraction"] * h,
                         rho, p["base_ratio"])
@@ -370,7 +180,7 @@ def _union_parts(p: dict) -> list[Part]:
     if kind == "mug":            # straight cup, handle ends flush on the facet facing +x
         R, h, t, tb = p["radius"], p["height"], p["wall"], p["floor"]
         x0, zc, rho_arc = _facet_x(R), p["handle_z"], p["handle_span"]
-        handle = _shifted(tube_arc(p["handle_radius"], rho_arc, -np.pi / 2, np.pi / 2), [x0, 0.0, zc])
+        handle = shifted(tube_arc(p["handle_radius"], rho_arc, -np.pi / 2, np.pi / 2), [x0, 0.0, zc])
         parts = [Part(revolve(_cup_profile(R, R, h, t, tb), phase=0.5), rho), Part(handle, rho)]
         if p.get("fill_fraction", 0) > 0:
             parts.append(_fill(R - t, R - t, tb, h, p["fill_fraction"], rho * p["fill_ratio"], phase=0.5))
@@ -378,7 +188,7 @@ def _union_parts(p: dict) -> list[Part]:
     if kind == "hammer":         # box head on top of a cylinder handle, the handle cap on its bottom face
         hl, hw, hh, off = p["head_length"], p["head_width"], p["head_height"], p["handle_offset"]
         head = box([-hl / 2, -hw / 2, 0.0], [hl / 2, hw / 2, hh])
-        handle = _shifted(cylinder(p["handle_radius"], -p["handle_length"], 0.0), [off, 0.0, 0.0])
+        handle = shifted(cylinder(p["handle_radius"], -p["handle_length"], 0.0), [off, 0.0, 0.0])
         return [Part(head, rho * p["head_ratio"]), Part(handle, rho)]
     if kind == "screwdriver":    # coaxial: handle, then a denser shaft on its top cap
         lh = p["handle_length"]
@@ -386,9 +196,9 @@ def _union_parts(p: dict) -> list[Part]:
                 Part(cylinder(p["shaft_radius"], lh, lh + p["shaft_length"]), rho * p["shaft_ratio"])]
     if kind == "dumbbell":       # along x: plate, bar, plate (caps coplanar)
         td, lb = p["plate_thickness"], p["bar_length"]
-        return [Part(_to_x(cylinder(p["plate_radius"], 0.0, td)), rho),
-                Part(_to_x(cylinder(p["bar_radius"], td, td + lb)), rho),
-                Part(_to_x(cylinder(p["plate2_radius"], td + lb, 2 * td + lb)), rho * p["plate2_ratio"])]
+        return [Part(rotated_z_to_x(cylinder(p["plate_radius"], 0.0, td)), rho),
+                Part(rotated_z_to_x(cylinder(p["bar_radius"], td, td + lb)), rho),
+                Part(rotated_z_to_x(cylinder(p["plate2_radius"], td + lb, 2 * td + lb)), rho * p["plate2_ratio"])]
     if kind == "pan":            # shallow cup, handle bar flush on the facet facing +x
         R, h, t, tb = p["radius"], p["height"], p["wall"], p["floor"]
         x0, wh, zh = _facet_x(R), p["handle_width"], p["handle_z"]
@@ -407,68 +217,8 @@ def _union_parts(p: dict) -> list[Part]:
 UNION_SHAPES = ("mug", "hammer", "screwdriver", "dumbbell", "pan", "lamp")
 
 
-# ---------------------------------------------------------------- PyBullet's random objects
-def random_urdfs_dir() -> Path:
-    """``<pybullet_data>/random_urdfs``, found without importing pybullet.
-
-    Raises:
-        FileNotFoundError: if pybullet_data (the ``pybullet`` package) is not installed.
-    """
-    found = importlib.util.find_spec("pybullet_data")
-    root = Path(list(found.submodule_search_locations)[0]) / "random_urdfs" if found else None
-    if root is None or not root.is_dir():
-        raise FileNotFoundError("the random_urdf family needs pybullet_data/random_urdfs: "
-                                "pip install pybullet (in fliptosee's [test] extra)")
-    return root
-
-
-def random_urdf_path(index: int) -> Path:
-    return random_urdfs_dir() / f"{index:03d}" / f"{index:03d}.obj"
-
-
-def load_random_urdf(index: int) -> tuple[list[trimesh.Trimesh], str]:
-    """The convex pieces (one per OBJ ``o`` group, file units) of random object ``index``, and
-    16 hex digits of the file's SHA-256.
-
-    The files are convex decompositions (``o convex_k`` groups): every piece is closed and
-    convex (but for 4 pieces of 297.obj and 602.obj); the pieces touch and, by a 20 000-point
-    Monte Carlo probe of all 999 good files, overlap by at most 2.9 % of their volume (0.34 %
-    at the 95th percentile).  An overlap counts twice in the mass: a valid rigid body with a
-    denser seam.
-
-    Raises:
-        ValueError: naming the file, if a vertex is not finite, a face is not a triangle,
-            or a piece is not closed with positive volume (only 168.obj, all NaN, fails).
-    """
-    path = random_urdf_path(index)
-    data = path.read_bytes()
-    verts, pieces = [], []
-    for line in data.decode().splitlines():
-        tok = line.split()
-        if tok and tok[0] == "v":
-            verts.append([float(x) for x in tok[1:4]])
-        elif tok and tok[0] == "o":
-            pieces.append([])
-        elif tok and tok[0] == "f":
-            if len(tok) != 4:
-                raise ValueError(f"{path}: a face with {len(tok) - 1} corners (triangles only)")
-            if not pieces:
-                pieces.append([])
-            pieces[-1].append([int(x.split("/")[0]) - 1 for x in tok[1:]])
-    verts = np.array(verts, dtype=float)
-    if not np.isfinite(verts).all():
-        raise ValueError(f"{path}: vertices are not finite")
-    meshes = []
-    for faces in filter(None, pieces):
-        used, local = np.unique(np.array(faces), return_inverse=True)
-        mesh = trimesh.Trimesh(verts[used], local.reshape(-1, 3), process=False)
-        if not (mesh.is_watertight and mesh.volume > 0):
-            raise ValueError(f"{path}: a piece of {len(faces)} faces is not closed with positive volume")
-        meshes.append(mesh)
-    return meshes, hashlib.sha256(data).hexdigest()[:16]
-
-
 def _random_urdf_parts(p: dict) -> list[Part]:
+    """The file's convex pieces (:func:`~fliptosee.geometry.random_urdfs.load_random_urdf`), one maybe denser."""
     pieces, digest = load_random_urdf(p["index"])
     if digest != p["sha256"]:
         raise ValueError(f"{random_urdf_path(p['index'])} has changed since the spec was drawn "
@@ -686,7 +436,7 @@ def shape_parts(spec: dict) -> tuple[list[Part], trimesh.Trimesh]:
     if spec["family"] == "polycube":
         surface = voxel_surface_mesh(np.array(p["voxels"]), 1.0)
     else:
-        surface = _concatenate([q.mesh for q in parts])
+        surface = concatenate([q.mesh for q in parts])
     s = p["extent"] / float(np.ptp(surface.vertices, axis=0).max())
     scaled = [Part(trimesh.Trimesh(q.mesh.vertices * s, q.mesh.faces, process=False), q.density) for q in parts]
     return scaled, trimesh.Trimesh(surface.vertices * s, surface.faces, process=False)
