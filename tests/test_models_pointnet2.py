@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 
 from fliptosee.models.batchnorm import BatchNormReLU, batch_norm_relu, batch_norm_relu_max, batch_norm_relu_naive
-from fliptosee.models.pointnet2 import PointNet2Config, PointNet2Encoder
+from fliptosee.models.pointnet2 import PointNet2Config, PointNet2Encoder, gather
 from fliptosee.models.pointnet2_reference import PointNet2Reference, copy_weights
 
 # A small configuration for the slow (train-mode, float64) checks: same code paths.
@@ -165,8 +165,8 @@ def test_inference_folds_batchnorm_without_changing_the_result():
 
 
 def test_folded_weights_follow_every_change_to_the_layers():
-    # The folded pairs are cached; an in-place step, a load_state_dict and a dtype move
-    # must each be seen by the next inference call.
+    # The folded pairs are cached; an in-place step, a load_state_dict, a replaced parameter
+    # or layer and a dtype move must each be seen by the next inference call.
     enc = eval_encoder(1)
     points = cloud(2, 1024, 3, torch.float64)
     with torch.no_grad():
@@ -180,11 +180,18 @@ def test_folded_weights_follow_every_change_to_the_layers():
     with torch.no_grad():
         loaded = enc(points)
     torch.testing.assert_close(loaded, enc(points).detach(), rtol=1e-12, atol=1e-12)
+    # A new Parameter, and a new Linear in a layer's ModuleList.
+    enc.sa3.linears[2].weight = torch.nn.Parameter(enc.sa3.linears[2].weight * 2.0)
+    enc.sa1.linears[1] = torch.nn.Linear(*enc.sa1.linears[1].weight.shape[::-1]).double()
+    with torch.no_grad():
+        replaced = enc(points)
+    assert not torch.allclose(replaced, loaded)
+    torch.testing.assert_close(replaced, enc(points).detach(), rtol=1e-12, atol=1e-12)
     enc.float()
     with torch.no_grad():
         moved = enc(points.float())
     assert moved.dtype == torch.float32
-    torch.testing.assert_close(moved, loaded.float(), rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(moved, replaced.float(), rtol=1e-4, atol=1e-4)
 
 
 @pytest.mark.parametrize("compiling", [False, True])
@@ -266,6 +273,21 @@ def test_cached_indices_give_the_same_features():
     stacked = torch.utils.data.default_collate([tuple(type(s)(*(t[0] for t in s)) for s in o) for o in one])
     with torch.no_grad():
         assert torch.equal(enc(points, stacked), enc(points))
+
+
+def test_encoder_indices_are_those_of_each_layer():
+    # The encoder samples SA2's centres by the nested FPS; each layer's own indices (FPS of its
+    # input) are the same, on a cloud of the prior's sizes, one with too few distinct points for
+    # the prefix rule (level by level), and bf16 points (sampled in float32).
+    enc = PointNet2Encoder(PointNet2Config(npoint=(256, 64), width=0.25))
+    few = cloud(1, 40, 7).repeat(1, 26, 1)[:, :1024]                      # 40 distinct points
+    for points in (cloud(2, 1024, 6), few, cloud(2, 1024, 8).bfloat16()):
+        idx1, idx2 = enc.indices(points)
+        layer1 = enc.sa1.indices(points)
+        layer2 = enc.sa2.indices(gather(points.float(), layer1.centres))
+        for a, b in ((idx1, layer1), (idx2, layer2)):
+            assert torch.equal(a.centres, b.centres) and torch.equal(a.neighbours, b.neighbours)
+    assert not torch.equal(enc.indices(few)[1].centres[0], torch.arange(64))
 
 
 def test_indices_ignore_autocast():

@@ -8,8 +8,9 @@ import pytest
 import torch
 
 from fliptosee.models.pointnet2 import gather
-from fliptosee.models.sampling import (_fps_batched, _rank_hits_torch, ball_query, ball_query_naive,
-                                       farthest_point_sample, farthest_point_sample_naive, square_distance)
+from fliptosee.models.sampling import (_fps, _fps_batched, _rank_hits_torch, ball_query, ball_query_naive,
+                                       farthest_point_sample, farthest_point_sample_naive,
+                                       farthest_point_sample_nested, square_distance)
 
 
 def cloud(B: int, N: int, seed: int, dtype=torch.float32) -> torch.Tensor:
@@ -26,11 +27,18 @@ def test_fps_matches_naive_on_random_clouds(seed):
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_fps_cpu_path_equals_the_batched_torch_path(dtype):
     # The per-cloud numpy loop (CPU) and the batched torch loop (other devices) pick the same
-    # indices, ties included: a grid has many equal distances.
+    # indices, ties included: a grid has many equal distances; and end at the same largest
+    # distance to the samples (0 once the 216 grid points are all taken).
     grid = torch.stack(torch.meshgrid(*[torch.linspace(-1, 1, 6, dtype=dtype)] * 3, indexing="ij"), -1)
-    for points in (cloud(4, 512, 7, dtype), grid.reshape(1, -1, 3)):
+    for points, n in ((cloud(4, 512, 7, dtype), 128), (grid.reshape(1, -1, 3), 128), (grid.reshape(1, -1, 3), 216)):
         start = torch.arange(len(points)) * 3
-        assert torch.equal(farthest_point_sample(points, 128, start), _fps_batched(points, 128, start))
+        idx, left = _fps(points, n, start)
+        idx_torch, left_torch = _fps_batched(points, n, start)
+        assert torch.equal(idx, idx_torch) and torch.equal(left, left_torch)
+        assert torch.equal(idx, farthest_point_sample(points, n, start))
+        d = ((points.unsqueeze(2) - gather(points, idx).unsqueeze(1)) ** 2).sum(-1).amin(2).amax(1)
+        torch.testing.assert_close(left, d, rtol=1e-6, atol=0)   # (dx^2 + dy^2) + dz^2 vs sum(): rounding
+    assert left.tolist() == [0.0]
 
 
 def test_fps_start_and_properties():
@@ -55,6 +63,57 @@ def test_fps_duplicate_points():
     assert torch.equal(idx, farthest_point_sample_naive(points, 12))
     assert sorted(idx[0, :8].tolist()) == list(range(8))
     assert idx[0, 8:].tolist() == [0, 0, 0, 0]
+
+
+def chained_fps(points: torch.Tensor, n, fps=farthest_point_sample) -> list[torch.Tensor]:
+    """FPS level by level, each of the previous level's samples: what the nested FPS must equal."""
+    levels = []
+    for k in n:
+        levels.append(fps(points, k))
+        points = gather(points, levels[-1])
+    return levels
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_nested_fps_equals_fps_level_by_level(dtype):
+    # Random clouds, the encoder's counts (1024 -> 256 -> 64) and a three-level chain; and a
+    # grid, whose many equal distances make every step a tie.
+    grid = torch.stack(torch.meshgrid(*[torch.linspace(-1, 1, 8, dtype=dtype)] * 3, indexing="ij"), -1)
+    for points, n in ((cloud(3, 1024, 11, dtype), (256, 64)), (cloud(2, 300, 12, dtype), (120, 120, 7)),
+                      (grid.reshape(1, -1, 3), (200, 64))):
+        nested = farthest_point_sample_nested(points, n)
+        assert all(torch.equal(a, b) for a, b in zip(nested, chained_fps(points, n), strict=True))
+        assert all(torch.equal(level, torch.arange(k).expand_as(level)) for level, k in zip(nested[1:], n[1:]))
+
+
+def test_nested_fps_matches_the_naive_twin_level_by_level():
+    for seed in range(3):
+        points = cloud(2, 48, seed)
+        expected = chained_fps(points, (20, 9), farthest_point_sample_naive)
+        assert all(torch.equal(a, b) for a, b in zip(farthest_point_sample_nested(points, (20, 9)), expected))
+
+
+def test_nested_fps_on_clouds_the_prefix_rule_does_not_cover():
+    # 8 distinct points repeated: level 0 runs out of distinct points at its 9th sample, and
+    # FPS of its samples differs from their first 10 (it returns to index 0 of the samples,
+    # not of the cloud).  A NaN point is every argmax's pick.  Both run level by level.
+    repeated = cloud(1, 8, 4).repeat(1, 4, 1)
+    with_nan = cloud(2, 64, 5)
+    with_nan[1, 9] = float("nan")
+    for points, n in ((repeated, (12, 10)), (with_nan, (30, 12))):
+        expected = chained_fps(points, n)
+        assert all(torch.equal(a, b) for a, b in zip(farthest_point_sample_nested(points, n), expected))
+    assert chained_fps(repeated, (12, 10))[1][0].tolist() == [0, 1, 2, 3, 4, 5, 6, 7, 0, 0]
+    assert chained_fps(repeated, (12, 10))[0][0, 8:].tolist() == [0, 0, 0, 0]
+
+
+def test_nested_fps_rejects_counts_that_grow():
+    with pytest.raises(ValueError, match="do not increase"):
+        farthest_point_sample_nested(cloud(1, 40, 0), (10, 20))
+    with pytest.raises(ValueError, match="do not increase"):
+        farthest_point_sample_nested(cloud(1, 40, 0), ())
+    with pytest.raises(ValueError, match="n must be in"):
+        farthest_point_sample_nested(cloud(1, 40, 0), (41, 3))
 
 
 def test_fps_rejects_bad_n():
@@ -96,6 +155,13 @@ def test_ball_query_cpu_path_equals_the_torch_path():
     for radius, nsample in ((0.15, 4), (0.4, 32), (5.0, 400)):
         slots = _rank_hits_torch(square_distance(centres, points).view(3 * 41, -1), radius * radius, nsample)
         assert torch.equal(ball_query(points, centres, radius, nsample), slots.view(3, 41, nsample))
+    # The encoder's sizes: 1024 points, 256 centres, 32 of ~47 hits a ball (a fifth of the
+    # balls short); then 64 of the centres, 64 of ~58 hits (two thirds short).
+    big = cloud(2, 1024, 6)
+    big_centres = gather(big, farthest_point_sample(big, 256))
+    for p, c, radius, nsample in ((big, big_centres, 0.5, 32), (big_centres, big_centres[:, :64], 1.0, 64)):
+        slots = _rank_hits_torch(square_distance(c, p).view(-1, p.shape[1]), radius * radius, nsample)
+        assert torch.equal(ball_query(p, c, radius, nsample), slots.view(2, -1, nsample))
     # dtypes numpy lacks (bfloat16) take the torch path on the CPU too.
     p16, c16 = points.bfloat16(), centres.bfloat16()
     slots = _rank_hits_torch(square_distance(c16, p16).view(3 * 41, -1), 0.4 * 0.4, 8)

@@ -27,7 +27,9 @@ What is different from the classic implementation
   ``PointNet2Config(fused_batchnorm=True)`` selects the fused kernel anyway (faster).
 - FPS and ball-query indices are computed under ``no_grad`` by
   :meth:`PointNet2Encoder.indices` and may be passed in precomputed, so a
-  caller can cache them per rendered view.
+  caller can cache them per rendered view.  SA2's FPS of SA1's centres is their
+  first ``npoint[1]`` (:func:`~fliptosee.models.sampling.farthest_point_sample_nested`):
+  one FPS loop, not two.
 - In inference (eval mode, no autograd) each BatchNorm is folded into the Linear
   before it (:meth:`BatchNormReLU.fold`, cached until the weights change), and the
   ReLUs run in place.
@@ -56,7 +58,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from fliptosee.models.batchnorm import BatchNormReLU
-from fliptosee.models.sampling import ball_query, farthest_point_sample
+from fliptosee.models.sampling import ball_query, farthest_point_sample, farthest_point_sample_nested
 
 BASE_MLPS = ((64, 64, 128), (128, 128, 256), (256, 512))   # SA3 then ends at feature_dim
 
@@ -153,18 +155,19 @@ class SetAbstraction(nn.Module):
         widths = [3 + in_features, *mlp]
         self.linears = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
         self.norms = nn.ModuleList(BatchNormReLU(c, fused=fused_batchnorm) for c in mlp)
-        self._fold_cache: dict[int, tuple[tuple, tuple[Tensor, Tensor]]] = {}
+        self._fold_cache: tuple | None = None      # (sources, their stamps, folded pairs): _affines
 
     @torch.no_grad()
-    def indices(self, xyz: Tensor) -> SAIndices:
+    def indices(self, xyz: Tensor, centres: Tensor | None = None) -> SAIndices:
         """FPS centres and their ball neighbourhoods: xyz (B, N, 3) -> SAIndices.
 
+        ``centres``: (B, S) FPS indices into ``xyz`` if known, else computed here.
         Autocast is switched off here: a bf16 ``bmm`` in the ball query would move
         points across the ball boundary.
         """
         with torch.autocast(xyz.device.type, enabled=False):
             xyz = xyz.float() if xyz.dtype in (torch.float16, torch.bfloat16) else xyz
-            centres = farthest_point_sample(xyz, self.npoint)
+            centres = farthest_point_sample(xyz, self.npoint) if centres is None else centres
             neighbours = ball_query(xyz, gather(xyz, centres), self.radius, self.nsample)
         return SAIndices(centres, neighbours)
 
@@ -172,32 +175,38 @@ class SetAbstraction(nn.Module):
         """Inference (eval mode, no autograd): every BatchNorm is folded into its Linear."""
         return not self.training and not torch.is_grad_enabled()
 
-    def _affine(self, i: int) -> tuple[Tensor, Tensor]:
-        """Weight and bias of layer ``i``; in inference with its BatchNorm folded in.
+    def _affines(self) -> list[tuple[Tensor, Tensor]]:
+        """Weight and bias of every layer; in inference with its BatchNorm folded in.
 
-        The folded pair is cached until any of its six source tensors is replaced,
+        The folded pairs are cached until any of their source tensors is replaced,
         written to (``_version``) or given new storage (``data_ptr``): folding every
-        call cost ~0.4 ms of a ~10 ms batch-1 prediction.  The key holds the sources,
-        so their addresses cannot be reused while it lives.
+        call cost ~0.4 ms of a ~10 ms batch-1 prediction.  The cache holds the sources,
+        so their addresses cannot be reused while it lives.  It reads them from the
+        modules' parameter and buffer dicts, once a layer: ``Module.__getattr__`` and
+        ``ModuleList`` indexing take 1-3 us a lookup, and the per-Linear lookups had cost
+        0.1-0.4 ms of a batch-1 encoder pass (~3 ms).
         """
-        linear, norm = self.linears[i], self.norms[i]
         if not self._folded():
-            return linear.weight, linear.bias
-        sources = (linear.weight, linear.bias, norm.weight, norm.bias, norm.running_mean, norm.running_var)
-        key = tuple((t, t.data_ptr(), t._version) for t in sources)
-        cached = self._fold_cache.get(i)
-        if cached is None or any(a is not b or pa != pb or va != vb
-                                 for (a, pa, va), (b, pb, vb) in zip(cached[0], key)):
-            cached = self._fold_cache[i] = (key, norm.fold(linear.weight, linear.bias))
-        return cached[1]
+            return [(linear.weight, linear.bias) for linear in self.linears]
+        sources = []
+        for linear, norm in zip(self.linears, self.norms):
+            lin, bn, stats = linear._parameters, norm._parameters, norm._buffers
+            sources += (lin["weight"], lin["bias"], bn["weight"], bn["bias"],
+                        stats["running_mean"], stats["running_var"])
+        stamp = [(t._version, t.data_ptr()) for t in sources]
+        cached = self._fold_cache
+        if cached is None or cached[1] != stamp or any(a is not b for a, b in zip(cached[0], sources)):
+            folded = [norm.fold(*sources[6 * i:6 * i + 2]) for i, norm in enumerate(self.norms)]
+            cached = self._fold_cache = (sources, stamp, folded)
+        return cached[2]
 
-    def _mlp_pool(self, x: Tensor, dim: int) -> Tensor:
+    def _mlp_pool(self, x: Tensor, dim: int, affines: list[tuple[Tensor, Tensor]]) -> Tensor:
         """Layers 1.. of the shared MLP on the first layer's pre-activation (..., C1), then
         the max over ``dim`` (:meth:`BatchNormReLU.max_pool`: compiled in training, the last
-        BatchNorm runs after the pooling)."""
+        BatchNorm runs after the pooling).  ``affines``: :meth:`_affines`."""
         if self._folded():
-            for i in range(1, len(self.linears)):
-                x = F.linear(x.relu_(), *self._affine(i))
+            for weight, bias in affines[1:]:
+                x = F.linear(x.relu_(), weight, bias)
             return x.amax(dim=dim).relu_()             # max of relu = relu of max: fewer rows
         for linear, norm in zip(self.linears[1:], self.norms[:-1]):
             x = linear(norm(x))
@@ -213,10 +222,11 @@ class SetAbstraction(nn.Module):
             sampled layer: (new_xyz (B, S, 3), new_features (B, S, C_out)).
             group-all layer: (B, C_out).
         """
-        weight, bias = self._affine(0)
+        affines = self._affines()
+        weight, bias = affines[0]
         if self.npoint is None:
             x = xyz if features is None else torch.cat([xyz, features], dim=-1)   # (B, N, 3 + C)
-            return self._mlp_pool(F.linear(x, weight, bias), dim=1)
+            return self._mlp_pool(F.linear(x, weight, bias), 1, affines)
         if idx is None:
             idx = self.indices(xyz)
         new_xyz = gather(xyz, idx.centres)                                       # (B, S, 3)
@@ -228,7 +238,7 @@ class SetAbstraction(nn.Module):
             W_p, W_f = weight[:, :3], weight[:, 3:]
             per_point = F.linear(xyz, W_p) + F.linear(features, W_f, bias)       # (B, N, C1)
             x = gather(per_point, idx.neighbours) - F.linear(new_xyz, W_p).unsqueeze(2)
-        return new_xyz, self._mlp_pool(x, dim=2)                                # max over K
+        return new_xyz, self._mlp_pool(x, 2, affines)                           # max over K
 
 
 class PointNet2Encoder(nn.Module):
@@ -249,11 +259,14 @@ class PointNet2Encoder(nn.Module):
         """All FPS / ball-query indices of ``points`` (B, N, 3), for caching.
 
         Returns:
-            (SA1 indices into ``points``, SA2 indices into SA1's centres).
+            (SA1 indices into ``points``, SA2 indices into SA1's centres), those of
+            ``sa1.indices(points)`` and ``sa2.indices(gather(points, idx1.centres))``.
         """
-        idx1 = self.sa1.indices(points)
-        idx2 = self.sa2.indices(gather(points, idx1.centres))
-        return idx1, idx2
+        with torch.autocast(points.device.type, enabled=False):
+            points = points.float() if points.dtype in (torch.float16, torch.bfloat16) else points
+            centres1, centres2 = farthest_point_sample_nested(points, self.config.npoint)
+            idx1 = self.sa1.indices(points, centres1)
+            return idx1, self.sa2.indices(gather(points, centres1), centres2)
 
     def forward(self, points: Tensor, indices: Sequence[SAIndices] | None = None) -> Tensor:
         """

@@ -8,7 +8,9 @@ Conventions (those of the PointNet++ CUDA kernels of Qi et al.):
 
 - FPS starts from a fixed index (0 unless ``start`` says otherwise) and then
   repeatedly takes the point farthest (squared Euclidean distance) from the
-  chosen set; ties go to the lowest index.
+  chosen set; ties go to the lowest index.  FPS of the samples of an FPS
+  (PointNet++'s second layer) is the first samples again
+  (:func:`farthest_point_sample_nested`), so it is not run a second time.
 - Ball query takes, for each centre, the first ``nsample`` points *by index*
   with squared distance strictly below ``radius**2``, and pads the rest of the
   row with the first index found.  A ball with no point in it (impossible when
@@ -23,6 +25,8 @@ agree exactly rather than up to rounding at the ball boundary.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import torch
 from torch import Tensor
@@ -36,7 +40,7 @@ def square_distance(a: Tensor, b: Tensor) -> Tensor:
     Returns:
         (B, S, N).  May be slightly negative (rounding) for coincident points.
     """
-    d = -2.0 * torch.bmm(a, b.transpose(1, 2))
+    d = torch.bmm(a, b.transpose(1, 2)).mul_(-2.0)                      # in place: one (B, S, N) buffer
     d += (a * a).sum(-1, keepdim=True)
     d += (b * b).sum(-1).unsqueeze(1)
     return d
@@ -57,18 +61,60 @@ def farthest_point_sample(points: Tensor, n: int, start: Tensor | int | None = N
     Returns:
         (B, n) long indices into ``points``; ``idx[:, 0] == start``.
     """
+    return _fps(points, n, start)[0]
+
+
+def _fps(points: Tensor, n: int, start: Tensor | int | None) -> tuple[Tensor, Tensor]:
+    """:func:`farthest_point_sample`, and per cloud (B,) the largest squared distance of a
+    point to its nearest sample once all n are taken (NaN for a non-finite cloud)."""
     B, N, _ = points.shape
     if not 1 <= n <= N:
         raise ValueError(f"n must be in [1, N={N}], got {n}")
     first = torch.zeros(B, dtype=torch.long) + torch.as_tensor(0 if start is None else start, dtype=torch.long)
     if points.device.type == "cpu" and points.dtype in (torch.float32, torch.float64):
         pts = points.detach().numpy()
-        return torch.from_numpy(np.stack([_fps_one(pts[b], n, int(first[b])) for b in range(B)]))
+        idx, left = zip(*(_fps_one(pts[b], n, int(first[b])) for b in range(B)))
+        return torch.from_numpy(np.stack(idx)), torch.from_numpy(np.array(left))
     return _fps_batched(points, n, first.to(points.device))
 
 
-def _fps_batched(points: Tensor, n: int, first: Tensor) -> Tensor:
-    """FPS vectorised over the batch in torch (any device); the non-CPU path."""
+@torch.no_grad()
+def farthest_point_sample_nested(points: Tensor, n: Sequence[int]) -> list[Tensor]:
+    """FPS of ``points`` to ``n[0]``, then FPS of those samples to ``n[1]``, and so on, each from index 0.
+
+    Only the first level runs an FPS loop.  FPS is prefix-closed: let c_0, c_1, ... be
+    the samples of P and Q = P[c].  FPS of Q from Q[0] = c_0 takes Q-indices 0, 1, 2, ...,
+    because after c_0..c_{i-1} every point of Q has the same nearest distance in both runs
+    (the same points, the same formula, an exact min), c_i attains its maximum over P
+    and hence over Q, and every other point of Q that attains it has a larger Q-index
+    (the smaller ones are taken, at distance 0).  That needs the maximum above 0 at every
+    step: at 0 (a cloud with no more distinct points than ``n[0]``) P's ``argmax`` falls
+    back to P's index 0 and Q's to Q's, and NaN (a non-finite cloud) is an ``argmax`` of
+    its own.  The first level's loop ends with the maximum after its last sample, the
+    smallest of them; where that is not above 0, every level runs its FPS.  Either way
+    the result is that of :func:`farthest_point_sample` level by level.
+
+    Args:
+        points: (B, N, 3).  n: sample counts per level, N >= n[0] >= n[1] >= ... >= 1.
+    Returns:
+        One (B, n[l]) long tensor per level: level 0's indices into ``points``, level l's
+        into level l-1's samples.
+    """
+    if len(n) == 0 or any(b > a for a, b in zip(n, n[1:])):
+        raise ValueError(f"n must be one or more sample counts that do not increase, got {list(n)}")
+    idx, left = _fps(points, n[0], None)
+    B = points.shape[0]
+    if float(left.min()) > 0:                                             # min is NaN with a NaN, not > 0
+        return [idx] + [torch.arange(k, device=points.device).expand(B, k).contiguous() for k in n[1:]]
+    levels, batch = [idx], torch.arange(B, device=points.device).unsqueeze(1)
+    for k in n[1:]:
+        points = points[batch, levels[-1]]
+        levels.append(farthest_point_sample(points, k))
+    return levels
+
+
+def _fps_batched(points: Tensor, n: int, first: Tensor) -> tuple[Tensor, Tensor]:
+    """FPS vectorised over the batch in torch (any device); the non-CPU path of :func:`_fps`."""
     B, N, _ = points.shape
     idx = torch.empty(B, n, dtype=torch.long, device=points.device)
     last = first
@@ -80,11 +126,11 @@ def _fps_batched(points: Tensor, n: int, first: Tensor) -> Tensor:
         d = (d[..., 0] ** 2 + d[..., 1] ** 2) + d[..., 2] ** 2            # (B, N)
         torch.minimum(nearest, d, out=nearest)
         last = nearest.argmax(dim=1)                                      # first max on ties
-    return idx
+    return idx, nearest[batch, last]
 
 
-def _fps_one(points: np.ndarray, n: int, start: int) -> np.ndarray:
-    """FPS of one (N, 3) cloud; the CPU path of :func:`farthest_point_sample`.
+def _fps_one(points: np.ndarray, n: int, start: int) -> tuple[np.ndarray, float]:
+    """FPS of one (N, 3) cloud; the CPU path of :func:`_fps`.
 
     Five ufunc calls and an ``argmax`` a step on the (3, N) coordinate rows, into
     preallocated buffers (a step's cost is the calls' dispatch, not the arithmetic on N
@@ -103,7 +149,7 @@ def _fps_one(points: np.ndarray, n: int, start: int) -> np.ndarray:
         np.add(d, dz2, out=d)
         np.minimum(nearest, d, out=nearest)
         last = nearest.argmax()                                           # first max on ties
-    return idx
+    return idx, nearest[last]
 
 
 @torch.no_grad()
@@ -113,9 +159,10 @@ def ball_query(points: Tensor, centres: Tensor, radius: float, nsample: int) -> 
     The in-ball points of each row, in index order, are ranked by their position among the
     row's hits, and rank < nsample goes to slot rank: work on the ~S*45 hits, not the S*N
     mask (1.6x faster than a top-k of index keys at batch 1).  On the CPU the ranking runs
-    in numpy (in a probe, torch's 2-D ``nonzero`` was most of the torch version's time at
-    batch 1); on other devices and dtypes in torch.  Both read the same
-    :func:`square_distance`, so they pick the same indices.
+    in numpy, on the flat hit list, whose rows' runs a binary search finds (in probes,
+    torch's and numpy's 2-D ``nonzero`` were most of the time at batch 1); on other devices
+    and dtypes in torch.  Both read the same :func:`square_distance`, so they pick the
+    same indices.
 
     Args:
         points: (B, N, 3).  centres: (B, S, 3).  radius: > 0.  nsample: >= 1.
@@ -130,16 +177,19 @@ def ball_query(points: Tensor, centres: Tensor, radius: float, nsample: int) -> 
 
 
 def _rank_hits_numpy(d2: np.ndarray, r2: float, nsample: int) -> np.ndarray:
-    """Ball-query slots from squared distances (rows, N); the CPU path of :func:`ball_query`."""
+    """Ball-query slots from squared distances (rows, N); the CPU path of :func:`ball_query`.
+
+    The hits come row-major, so each row's are one ascending run: slot t of a row reads
+    its run's t-th hit, or the first where the run is shorter (an empty row reads a 0
+    appended after the last run)."""
     rows, N = d2.shape
-    row, j = np.divmod(np.flatnonzero(d2 < r2), N)                      # row-major: j ascending
-    counts = np.bincount(row, minlength=rows)
-    rank = np.arange(len(row)) - (np.cumsum(counts) - counts)[row]
-    keep = rank < nsample
-    out = np.full((rows, nsample), -1, np.int64)
-    out.reshape(-1)[row[keep] * nsample + rank[keep]] = j[keep]
-    out = np.where(out < 0, out[:, :1], out)                             # pad with the first found
-    return np.maximum(out, 0, out=out)                                   # empty ball -> 0
+    flat = np.flatnonzero(d2 < r2)
+    row = flat // N
+    start = np.searchsorted(row, np.arange(rows + 1))                    # each row's run
+    begin, count = start[:-1, None], np.diff(start)[:, None]
+    slot = np.arange(nsample)
+    take = np.where(slot < count, begin + slot, np.where(count > 0, begin, len(flat)))
+    return np.append(flat - row * N, 0)[take]
 
 
 def _rank_hits_torch(d2: Tensor, r2: float, nsample: int) -> Tensor:
