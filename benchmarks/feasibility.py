@@ -42,7 +42,7 @@ def main() -> None:
     simulator = Simulator(diagram)
     simulator.AdvanceTo(0.5)
     context = simulator.get_mutable_context()
-    from fliptosee.robot.perception import voxel_down
+    from fliptosee.geometry.clouds import voxel_down
 
     cloud = voxel_down(diagram.GetOutputPort("object_cloud").Eval(context).xyzs().T, 0.0025)
     depth = np.array(diagram.GetOutputPort("depth_image").Eval(context).data)[:, :, 0]

@@ -35,7 +35,8 @@ from fliptosee.data.views import EVAL_VIEWS, RESOLUTION, camera_positions, downs
     resting_position_W
 from fliptosee.geometry.modes import EPS_RAD
 from fliptosee.geometry.stable_faces import observed_hull_faces
-from fliptosee.prior import HULL_FLOOR, PlacementPrior, _landing_probability, hull_candidates
+from fliptosee.prior import PlacementPrior
+from fliptosee.rescoring import HULL_FLOOR, hull_candidates, hull_face_probability
 
 
 def main() -> None:
@@ -68,7 +69,7 @@ def main() -> None:
             U = torch.from_numpy(pooled).float().expand(len(clouds), -1, -1).contiguous()
             scores = prior.net.score_normals(out, U, "joint")["scores"].mean(0).numpy()
             if hull:
-                scores = scores + np.log(_landing_probability(faces, pooled) + HULL_FLOOR)
+                scores = scores + np.log(hull_face_probability(faces, pooled) + HULL_FLOOR)
             return pooled[int(np.argmax(scores))]
 
     hits: dict[str, list[bool]] = {}

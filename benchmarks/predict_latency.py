@@ -28,11 +28,13 @@ import time
 import numpy as np
 import torch
 
-from fliptosee.cli import read_cloud
+from fliptosee.geometry.cloud_files import read_cloud
 from fliptosee.examples import EXAMPLE_CLOUD
 from fliptosee.models.canonical import canonical_yaw, to_K
 from fliptosee.models.precision import native_bf16
-from fliptosee.prior import PlacementPrior, hull_probability, prepare_cloud
+from fliptosee.geometry.clouds import prepare_cloud
+from fliptosee.prior import PlacementPrior
+from fliptosee.rescoring import hull_probability
 
 
 def timed(fns: dict, repeats: int) -> dict[str, list[float]]:

@@ -13,7 +13,8 @@ def _dataset(args: argparse.Namespace) -> int:
         from fliptosee.data.generate import generate
 
         config = load_config(DatasetConfig, args.config, args.set)
-        print(generate(config, progress=not args.quiet, executor=args.executor, address=args.address))
+        print(generate(config, progress=not args.quiet, executor=args.executor, address=args.address,
+                       force=args.force))
     else:
         from fliptosee.data.summary import summary
 
@@ -41,37 +42,56 @@ def _publish(args: argparse.Namespace) -> int:
     return 0
 
 
-def read_cloud(path: str):
-    """(N, 3) points from PLY, PCD or XYZ (open3d) or NPY."""
-    import numpy as np
-    from pathlib import Path
-
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"point cloud not found: {p}")
-    if p.suffix.lower() == ".npy":
-        return np.load(p)
-    if p.suffix.lower() not in (".ply", ".pcd", ".xyz"):
-        raise ValueError(f"{p}: unsupported cloud format {p.suffix!r} (use .ply, .pcd, .xyz or .npy)")
-    import open3d as o3d
-
-    points = np.asarray(o3d.io.read_point_cloud(str(p)).points)
-    if len(points) == 0:
-        raise ValueError(f"{p}: open3d read no points from it (empty, or not a valid {p.suffix[1:].upper()} file)")
-    return points
-
-
 def _predict(args: argparse.Namespace) -> int:
     import json
+    import warnings
+    from pathlib import Path
 
-    from fliptosee.prior import PlacementPrior, prepare_cloud
+    from fliptosee.atomic import check_output_path
+    from fliptosee.geometry.cloud_files import cloud_paths, read_cloud
+    from fliptosee.geometry.clouds import check_support_plane, clean
+
+    # Every input and output is checked before the model (and torch) loads.
+    paths = cloud_paths(args.clouds)
+    if args.plot is not None:
+        if len(paths) > 1:
+            raise ValueError(f"--plot draws one cloud; {len(paths)} are given")
+        check_output_path(args.plot, "--plot")
+    if args.weights is not None and not Path(args.weights).is_file():
+        if Path(args.weights).is_dir():
+            raise ValueError(f"--weights {args.weights} is a directory, not a checkpoint file")
+        raise FileNotFoundError(f"checkpoint not found: {args.weights}")
+    clouds, bad = [], 0
+    for path in paths:
+        try:
+            points = read_cloud(path)
+            try:
+                clean(points)
+            except ValueError as exc:
+                raise ValueError(f"{path}: {exc}") from exc
+        except (OSError, ValueError) as exc:   # each bad file on its line; none is predicted
+            print(f"fliptosee: error: {user_message(exc)}", file=sys.stderr)
+            bad += 1
+            continue
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            check_support_plane(points, str(path))
+        for w in caught:
+            print(f"fliptosee: warning: {w.message}", file=sys.stderr)
+        clouds.append(points)
+    if bad:
+        return 2
+
+    from fliptosee.prior import PlacementPrior
 
     prior = PlacementPrior.load(args.weights, bf16=args.bf16)
-    points = read_cloud(args.cloud)
-    proposals = prior.propose(points, k=args.k, ranking=args.ranking, hull=args.hull, mirror=args.mirror)
-    if args.json:
-        print(json.dumps({"proposals": [p.to_dict() for p in proposals]}))
-    else:
+    for i, (path, points) in enumerate(zip(paths, clouds)):
+        proposals = prior.propose(points, k=args.k, ranking=args.ranking, hull=args.hull, mirror=args.mirror)
+        if args.json:
+            print(json.dumps({"file": str(path), "proposals": [p.to_dict() for p in proposals]}), flush=True)
+            continue
+        if len(paths) > 1:
+            print(("\n" if i else "") + str(path))
         print(f"{'rank':>4} {'normal (x, y, z)':>28} {'density':>9} {'robust':>7} {'score':>9}"
               + (f" {'hull':>6}" if args.hull else ""))
         for r, p in enumerate(proposals, 1):
@@ -79,8 +99,9 @@ def _predict(args: argparse.Namespace) -> int:
             n = ", ".join(f"{x:+.3f}" for x in p.normal_C)
             print(f"{r:>4} {n:>28} {p.density:>9.3f} {q:>7} {p.score:>9.3f}"
                   + (f" {p.hull:>6.3f}" if args.hull else ""))
-    if args.plot:
+    if args.plot:   # of the one cloud
         from fliptosee.eval.plots import plot_prediction
+        from fliptosee.geometry.clouds import prepare_cloud
 
         plot_prediction(prepare_cloud(points, prior.n_points), proposals, prior.mixture(points), args.plot)
     return 0
@@ -151,6 +172,8 @@ def main(argv: list[str] | None = None) -> int:
     gen.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                      help="config overrides, e.g. --set workers=1 physics.time_step=0.005")
     gen.add_argument("--quiet", action="store_true", help="no progress bar")
+    gen.add_argument("--force", action="store_true",
+                     help="replace an existing table even by one lacking some of its objects or with another config digest")
     _executor_args(gen)
     summ = ds_sub.add_parser("summary", help="print statistics of committed tables")
     summ.add_argument("data", nargs="*", default=["data/blocks", "data/ycb"],
@@ -169,9 +192,14 @@ def main(argv: list[str] | None = None) -> int:
     pu.add_argument("--weights-dir", default=None, help="target folder (default: fliptosee/weights)")
     pu.set_defaults(func=_publish)
 
-    pr = sub.add_parser("predict", help="ranked support normals for a point cloud (+z against gravity)")
-    pr.add_argument("cloud", help="PLY, PCD, XYZ or NPY file of one object resting on a table")
-    pr.add_argument("--k", type=int, default=5)
+    pr = sub.add_parser("predict", help="ranked support normals for point clouds (+z against gravity)")
+    pr.add_argument("clouds", nargs="+", metavar="CLOUD",
+                    help="PLY, PCD, XYZ or NPY file of one object resting on a table; a directory stands for "
+                         "its cloud files, a quoted pattern ('views/*.npy') for its matches; the model loads "
+                         "once, after every file is checked")
+    pr.add_argument("--k", type=int, default=5,
+                    help="proposals per cloud (default 5; a mixture prior gives at most its components, "
+                         "14 for the committed vMF)")
     pr.add_argument("--ranking", choices=["density", "robustness", "joint"], default="joint")
     pr.add_argument("--weights", default=None, help="checkpoint (default: the committed vMF prior)")
     pr.add_argument("--bf16", action="store_true",
@@ -183,7 +211,8 @@ def main(argv: list[str] | None = None) -> int:
     pr.add_argument("--mirror", action="store_true",
                     help="the mirror average: also run the prior on the cloud's mirror image and score every "
                          "candidate by both (an extension of the paper; see README)")
-    pr.add_argument("--json", action="store_true", help="print JSON")
+    pr.add_argument("--json", action="store_true",
+                    help='one JSON line per cloud: {"file": ..., "proposals": [...]}')
     pr.add_argument("--plot", default=None, metavar="OUT.png", help="draw the cloud, proposals and density")
     pr.set_defaults(func=_predict)
 
@@ -233,9 +262,20 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"fliptosee: error: {exc}", file=sys.stderr)
+    except (OSError, ValueError) as exc:   # user errors; anything else is a bug and keeps its traceback
+        print(f"fliptosee: error: {user_message(exc)}", file=sys.stderr)
         return 2
+
+
+def user_message(exc: BaseException) -> str:
+    """One line for a user error: an OSError names its file (``exc.filename``) and says what
+    the system said; a ValueError's message is taken as it is, folded onto one line."""
+    if isinstance(exc, OSError) and exc.filename is not None and exc.strerror:
+        where = f"{exc.filename} -> {exc.filename2}" if exc.filename2 is not None else str(exc.filename)
+        text = f"{where}: {exc.strerror}"
+    else:
+        text = str(exc) or type(exc).__name__
+    return " ".join(text.split())
 
 
 if __name__ == "__main__":

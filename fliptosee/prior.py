@@ -6,16 +6,17 @@
         print(p.normal_C, p.density, p.robustness, p.score)
 
 ``points_C`` is an (N, 3) cloud of one object resting on a table, in a frame
-whose +z points against gravity (any origin, any unit).  Non-finite points are
-dropped, the rest resampled to the model's point count and normalised (zero
-mean, unit max radius), so proposals are unit support normals n in that same
-frame: rotate the object so that n points along gravity [0, 0, -1].
+whose +z points against gravity (any origin, any unit).  Non-finite points and
+isolated far outliers are dropped, the rest resampled to the model's point count
+and normalised (zero mean, unit max radius; :func:`fliptosee.geometry.clouds.prepare_cloud`),
+so proposals are unit support normals n in that same frame: rotate the object so
+that n points along gravity [0, 0, -1].  The hull check and the mirror average are
+in :mod:`fliptosee.rescoring`; checkpoints in :mod:`fliptosee.models.checkpoint`.
 """
 
 from __future__ import annotations
 
 import hashlib
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -24,22 +25,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fliptosee.geometry.modes import EPS_RAD, pick_distinct
-from fliptosee.geometry.rotations import GRAVITY_C
+from fliptosee.geometry.clouds import prepare_cloud
 from fliptosee.memory import retain_freed_memory
 from fliptosee.models.canonical import canonical_yaw, encode_in_K, to_K
+from fliptosee.models.checkpoint import load_checkpoint, load_net, save_checkpoint, write_model_card
 from fliptosee.models.pointnet2 import PointNet2Encoder
 from fliptosee.models.precision import resolve_bf16
-from fliptosee.models.regression import RegressionNet
-from fliptosee.models.robustness import RANKINGS, RobustnessHead, rank
-from fliptosee.models.train import build_net, load_checkpoint, save_checkpoint, write_model_card
+from fliptosee.models.robustness import RANKINGS, RobustnessHead
+from fliptosee.rescoring import MIRROR, HullCheck, MirrorAverage, Rescoring, rescore
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "vmf_blocks.pt"
-MIN_POINTS = 32
-HULL_FLOOR = 1e-3   # hull check: score += log(p_hull + HULL_FLOOR); a normal with no stable face drops ~7 nats
-# The mirror average: x -> -x keeps gravity, and the mirror image of a resting object rests on the mirrored faces.
-MIRROR = torch.tensor([-1.0, 1.0, 1.0])
 
 
 @dataclass(frozen=True)
@@ -50,7 +46,8 @@ class Proposal:
         normal_C: (3,) unit normal in the input frame.
         density: the mixture's density score of the component (log pi + log C3 + kappa for vMF);
             with the hull check, the mixture's log density at the normal; with the mirror
-            average, the log of the mean of the two mixtures' densities there.
+            average, the log of the mean of the two mixtures' densities there
+            (:mod:`fliptosee.rescoring`).
         robustness: q in [0, 1] from the robustness head (the geometric mean of the two with
             the mirror average), or None without one.
         score: the ranking score (density, log q or their sum; plus log(hull + HULL_FLOOR)
@@ -99,89 +96,6 @@ def _proposals(normals: np.ndarray, density: np.ndarray, q: np.ndarray | None, s
     """One cloud's proposals from per-candidate arrays (first axis), already in rank order."""
     return [Proposal(normals[j].astype(float), float(density[j]), None if q is None else float(q[j]),
                      float(scores[j]), None if hull is None else float(hull[j])) for j in range(len(normals))]
-
-
-def hull_probability(cloud: np.ndarray, normals_C: np.ndarray, tol_rad: float = EPS_RAD) -> np.ndarray:
-    """The observed hull check: how likely each normal is a stable landing face of the visible hull.
-
-    The visible points' convex hull stands in for the object and their centroid for its
-    centre of mass (as CHSA does); a normal scores the quasi-static landing probability of
-    the stable hull faces within ``tol_rad`` of it, leaving out the face the object rests
-    on now (near gravity).  A degenerate (flat) cloud scores 0 everywhere.
-
-    Args:
-        cloud: (N, 3) points in C, e.g. :func:`prepare_cloud`'s.  normals_C: (K, 3) unit.
-    Returns:
-        (K,) probabilities in [0, 1].
-    """
-    from fliptosee.geometry.stable_faces import observed_hull_faces
-
-    return _landing_probability(observed_hull_faces(cloud), normals_C, tol_rad)
-
-
-def _landing_probability(faces: list, normals_C: np.ndarray, tol_rad: float = EPS_RAD) -> np.ndarray:
-    """:func:`hull_probability` given the cloud's observed hull faces."""
-    from fliptosee.geometry.stable_faces import landing_probability
-
-    return landing_probability(faces, normals_C, tol_rad, exclude_O=GRAVITY_C)
-
-
-def hull_candidates(faces: list, normals_C: np.ndarray, k: int, tol_rad: float = EPS_RAD) -> np.ndarray:
-    """Up to ``k`` stable faces of the observed hull that ``normals_C`` miss, for the hull check.
-
-    Most probable first; none within ``tol_rad`` of the current support (-z), of a normal
-    in ``normals_C`` (K, 3) or of another pick.
-
-    Args:
-        faces: :func:`~fliptosee.geometry.stable_faces.observed_hull_faces` of the cloud.
-    Returns:
-        (k', 3) unit normals in C, k' <= k.
-    """
-    ranked = np.array([f.normal_O for f in sorted(faces, key=lambda f: -f.probability)])  # stable sort
-    avoid = np.vstack([np.asarray(normals_C, dtype=float).reshape(-1, 3), GRAVITY_C])
-    return ranked[pick_distinct(ranked, k, avoid, tol_rad, tol_rad)].reshape(-1, 3)
-
-
-def prepare_cloud(points: np.ndarray, n_points: int, seed: int = 0, keep_order: bool = False) -> np.ndarray:
-    """Validate, clean, resample and normalise one cloud, in a seeded random order.
-
-    The order matters: the encoder's ball query takes the *first* neighbours by index
-    and its FPS starts at index 0, and the training clouds come in random order.  A
-    raster-ordered cloud (a depth camera's) fed as is biases both; on dense rendered
-    val views the Success@1 proxy fell from 0.89 to 0.72 (``benchmarks/point_order.py``).
-    So the points are put in a random order drawn from ``seed`` (a permutation of the
-    input order: turning the cloud about z keeps the proposals exactly equivariant).
-
-    Args:
-        points: (N, 3) array-like.  n_points: output size.  seed: resampling and order seed.
-        keep_order: keep the input order (after the subsampling) instead, for clouds
-            already sampled as the training views are (FPS, random order), e.g. the
-            evaluation's views.
-    Returns:
-        (n_points, 3) float32, zero mean, max radius 1.
-    Raises:
-        ValueError: wrong shape, fewer than 32 finite points, or all points identical.
-    """
-    points = np.asarray(points, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise ValueError(f"a point cloud must have shape (N, 3), got {points.shape}")
-    finite = points[np.all(np.isfinite(points), axis=1)]
-    if len(finite) < MIN_POINTS:
-        raise ValueError(f"need at least {MIN_POINTS} finite points, got {len(finite)} "
-                         f"(of {len(points)}; NaN/inf rows are dropped)")
-    rng = np.random.default_rng(seed)
-    if len(finite) >= n_points:
-        idx = rng.choice(len(finite), n_points, replace=False)          # in random order
-        idx = np.sort(idx) if keep_order else idx
-    else:  # keep every point once, then repeat random ones
-        idx = np.concatenate([np.arange(len(finite)), rng.choice(len(finite), n_points - len(finite))])
-        idx = idx if keep_order else rng.permutation(idx)
-    cloud = finite[idx]
-    cloud = cloud - cloud.mean(axis=0)
-    radius = np.linalg.norm(cloud, axis=1).max()
-    if radius < 1e-12:
-        raise ValueError("all points are identical: the cloud has no extent")
-    return (cloud / radius).astype(np.float32)
 
 
 class PreparedClouds:
@@ -275,16 +189,19 @@ class PlacementPrior:
                                     f"`fliptosee train --config configs/train_vmf.yaml` and pass its model.pt")
         path = Path(path) if path is not None else DEFAULT_WEIGHTS
         ck = load_checkpoint(path)
-        net = build_net(ck["model_args"])
-        net.load_state_dict(ck["state_dict"])
+        net = load_net(ck, path)
         heads = ck.get("robustness_heads", {})
-        if isinstance(net, RegressionNet) or not heads:
+        if not net.has_density or not heads:
             robustness = None
         elif robustness is not None:
             if robustness not in heads:
                 raise ValueError(f"{path} has robustness heads {sorted(heads)}, not {robustness!r}")
             head = RobustnessHead(net.config.encoder.feature_dim, net.config.robustness_hidden)
-            head.load_state_dict(heads[robustness]["state_dict"])
+            try:
+                head.load_state_dict(heads[robustness]["state_dict"])
+            except (KeyError, TypeError, RuntimeError) as e:
+                raise ValueError(f"{path}: robustness_heads.{robustness} is not a robustness head of this "
+                                 f"network ({type(e).__name__}: {(str(e).strip().splitlines() or [''])[0]})") from e
             net.robustness = head.eval()
         if retain_memory:
             retain_freed_memory()
@@ -312,12 +229,15 @@ class PlacementPrior:
         if ranking != "density" and self.robustness is None:
             raise ValueError(f"ranking {ranking!r} needs a robustness head; this model has none "
                              f"(use ranking='density')")
-        if not 1 <= k <= 20:
-            raise ValueError(f"k must be in [1, 20], got {k}")
-        if not isinstance(self.net, RegressionNet) and k > self.net.config.n_components:
-            raise ValueError(f"k must be <= the prior's {self.net.config.n_components} mixture components "
-                             f"(its candidates are their means), got {k}")
-        if (hull or mirror) and isinstance(self.net, RegressionNet):
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
+            raise ValueError(f"k must be a whole number of proposals, got {k!r}")
+        if self.net.has_density and not 1 <= k <= self.net.config.n_components:
+            m = self.net.config.n_components
+            raise ValueError(f"k must be in [1, {m}]: the prior has {m} mixture components and its candidates "
+                             f"are their means; got {k}")
+        if k < 1:
+            raise ValueError(f"k must be >= 1 (a {self.net.method} regressor returns up to its hypotheses), got {k}")
+        if (hull or mirror) and not self.net.has_density:
             raise ValueError(f"the {'hull check' if hull else 'mirror average'} scores candidates by the "
                              f"prior's density; a {self.net.method} regressor has none")
 
@@ -332,15 +252,17 @@ class PlacementPrior:
                 candidates (top_k: those its robustness heads were trained on, 5; at most
                 its M components) and returns the first k, so the top-1 of every ranking
                 is the top-1 of k = 5.
-            seed, keep_order: see :func:`prepare_cloud`.
-            hull: the observed hull check (an extension of the paper; see BUILD-NOTES).
+            seed, keep_order: see :func:`~fliptosee.geometry.clouds.prepare_cloud`.
+            hull: the observed hull check (:class:`fliptosee.rescoring.HullCheck`; an
+                extension of the paper; see BUILD-NOTES).
                 The candidates are the prior's k plus up to k stable faces of the visible
-                hull that they miss (:func:`hull_candidates`); every candidate is scored
+                hull that they miss (:func:`~fliptosee.rescoring.hull_candidates`); every candidate is scored
                 by the prior (:meth:`PlacementPriorNet.score_normals`: the mixture's log
                 density, plus log q per ``ranking``) plus log(p + HULL_FLOOR), p its
-                :func:`hull_probability`, and the best k are returned.  The prior says
+                :func:`~fliptosee.rescoring.hull_probability`, and the best k are returned.  The prior says
                 which faces exist, the visible hull which of them it can rest on.
-            mirror: the mirror average (an extension of the paper; see BUILD-NOTES).  The
+            mirror: the mirror average (:class:`fliptosee.rescoring.MirrorAverage`; an
+                extension of the paper; see BUILD-NOTES).  The
                 prior also runs on each cloud's mirror image (:attr:`PreparedClouds.mirrored`;
                 physics is mirror-symmetric, the network is not), whose candidates, mirrored
                 back, join the prior's where they name other faces; every candidate is scored
@@ -406,8 +328,14 @@ class PlacementPrior:
         """:meth:`propose_encoded` once the request and the encoding are checked (``out_mirror``:
         the outputs on the mirror images, for the mirror average)."""
         p = self._propose_net(out, k, ranking)
-        if hull or out_mirror is not None:
-            return self._rescore(clouds, out, p["normals"], k, ranking, hull, out_mirror)
+        rescorings: list[Rescoring] = []
+        if out_mirror is not None:
+            rescorings.append(MirrorAverage(self.net, out_mirror, self._propose_net(out_mirror, k, ranking)["normals"]))
+        if hull:
+            rescorings.append(HullCheck(clouds.hull_faces()))
+        if rescorings:
+            return [_proposals(r["normals"], r["density"], r.get("q"), r["scores"], r.get("hull"))
+                    for r in rescore(self.net, out, p["normals"], k, ranking, rescorings)]
         p = {name: v.numpy() for name, v in p.items()}
         q = np.exp(p["log_q"]) if "log_q" in p else None
         return [_proposals(p["normals"][b], p["density"][b], None if q is None else q[b], p["scores"][b])
@@ -416,46 +344,10 @@ class PlacementPrior:
     def _propose_net(self, out: dict[str, torch.Tensor], k: int, ranking: str) -> dict[str, torch.Tensor]:
         """The network's k proposals: a mixture prior reranks the heads' K candidates, then cuts to
         k (k = 1 is then the reranked top-1)."""
-        if isinstance(self.net, RegressionNet):
+        if not self.net.has_density:
             return self.net.propose(out, k=k, ranking=ranking)
         candidates = min(max(k, self.top_k), self.net.config.n_components)   # an M < top_k prior has M
         return self.net.propose(out, k=k, ranking=ranking, candidates=candidates)
-
-    def _rescore(self, clouds: PreparedClouds, out: dict[str, torch.Tensor], prior_normals: torch.Tensor,
-                 k: int, ranking: str, hull: bool, out_mirror: dict[str, torch.Tensor] | None
-                 ) -> list[list[Proposal]]:
-        """:meth:`propose_batch` with the hull check and / or the mirror average, given the prior's
-        k proposals (B, k, 3): the candidates are those, then the mirror images' that name other
-        faces, then the visible hull's stable faces that all of them miss."""
-        normals = list(prior_normals.numpy().astype(float))
-        if out_mirror is not None:   # the reflection is its own inverse
-            back = (self._propose_net(out_mirror, k, ranking)["normals"] * MIRROR).numpy().astype(float)
-            normals = [np.vstack([n, m[pick_distinct(m, k, n)]]) for n, m in zip(normals, back)]
-        if hull:
-            faces = clouds.hull_faces()
-            normals = [np.vstack([n, hull_candidates(f, n, k)]) for f, n in zip(faces, normals)]
-        width = max(len(n) for n in normals)   # pad with a copy of the first: a unit normal, never returned
-        U = torch.from_numpy(np.stack([np.vstack([n, np.repeat(n[:1], width - len(n), axis=0)]) for n in normals]))
-        U = U.to(prior_normals.dtype)
-        normals = [U[b, :len(n)].numpy().astype(float) for b, n in enumerate(normals)]   # as scored
-        s = self.net.score_normals(out, U, ranking)
-        if out_mirror is not None:
-            s_mirror = self.net.score_normals(out_mirror, U * MIRROR, ranking)
-            density = torch.logaddexp(s["density"], s_mirror["density"]) - math.log(2.0)
-            log_q = (s["log_q"] + s_mirror["log_q"]) / 2 if "log_q" in s else None
-            s = {"density": density, "scores": rank(density, log_q, ranking)[0]}
-            if log_q is not None:
-                s["log_q"] = log_q
-        s = {name: v.numpy().astype(float) for name, v in s.items()}
-        result = []
-        for b, n in enumerate(normals):
-            p_hull = _landing_probability(faces[b], n) if hull else None
-            scores = s["scores"][b, :len(n)] + (np.log(p_hull + HULL_FLOOR) if hull else 0.0)
-            best = np.argsort(-scores, kind="stable")[:k]
-            q = np.exp(s["log_q"][b, best]) if "log_q" in s else None
-            result.append(_proposals(n[best], s["density"][b, best], q, scores[best],
-                                     None if p_hull is None else p_hull[best]))
-        return result
 
     def propose(self, points_C: np.ndarray, k: int = 5, ranking: str = "joint", seed: int = 0,
                 hull: bool = False, keep_order: bool = False, mirror: bool = False) -> list[Proposal]:
@@ -464,7 +356,7 @@ class PlacementPrior:
 
     def mixture(self, points_C: np.ndarray, seed: int = 0) -> dict[str, np.ndarray] | None:
         """The mixture parameters for one cloud (None for regressors), e.g. for plotting."""
-        if isinstance(self.net, RegressionNet):
+        if not self.net.has_density:
             return None
         with torch.no_grad():
             out = self._encode([points_C], seed, keep_order=False, mirror=False)[1]

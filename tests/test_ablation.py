@@ -6,7 +6,7 @@ import pytest
 
 from fliptosee.config import DatasetConfig, load_config
 from fliptosee.eval.ablation import drop_count_recall, markdown, train_sweep
-from fliptosee.models.train import load_checkpoint, save_checkpoint
+from fliptosee.models.checkpoint import load_checkpoint, save_checkpoint
 
 
 def test_train_sweep_trains_each_variant_once(tmp_path):

@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 
-from fliptosee.cli import read_cloud
+from fliptosee.geometry.cloud_files import read_cloud
 from fliptosee.data.table import GroundTruthTable
 from fliptosee.examples import EXAMPLE_CLOUD, EXAMPLE_OBJECT, EXAMPLE_PLACEMENT, render_example
 from fliptosee.geometry.rotations import angle_between

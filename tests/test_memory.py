@@ -18,7 +18,7 @@ THP = Path("/sys/kernel/mm/transparent_hugepage/enabled")
 
 FAULTS_PER_CALL = """
 import json, resource, sys
-from fliptosee.cli import read_cloud
+from fliptosee.geometry.cloud_files import read_cloud
 from fliptosee.examples import EXAMPLE_CLOUD
 from fliptosee.prior import PlacementPrior
 prior = PlacementPrior.load(retain_memory=sys.argv[1] == "retain")

@@ -9,7 +9,8 @@ import torch
 from fliptosee.config import TrainConfig, load_config
 from fliptosee.data.cache import build_view_cache
 from fliptosee.data.table import GroundTruthTable
-from fliptosee.models.train import build_net, evaluate, model_args, train_prior
+from fliptosee.models.checkpoint import build_net, model_args
+from fliptosee.models.train import evaluate, train_prior
 
 
 def test_prior_overfits_the_tiny_training_placements(tmp_path):

@@ -115,3 +115,12 @@ def test_golden_training_step():
     assert all(math.isfinite(v) for v in got)
     assert got[:4] == pytest.approx([GOLDEN_LOSS, GOLDEN_NLL, GOLDEN_BCE, GOLDEN_GRAD_NORM], rel=2e-4)
     assert got[4] == pytest.approx(GOLDEN_LOSS_AFTER_STEP, rel=1e-3)
+
+
+def test_only_a_mixture_has_a_density_to_score_other_normals_by():
+    """``has_density``: what PlacementPrior asks a network before the hull check, the mirror
+    average, a mixture plot or a k beyond the regressor's hypotheses."""
+    from fliptosee.models.regression import RegressionNet
+
+    assert PlacementPriorNet(PriorConfig(encoder=SMALL)).has_density is True
+    assert RegressionNet("lsg", SMALL).has_density is False

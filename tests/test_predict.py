@@ -6,13 +6,16 @@ import itertools
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from fliptosee.geometry.cloud_files import read_cloud
+from fliptosee.geometry.clouds import MIN_POINTS, prepare_cloud
 from fliptosee.models.train import success_at_1
-from fliptosee.prior import MIN_POINTS, PlacementPrior, prepare_cloud
+from fliptosee.prior import PlacementPrior
 
 
 @pytest.fixture
@@ -161,9 +164,13 @@ def test_bad_inputs_fail_clearly(checkpoint):
         prior.propose(np.zeros((MIN_POINTS - 1, 3)))
     with pytest.raises(ValueError, match="identical"):
         prior.propose(np.ones((100, 3)))
+    with pytest.raises(ValueError, match="a point cloud holds real coordinates, got dtype <U1"):
+        prior.propose(np.full((100, 3), "a"))
+    with pytest.raises(ValueError, match=r"need at least 32 finite points, got 0 \(of 100"):   # 1e200: would overflow
+        prior.propose(np.random.default_rng(0).normal(size=(100, 3)) * 1e200)
     with pytest.raises(ValueError, match="ranking must be one of"):
         prior.propose(np.random.default_rng(0).normal(size=(100, 3)), ranking="best")
-    with pytest.raises(ValueError, match="k must be <= the prior's 14 mixture components"):
+    with pytest.raises(ValueError, match=r"k must be in \[1, 14\]: the prior has 14 mixture components"):
         prior.propose(np.random.default_rng(0).normal(size=(100, 3)), k=15)
     with pytest.raises(ValueError, match="at least one cloud"):
         prior.propose_batch([])
@@ -225,7 +232,7 @@ def test_cli_predict_json_and_plot(checkpoint, cloud, tmp_path):
     junk.write_text("not a point cloud\n")
     bad = subprocess.run([sys.executable, "-m", "fliptosee.cli", "predict", str(junk), "--weights", str(checkpoint)],
                          capture_output=True, text=True, timeout=120)
-    assert bad.returncode == 2 and "junk.ply: open3d read no points" in bad.stderr
+    assert bad.returncode == 2 and "junk.ply: not a PLY file" in bad.stderr
 
 
 def test_cli_predict_table_is_the_api_ranking(checkpoint, cloud, tmp_path):
@@ -273,7 +280,6 @@ def test_bf16_encoder_moves_proposals_by_a_fraction_of_a_degree():
     Committed weights, example cloud: measured 0.05 deg worst, score change 0.04; the
     tolerance (0.5 deg, 0.15 in score) leaves room for other weights and CPUs.
     """
-    from fliptosee.cli import read_cloud
     from fliptosee.examples import EXAMPLE_CLOUD
 
     cloud = read_cloud(EXAMPLE_CLOUD)
@@ -292,7 +298,7 @@ def test_hull_check_scores_the_prior_and_hull_candidates_alike(checkpoint, cloud
     import torch
 
     from fliptosee.geometry.stable_faces import observed_hull_faces
-    from fliptosee.prior import HULL_FLOOR, hull_candidates, hull_probability
+    from fliptosee.rescoring import HULL_FLOOR, hull_candidates, hull_probability
 
     prior = PlacementPrior.load(checkpoint)
     plain = prior.propose(cloud, k=5, ranking="joint")
@@ -319,7 +325,8 @@ def test_mirror_average_scores_the_candidates_of_both_images_alike(checkpoint, c
     other faces, each scored by the log of the two mixtures' mean density + the mean of the two
     heads' log q; the best k.  The mirror image of the prepared cloud is the prepared mirror image."""
     from fliptosee.geometry.modes import pick_distinct
-    from fliptosee.prior import MIRROR, PreparedClouds
+    from fliptosee.prior import PreparedClouds
+    from fliptosee.rescoring import MIRROR
 
     M = MIRROR.numpy().astype(float)
     prior = PlacementPrior.load(checkpoint)
@@ -388,7 +395,7 @@ def test_hull_candidates_of_a_box_view():
     import itertools
 
     from fliptosee.geometry.stable_faces import observed_hull_faces
-    from fliptosee.prior import hull_candidates
+    from fliptosee.rescoring import hull_candidates
 
     corners = np.array(list(itertools.product((-1.0, 1.0), (-0.5, 0.5), (-0.5, 0.5))))
     faces = observed_hull_faces(corners)
@@ -412,7 +419,7 @@ def test_hull_probability_of_a_box_view():
     scores its closed-form landing probability, the support face (-z) none; a flat cloud 0."""
     import itertools
 
-    from fliptosee.prior import hull_probability
+    from fliptosee.rescoring import hull_probability
 
     corners = np.array(list(itertools.product((-1.0, 1.0), (-0.5, 0.5), (-0.5, 0.5))))
     solid = lambda a, b, d: 4.0 * np.arcsin(a * b / np.sqrt((a * a + d * d) * (b * b + d * d)))
@@ -428,7 +435,7 @@ def test_hull_probability_of_a_box_view():
 def test_a_prior_with_fewer_components_than_top_k_still_proposes(cloud):
     """The M = 4 ablation prior (top_k 5, no heads): up to 4 proposals, its 4 means by density."""
     from fliptosee.config import TrainConfig, load_config, to_dict
-    from fliptosee.models.train import build_net, model_args
+    from fliptosee.models.checkpoint import build_net, model_args
 
     cfg = load_config(TrainConfig, "configs/train_tiny.yaml", ["n_components=4", "robustness_heads=false"])
     with torch.random.fork_rng():   # an untrained net, seeded without touching the global RNG
@@ -440,3 +447,219 @@ def test_a_prior_with_fewer_components_than_top_k_still_proposes(cloud):
     assert len(four) == 4
     np.testing.assert_array_equal([p.normal_C for p in prior.propose(cloud, k=3, ranking="density")],
                                   [p.normal_C for p in four[:3]])
+
+
+def _predict(*args, cwd=None):
+    """``fliptosee predict`` as a subprocess."""
+    return subprocess.run([sys.executable, "-m", "fliptosee.cli", "predict", *map(str, args)], capture_output=True,
+                          text=True, timeout=120, cwd=cwd)
+
+
+def _one_error_line(proc, *fragments):
+    """Exit 2, nothing on stdout, one stderr line that holds every fragment (no traceback)."""
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and proc.stdout == "" and len(lines) == 1, proc.stderr
+    assert lines[0].startswith("fliptosee: error: ") and all(f in lines[0] for f in fragments), lines[0]
+
+
+def test_a_cut_off_cloud_file_is_an_error_naming_it(tmp_path):
+    """A PLY / PCD that holds fewer points than its header declares: open3d returned every
+    declared point, the missing ones as zeros, and predict exited 0 on them."""
+    import open3d as o3d
+
+    from fliptosee.examples import EXAMPLE_CLOUD
+
+    cut = tmp_path / "t.ply"
+    cut.write_bytes(EXAMPLE_CLOUD.read_bytes()[:16000])    # `head -c 16000`, inside row 513
+    with pytest.raises(ValueError, match=r"t.ply: the header declares 1024 vertices, the file holds 512 complete"):
+        read_cloud(cut)
+    _one_error_line(_predict(cut, "--json"), "t.ply", "1024 vertices")
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.random.default_rng(0).normal(size=(300, 3))))
+    for name, ascii in (("a.ply", True), ("b.ply", False), ("c.pcd", True), ("d.pcd", False)):
+        whole = tmp_path / name
+        o3d.io.write_point_cloud(str(whole), pcd, write_ascii=ascii)
+        np.testing.assert_array_equal(read_cloud(whole), np.asarray(o3d.io.read_point_cloud(str(whole)).points))
+        part = tmp_path / f"part_{name}"
+        part.write_bytes(whole.read_bytes()[:-100])          # the last 100 bytes lost
+        with pytest.raises(ValueError, match=rf"part_{name}: the header declares 300 (vertices|points), the file "
+                                             rf"holds 29\d"):
+            read_cloud(part)
+
+
+def test_cloud_files_read_as_open3d_reads_them(tmp_path):
+    """Our PLY / PCD / XYZ readers against open3d's, on every format open3d writes."""
+    import open3d as o3d
+
+    rng = np.random.default_rng(1)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rng.normal(size=(257, 3)) * 0.1 + 3.0))
+    pcd.normals = o3d.utility.Vector3dVector(rng.normal(size=(257, 3)))
+    pcd.colors = o3d.utility.Vector3dVector(rng.uniform(size=(257, 3)))
+    for name, kw in (("a.ply", {"write_ascii": True}), ("b.ply", {}), ("c.pcd", {"write_ascii": True}), ("d.pcd", {}),
+                     ("e.pcd", {"compressed": True}), ("f.xyz", {})):
+        path = tmp_path / name
+        o3d.io.write_point_cloud(str(path), pcd, **kw)
+        np.testing.assert_array_equal(read_cloud(path), np.asarray(o3d.io.read_point_cloud(str(path)).points), name)
+
+
+def test_open3d_console_output_never_reaches_stdout_under_json(checkpoint, cloud, tmp_path):
+    """A cut-off compressed PCD (the one format read through open3d): its warnings go to stderr."""
+    import open3d as o3d
+
+    path = tmp_path / "c.pcd"
+    o3d.io.write_point_cloud(str(path), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud)), compressed=True)
+    path.write_bytes(path.read_bytes()[:-500])
+    out = _predict(path, "--json", "--weights", checkpoint)
+    assert out.returncode == 2 and out.stdout == "", out.stdout
+    assert "c.pcd: the header declares 3000 points, open3d read 0" in out.stderr.splitlines()[-1]
+
+
+@pytest.mark.parametrize("array, fragment", [
+    (np.arange(300).reshape(100, 3), "holds int64 values"),
+    (np.array([[1.0, 2.0, 3.0]] * 40, dtype=object), "not a readable .npy array"),
+    (np.zeros((100, 2)), "holds an array of shape (100, 2)"),
+    (np.zeros(300), "holds an array of shape (300,)"),
+    (np.full((100, 3), np.nan), "need at least 32 finite points, got 0 (of 100"),
+    (np.ones((100, 3)), "all points are identical"),
+])
+def test_a_bad_npy_is_one_line_naming_it_before_the_model_loads(tmp_path, array, fragment):
+    """--weights names a file that is no checkpoint: the cloud's error comes first, so the cloud
+    was checked before the model was loaded."""
+    path = tmp_path / "bad.npy"
+    np.save(path, array, allow_pickle=True)
+    junk = tmp_path / "junk.pt"
+    junk.write_text("not a checkpoint")
+    _one_error_line(_predict(path, "--json", "--weights", junk), "bad.npy: ", fragment)
+
+
+def test_output_and_input_paths_are_checked_before_the_model_loads(checkpoint, cloud, tmp_path):
+    path = tmp_path / "cloud.npy"
+    np.save(path, cloud)
+    junk = tmp_path / "junk.pt"
+    junk.write_text("not a checkpoint")
+    _one_error_line(_predict(path, "--plot", tmp_path, "--weights", junk), f"--plot: {tmp_path} is a directory")
+    (tmp_path / "file").write_text("")
+    _one_error_line(_predict(path, "--plot", tmp_path / "file" / "p.png", "--weights", junk), "is a file, not a directory")
+    _one_error_line(_predict(tmp_path / "nowhere.ply", "--weights", junk), "point cloud not found", "nowhere.ply")
+    _one_error_line(_predict(path, "--weights", tmp_path / "gone.pt"), "checkpoint not found", "gone.pt")
+    _one_error_line(_predict(path, "--weights", junk), "junk.pt is not a readable checkpoint")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    _one_error_line(_predict(empty, "--weights", junk), "empty is a directory without point cloud files")
+    _one_error_line(_predict(path, "--k", "15", "--weights", checkpoint), "k must be in [1, 14]")
+
+
+def test_a_checkpoint_without_what_inference_reads_names_the_file_and_key(checkpoint, cloud, tmp_path):
+    from fliptosee.models.checkpoint import load_checkpoint, save_checkpoint
+
+    ck = load_checkpoint(checkpoint)
+    for key, drop in (("model_args.prior", lambda c: c["model_args"].pop("prior")),
+                      ("state_dict", lambda c: c.pop("state_dict")),
+                      ("train_config.n_points", lambda c: c["train_config"].pop("n_points"))):
+        broken = {**ck, "model_args": dict(ck["model_args"]), "train_config": dict(ck["train_config"])}
+        drop(broken)
+        path = tmp_path / f"no_{key}.pt"
+        save_checkpoint(path, broken)
+        with pytest.raises(ValueError, match=rf"no_{key}.pt is not a complete fliptosee checkpoint: no {key} "):
+            PlacementPrior.load(path)
+    np.save(tmp_path / "cloud.npy", cloud)
+    _one_error_line(_predict(tmp_path / "cloud.npy", "--weights", tmp_path / "no_model_args.prior.pt"),
+                    "no_model_args.prior.pt is not a complete fliptosee checkpoint: no model_args.prior")
+    save_checkpoint(tmp_path / "wrong.pt", {**ck, "state_dict": {"x": torch.zeros(1)}})
+    with pytest.raises(ValueError, match=r"wrong.pt: its state_dict does not fit its model_args"):
+        PlacementPrior.load(tmp_path / "wrong.pt")
+
+
+def test_many_clouds_in_one_call_each_as_alone(checkpoint, cloud, tmp_path):
+    """Files, a directory and a pattern: one JSON line per cloud, named, each what that file
+    alone gives; one bad file among them is named and nothing is predicted."""
+    folder = tmp_path / "views"
+    folder.mkdir()
+    clouds = {"a.npy": cloud, "b.npy": cloud[:, [1, 0, 2]], "c.npy": cloud * [1.0, 0.5, 2.0]}
+    for name, c in clouds.items():
+        np.save(folder / name, c)
+    (folder / "notes.txt").write_text("not a cloud")
+    prior = PlacementPrior.load(checkpoint)   # a single-file call prints what propose gives (above)
+    alone = {name: [p.to_dict() for p in prior.propose(c, k=3)] for name, c in clouds.items()}
+    out = _predict(folder / "c.npy", folder, str(folder / "[ab].npy"), "--json", "--k", "3", "--weights", checkpoint)
+    assert out.returncode == 0, out.stderr
+    lines = [json.loads(line) for line in out.stdout.splitlines()]
+    assert [line["file"] for line in lines] == [str(folder / n) for n in ("c.npy", "a.npy", "b.npy", "c.npy", "a.npy",
+                                                                          "b.npy")]
+    assert all(line["proposals"] == alone[Path(line["file"]).name] for line in lines)
+    np.save(folder / "d.npy", np.zeros((10, 3)))
+    _one_error_line(_predict(folder, "--json", "--weights", checkpoint), "d.npy: need at least 32 finite points")
+    table = _predict(folder / "a.npy", folder / "b.npy", "--k", "2", "--weights", checkpoint).stdout.splitlines()
+    assert table[0] == str(folder / "a.npy") and table[5] == str(folder / "b.npy") and table[4] == ""
+    _one_error_line(_predict(folder / "a.npy", folder / "b.npy", "--plot", tmp_path / "p.png", "--weights",
+                             checkpoint), "--plot draws one cloud; 2 are given")
+
+
+def test_far_outliers_are_isolated_points_beyond_the_stated_reach():
+    """The rule (fliptosee.geometry.clouds.far_outliers): with s the median distance to the 4th
+    neighbour and R = 32 s, a point with 4 others within R stays, one with fewer than 4 within
+    2 sqrt(3) R goes; a clean cloud prepares exactly as before."""
+    from fliptosee.geometry.clouds import clean, far_outliers, kth_neighbour_spacing
+
+    rng = np.random.default_rng(3)
+    box = rng.uniform(-1, 1, (2000, 3)) * [0.08, 0.04, 0.02]
+    assert not far_outliers(box).any()
+    R = 32 * kth_neighbour_spacing(box)
+    far = np.array([10 * R, 0.0, 0.0])
+    four = far + rng.normal(size=(4, 3)) * 0.01 * R        # each has 3 others near: all go
+    five = -far + rng.normal(size=(5, 3)) * 0.01 * R       # each has 4 others near: all stay
+    near = np.array([[0.08 + 0.5 * R, 0.0, 0.0]])          # within R of the box: stays
+    cloud = np.vstack([box, four, five, near])
+    assert kth_neighbour_spacing(cloud) == pytest.approx(kth_neighbour_spacing(box), rel=0.1)
+    np.testing.assert_array_equal(np.flatnonzero(far_outliers(cloud)), 2000 + np.arange(4))
+    np.testing.assert_array_equal(clean(np.vstack([box, [[1e3, 1e3, 1e3]]])), box)
+    np.testing.assert_array_equal(prepare_cloud(np.vstack([box[:7], [[5e2, 0, 0]], box[7:]]), 1024, seed=2),
+                                  prepare_cloud(box, 1024, seed=2))       # as if it had never been there
+
+
+def test_an_upside_down_cloud_warns_that_the_table_is_not_under_it(checkpoint, tmp_path):
+    """The example view passes the support-plane check; the same view with +z pointing down sees
+    its top face at the bottom, which no camera above a table can: a warning on stderr, the
+    JSON on stdout intact."""
+    import warnings
+
+    from fliptosee.examples import EXAMPLE_CLOUD
+    from fliptosee.geometry.clouds import check_support_plane, support_plane_problem
+
+    view = read_cloud(EXAMPLE_CLOUD)
+    assert support_plane_problem(view) is None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_support_plane(view)
+    with pytest.warns(UserWarning, match=r"flipped: a face is seen at the bottom of the cloud \(38 % of its points"):
+        check_support_plane(view * [1.0, 1.0, -1.0], "flipped")
+    flat = view.copy()
+    flat[:, 2] = flat[:, 2] * -0.1                         # upside down but flat: cannot be told, no warning
+    assert support_plane_problem(flat) is None
+    path = tmp_path / "down.npy"
+    np.save(path, view * [1.0, 1.0, -1.0])
+    out = _predict(path, "--json", "--weights", checkpoint)
+    assert out.returncode == 0, out.stderr
+    assert len(json.loads(out.stdout)["proposals"]) == 5
+    assert out.stderr.startswith(f"fliptosee: warning: {path}: a face is seen at the bottom"), out.stderr
+
+
+# Golden output of the committed vMF prior on the example cloud with both rescorings (joint
+# ranking, k = 5), recorded when they moved out of PlacementPrior into fliptosee.rescoring (bit
+# for bit equal then, on 192 weight x head x ranking x rescoring x k cases and 4 clouds).
+# Regenerate only when a rescoring or the committed weights change on purpose (say so in the
+# commit): print [(p.normal_C.round(6).tolist(), round(p.score, 6)) for p in got].
+# Tolerance 1e-4: float32 kernels of other CPUs move these by ~1e-6; a change to a rescoring by far more.
+GOLDEN_HULL_MIRROR = [([-0.001746, 0.000185, 0.999998], -0.5004), ([0.999913, -0.013169, -0.000268], -1.699643),
+                      ([0.00326, 0.705592, 0.70861], -3.29589), ([-0.012045, -0.999927, -0.000498], -3.554422),
+                      ([-0.46894, -0.392838, -0.791058], -4.931987)]
+
+
+def test_the_rescorings_give_what_they_gave_inside_the_prior():
+    from fliptosee.examples import EXAMPLE_CLOUD
+
+    got = PlacementPrior.load().propose(read_cloud(EXAMPLE_CLOUD), k=5, ranking="joint", hull=True, mirror=True)
+    print("golden:", [(p.normal_C.round(6).tolist(), round(p.score, 6)) for p in got])
+    assert len(got) == len(GOLDEN_HULL_MIRROR)
+    for p, (normal, score) in zip(got, GOLDEN_HULL_MIRROR):
+        np.testing.assert_allclose(p.normal_C, normal, atol=1e-4)
+        assert p.score == pytest.approx(score, abs=1e-4)

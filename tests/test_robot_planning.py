@@ -60,14 +60,14 @@ def test_antipodal_grasps_on_a_box_close_across_its_faces():
     half = np.array([0.06, 0.03, 0.02])
     axis = np.argmax(np.abs(local) / half, axis=1)
     normals[np.arange(len(cloud)), axis] = np.sign(local[np.arange(len(cloud)), axis])
-    grasps = antipodal_grasps(cloud, normals, np.random.default_rng(0))
+    grasps = antipodal_grasps(cloud, normals, np.random.default_rng(0)).grasps
     assert grasps
     for g in grasps:
         # Horizontal closing across the 6 or 12 cm sides (1 mm: the cloud's sampled faces).
         assert min(abs(g.width - 0.06), abs(g.width - 0.12)) < 1e-3
         assert g.opening <= RG6_STROKE
         assert abs(g.X_WT[2, 1]) < 1e-6
-        assert -g.approach_W[2] >= np.cos(np.deg2rad(60)) - 1e-9
+        assert -g.approach_W[2] >= np.cos(np.deg2rad(100)) - 1e-9   # the default approach limit
         assert gripper_above_table(g.X_WT, g.opening)
     assert all(a.score >= b.score for a, b in itertools.pairwise(grasps))
 
@@ -179,3 +179,25 @@ def test_the_start_face_of_a_scan_is_merged_at_the_datasets_angle():
     R_WO = start_pose_W(scan, StationConfig(object=scan.name)).rotation().matrix()
     down_O = R_WO.T @ [0.0, 0.0, -1.0]
     assert abs(down_O[2]) > np.cos(np.deg2rad(3.0)), down_O     # resting on a 10 x 6 cm face (3 deg: the noise)
+
+
+def test_a_proposal_is_placed_on_the_hull_face_nearest_it():
+    """Placing by contact turns down the cumulative hull's stable face within eps of the proposal
+    (a 110 x 80 x 15 mm slab: its bottom, 3 deg off the proposal, and its 80 x 15 mm end), and the
+    proposal itself where the hull has no stable face near it."""
+    from types import SimpleNamespace
+
+    from fliptosee.robot.grasps import Grasp
+    from fliptosee.robot.planning import RegraspPlanner
+
+    cloud = _box_cloud(size=(0.11, 0.08, 0.015))
+    some_grasp = Grasp(_down([0.65, 0.0, 0.0075]), 0.08, 1.0, np.zeros((2, 3)))
+    planner = RegraspPlanner(SimpleNamespace(config=PlannerConfig()), cloud, [some_grasp], np.random.default_rng(0))
+    tilted = np.array([0.05, 0.0, -1.0]) / np.linalg.norm([0.05, 0.0, -1.0])
+    n, on_face = planner.resting_normal(tilted)
+    assert on_face and n @ [0.0, 0.0, -1.0] > np.cos(np.deg2rad(1.0))   # snapped onto the bottom face
+    n, on_face = planner.resting_normal(np.array([1.0, 0.0, 0.0]))
+    assert on_face and n @ [1.0, 0.0, 0.0] > np.cos(np.deg2rad(1.0))
+    edge = np.array([1.0, 0.0, 1.0]) / np.sqrt(2)                        # 45 deg from every face
+    n, on_face = planner.resting_normal(edge)
+    assert not on_face and np.array_equal(n, edge)

@@ -79,7 +79,7 @@ def test_unknown_method_and_missing_weights_are_clear_errors(monkeypatch, tmp_pa
 
 
 def test_a_ranking_the_weights_cannot_give_is_an_error_before_the_demo_starts(tiny_checkpoint, tmp_path):
-    from fliptosee.models.train import load_checkpoint, save_checkpoint
+    from fliptosee.models.checkpoint import load_checkpoint, save_checkpoint
 
     ck = load_checkpoint(tiny_checkpoint)
     del ck["robustness_heads"]
@@ -92,7 +92,7 @@ def test_a_ranking_the_weights_cannot_give_is_an_error_before_the_demo_starts(ti
 
 
 def test_voxel_option_downsamples_the_input_as_the_capture_does():
-    from fliptosee.robot.perception import voxel_down
+    from fliptosee.geometry.clouds import voxel_down
 
     cloud = _box_cloud(n=4000)
     system = PlacementPriorSystem("chsa", k=5, voxel=0.01)
@@ -113,6 +113,8 @@ def test_regrasp_loop_takes_its_proposals_from_the_station_port(monkeypatch):
 
     from fliptosee.robot import regrasp
     from fliptosee.robot.config import PlannerConfig, StationConfig
+    from fliptosee.robot.grasps import NO_ANTIPODAL_PAIR, GraspSearch
+    from fliptosee.robot.planning import RegraspPlanner
     from fliptosee.robot.regrasp import MERGE_VOXEL, Explorer, StepReport
     from fliptosee.robot.station import make_station
 
@@ -132,12 +134,19 @@ def test_regrasp_loop_takes_its_proposals_from_the_station_port(monkeypatch):
     assert [p.score for p in port] == [p.score for p in direct]
     assert [p.normal_C.tolist() for p in explorer.proposals] == [p.normal_C.tolist() for p in port]
 
-    # One step with no grasps: every proposal is reported (nothing is executed), in the port's order.
-    monkeypatch.setattr(regrasp, "make_planner", lambda *a, **k: (SimpleNamespace(grasps=[]), None))
+    # One step with no grasps: every proposal is reported (nothing is executed), in the port's order,
+    # each naming the constraint the grasp search failed on.
+    search = GraspSearch()   # what antipodal_grasps returns when no contact pair is antipodal
+
+    def make_planner(cloud_W, outward_W, views_W, camera_W, config, rng):
+        return RegraspPlanner(SimpleNamespace(config=config), cloud_W, search.grasps, rng, search.failure), None
+
+    monkeypatch.setattr(regrasp, "make_planner", make_planner)
     report = explorer.step(1)
     assert report.executed == "no feasible proposal"
     np.testing.assert_array_equal([p.normal_C for p in report.proposals], [p.normal_C for p in port])
-    assert {p.status for p in report.proposals} <= {"infeasible: no antipodal grasp", "visited"}
+    assert {p.status for p in report.proposals} <= {f"infeasible: {NO_ANTIPODAL_PAIR}", "visited"}
+    assert {p.constraint for p in report.proposals if p.status != "visited"} == {NO_ANTIPODAL_PAIR}
     assert {p.method for p in report.proposals} == {"chsa"}
 
 
@@ -262,7 +271,7 @@ def test_geometric_proposer_sees_the_cloud_normalised_as_the_baselines_expect(me
     import zlib
 
     from fliptosee.baselines.geometric import GEOMETRIC_METHODS
-    from fliptosee.data.views import normalise
+    from fliptosee.geometry.clouds import normalise
 
     cloud = _box_cloud()
     got = make_proposer(method, k=5, seed=3)(cloud)

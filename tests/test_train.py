@@ -12,7 +12,8 @@ import time
 import torch
 
 from fliptosee.config import TrainConfig, load_config
-from fliptosee.models.train import build_net, load_checkpoint, run
+from fliptosee.models.checkpoint import build_net, load_checkpoint
+from fliptosee.models.train import run
 
 
 def test_cli_train_writes_a_complete_checkpoint(tmp_path):

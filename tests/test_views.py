@@ -229,3 +229,40 @@ def test_bad_arguments_raise(box):
         views.augment(np.zeros((4, 2)), np.zeros((1, 3)), rng)
     with pytest.raises(ValueError, match="jitter_sigma"):
         views.augment(np.zeros((4, 3)), np.zeros((1, 3)), rng, jitter_sigma=-1.0)
+
+
+# ---------------------------------------------------------------- moved to fliptosee.geometry.clouds
+
+def test_normalise_is_zero_mean_unit_radius_and_maps_back():
+    from fliptosee.geometry.clouds import normalise
+
+    points_W = np.random.default_rng(4).normal(size=(200, 3)) * [0.1, 0.05, 0.02] + [0.3, -0.2, 0.7]
+    points_C, centroid_W, scale = normalise(points_W)
+    np.testing.assert_allclose(points_C.mean(axis=0), 0.0, atol=1e-15)   # float64 rounding of a centred cloud
+    assert np.linalg.norm(points_C, axis=1).max() == pytest.approx(1.0, abs=1e-15)
+    np.testing.assert_allclose(points_C * scale + centroid_W, points_W, atol=1e-15)
+    with pytest.raises(ValueError, match="all points are identical"):
+        normalise(np.ones((10, 3)))
+
+
+@pytest.mark.parametrize("n, voxel", [(1, 0.01), (40, 0.05), (3000, 0.002), (20000, 0.01)])
+def test_voxel_down_is_open3d_bit_for_bit_and_in_its_order(n, voxel):
+    """Twin: numpy's voxel_down and voxel_down_oriented against open3d 0.20's voxel_down_sample,
+    points, mean normals and order (std::unordered_map's; 20 000 points in 1 cm voxels fill
+    8 631 voxels, 10 273 buckets after nine rehashes)."""
+    import open3d as o3d
+
+    from fliptosee.geometry.clouds import voxel_down, voxel_down_oriented
+
+    rng = np.random.default_rng(n)
+    points = rng.normal(size=(n, 3)) * [0.1, 0.05, 0.03] + [0.5, -0.3, 0.2]
+    normals = rng.normal(size=(n, 3))
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pcd.normals = o3d.utility.Vector3dVector(normals / np.linalg.norm(normals, axis=1, keepdims=True))
+    down = pcd.voxel_down_sample(voxel)
+    mean = np.asarray(down.normals)
+    np.testing.assert_array_equal(voxel_down(points, voxel), np.asarray(down.points))
+    got_points, got_normals = voxel_down_oriented(points, normals, voxel)
+    np.testing.assert_array_equal(got_points, np.asarray(down.points))
+    np.testing.assert_array_equal(got_normals, mean / np.linalg.norm(mean, axis=1, keepdims=True))
+    assert voxel_down(points.astype(np.float32), voxel).dtype == np.float64

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 
+from fliptosee.geometry.clouds import normalise
 from fliptosee.geometry.objects import RigidObject
 from fliptosee.geometry.rotations import fibonacci_sphere, rot_z
 
@@ -199,19 +200,6 @@ def downsample(points: np.ndarray, n: int, rng: np.random.Generator, method: str
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     picked = np.asarray(cloud.farthest_point_down_sample(int(n), int(rng.integers(k))).points)
     return picked[rng.permutation(len(picked))]  # open3d returns them in input (raster) order
-
-
-def normalise(points_W: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Zero-mean, unit-max-radius copy of (N, 3) points in W.
-
-    Returns:
-        points_C (N, 3), centroid_W (3,) in m, scale (m per unit): p_C = (p_W - centroid_W) / scale.
-    """
-    centroid_W = points_W.mean(axis=0)
-    scale = float(np.linalg.norm(points_W - centroid_W, axis=1).max())
-    if scale <= 0:
-        raise ValueError("cannot normalise: all points coincide")
-    return (points_W - centroid_W) / scale, centroid_W, scale
 
 
 def observe(obj: RigidObject, R_WO: np.ndarray, view_index: int, n_points: int = 1024,

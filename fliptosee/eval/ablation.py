@@ -43,7 +43,8 @@ def train_sweep(base: str | Path, variants: Mapping[str, Sequence[str]], common:
         ``train_minutes`` (prior training wall time), ``checkpoint``.
     """
     from fliptosee.models.precision import resolve_bf16
-    from fliptosee.models.train import load_checkpoint, run
+    from fliptosee.models.checkpoint import load_checkpoint
+    from fliptosee.models.train import run
 
     rows = []
     bar = tqdm(variants.items(), desc="sweep", unit="run", disable=not progress)

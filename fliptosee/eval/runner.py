@@ -122,7 +122,7 @@ def check_inputs(config: EvalConfig) -> dict[str, GroundTruthTable]:
         if not m.learned:
             continue
         from fliptosee.models.regression import REGRESSORS
-        from fliptosee.models.train import load_checkpoint
+        from fliptosee.models.checkpoint import load_checkpoint
 
         for path in m.checkpoints:
             ck = load_checkpoint(path)

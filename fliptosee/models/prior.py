@@ -71,6 +71,10 @@ class PriorConfig:
 class PlacementPriorNet(nn.Module):
     """Encoder + mixture head (+ robustness head)."""
 
+    # A mixture density over the support normal: any normal can be scored (score_normals),
+    # which the hull check and the mirror average need; a regressor (RegressionNet) has none.
+    has_density = True
+
     def __init__(self, config: PriorConfig | None = None):
         super().__init__()
         self.config = config = config or PriorConfig()

@@ -22,6 +22,8 @@ class RegressionNet(nn.Module):
     hypotheses back to C.
     """
 
+    has_density = False   # hypotheses, no density to score other normals by (PlacementPriorNet.has_density)
+
     def __init__(self, method: str, encoder: PointNet2Config, n_hypotheses: int = 5):
         super().__init__()
         if method not in REGRESSORS:

@@ -15,8 +15,8 @@
    features and top-k candidates of every cached view are computed once, then one
    head is trained on candidate-aligned targets and one mode-supervised.
 Each epoch writes ``last.pt`` (resumable) and the best one ``best.pt``; a
-checkpoint carries the model args, the train config, the RNG states and the
-table digest.  ``log.csv`` and ``curve.png`` record the run.
+checkpoint (:mod:`fliptosee.models.checkpoint`) carries the model args, the train
+config, the RNG states and the table digest.  ``log.csv`` and ``curve.png`` record the run.
 """
 
 from __future__ import annotations
@@ -40,31 +40,15 @@ from fliptosee.config import TrainConfig, to_dict
 from fliptosee.data.cache import ViewCache, build_view_cache
 from fliptosee.data.table import GroundTruthTable
 from fliptosee.models.canonical import encode_in_K, to_K
-from fliptosee.models.pointnet2 import PointNet2Config, SAIndices
+from fliptosee.models.checkpoint import build_net, load_checkpoint, model_args, save_checkpoint, write_model_card
+from fliptosee.models.pointnet2 import SAIndices
 from fliptosee.models.precision import resolve_bf16
-from fliptosee.models.prior import PlacementPriorNet, PriorConfig
-from fliptosee.models.regression import REGRESSORS, RegressionNet
+from fliptosee.models.prior import PlacementPriorNet
+from fliptosee.models.regression import REGRESSORS
 from fliptosee.models.robustness import (RobustnessHead, candidate_aligned_targets, mode_supervised_targets,
                                          robustness_bce)
 
 ROBUSTNESS_TARGETS = ("candidate_aligned", "mode_supervised")
-
-
-def model_args(cfg: TrainConfig) -> dict:
-    """Constructor arguments of the network, as stored in checkpoints."""
-    encoder = PointNet2Config(npoint=tuple(cfg.npoint), nsample=tuple(cfg.nsample), width=cfg.width,
-                              fused_batchnorm=cfg.fused_batchnorm)
-    if cfg.method in REGRESSORS:
-        return {"method": cfg.method, "encoder": encoder.to_dict(), "n_hypotheses": cfg.top_k}
-    prior = PriorConfig(encoder=encoder, head=cfg.method, n_components=cfg.n_components, kappa_max=cfg.kappa_max)
-    return {"method": cfg.method, "prior": prior.to_dict()}
-
-
-def build_net(args: dict) -> nn.Module:
-    """Rebuild a network from :func:`model_args`."""
-    if args["method"] in REGRESSORS:
-        return RegressionNet(args["method"], PointNet2Config(**args["encoder"]), args["n_hypotheses"])
-    return PlacementPriorNet(PriorConfig.from_dict(args["prior"]))
 
 
 def yaw_batch(points: Tensor, targets: Tensor, gen: torch.Generator, jitter: float,
@@ -210,31 +194,6 @@ def _set_rng_state(state: dict, np_rng: np.random.Generator, gen: torch.Generato
     np_rng.bit_generator.state = json.loads(state["numpy"])
     gen.set_state(state["torch"])
     torch.set_rng_state(state["torch_global"])
-
-
-def save_checkpoint(path: Path, payload: dict) -> None:
-    """torch.save through an atomic write, so a killed run never leaves a half-written checkpoint."""
-    with atomic_open(path) as f:
-        torch.save(payload, f)
-
-
-def load_checkpoint(path: str | Path) -> dict:
-    """Load a checkpoint safely (``weights_only=True``).
-
-    Raises:
-        FileNotFoundError: no such file.  ValueError: a file torch cannot load that way
-            (not a checkpoint, truncated, or one holding arbitrary pickled objects).
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:   # torch raises pickle, zip and runtime errors alike for a bad file
-        raise ValueError(f"{path} is not a readable checkpoint ({type(e).__name__}: {e})") from e
-    if not isinstance(ck, dict) or "model_args" not in ck:
-        raise ValueError(f"{path} is not a fliptosee checkpoint (no model_args)")
-    return ck
 
 
 def _plot_curve(rows: list[dict], path: Path) -> None:
@@ -503,29 +462,6 @@ def train_robustness_head(cfg: TrainConfig, net: PlacementPriorNet, train: ViewC
                                  f"in {cfg.head_epochs} epochs; check the prior's features")
     head.load_state_dict(best_state)
     return head, {"val_bce": best}
-
-
-def model_card(checkpoint: dict) -> dict:
-    """The JSON model card of a final checkpoint: data version, config, seed, metrics, command.
-
-    ``command`` is the command line that trained it (``run(command=...)``); without one, a
-    command that sets every config value explicitly.
-    """
-    cfg = checkpoint["train_config"]
-    overrides = " ".join(f"{k}={json.dumps(v, separators=(',', ':'))}" for k, v in sorted(cfg.items()))
-    return {
-        "method": checkpoint["model_args"]["method"],
-        "data": cfg["data"], "table_digest": checkpoint["table_digest"], "seed": cfg["seed"],
-        "val": {"prior": checkpoint["val"],
-                **{f"robustness_{k}": v["val"] for k, v in checkpoint["robustness_heads"].items()}},
-        "train_config": cfg, "model_args": checkpoint["model_args"],
-        "command": checkpoint.get("command") or f"fliptosee train --config configs/train_tiny.yaml --set {overrides}",
-    }
-
-
-def write_model_card(path: Path, checkpoint: dict) -> None:
-    """Write :func:`model_card` of a final checkpoint as JSON, atomically."""
-    write_atomic(path, json.dumps(model_card(checkpoint), indent=1, sort_keys=True) + "\n")
 
 
 def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> Path:

@@ -131,13 +131,16 @@ class PlannerConfig:
         max_attempts: (grasp, placement) pairs checked with IK per proposal before giving up.
         ik_starts: random restarts per IK after the seeded one.
         min_distance: collision clearance (m) required of IK and trajectories.
-        approach_cone_deg: the gripper approach must be within this of straight down, at
-            pick and at place.
         pregrasp_distance: retreat along the approach before grasping / after placing (m).
-        lift_height: lift above the grasp (m).  release_clearance: drop height at place (m).
+        lift_height: lift above the grasp (m).
         kto_control_points: B-spline control points of each trajectory.
         kto_collision_samples: path samples checked for collision.
         max_grasps: best-scored antipodal grasps kept.
+        approach_limit_deg: grasps are sampled, and planned at pick and at place, with the
+            approach within this of straight down (deg; 90 = horizontal, a side grasp; up to
+            120).
+        place_gap: place by contact: the predicted support face is lowered to this height
+            above the table (m) before the gripper opens.
     """
 
     place_region_min: tuple[float, float] = (0.55, -0.12)
@@ -146,13 +149,13 @@ class PlannerConfig:
     max_attempts: int = 4
     ik_starts: int = 2
     min_distance: float = 0.004
-    approach_cone_deg: float = 60.0
     pregrasp_distance: float = 0.08
     lift_height: float = 0.15
-    release_clearance: float = 0.012
     kto_control_points: int = 8
     kto_collision_samples: int = 16
     max_grasps: int = 24
+    approach_limit_deg: float = 100.0
+    place_gap: float = 0.003
 
     def __post_init__(self):
         _vector(self, "place_region_min", 2)
@@ -160,9 +163,12 @@ class PlannerConfig:
         if any(a > b for a, b in zip(self.place_region_min, self.place_region_max)):
             raise ValueError(f"PlannerConfig.place_region_min {self.place_region_min} must be <= "
                              f"place_region_max {self.place_region_max}")
-        _positive(self, "placement_samples", "max_attempts", "min_distance", "approach_cone_deg",
-                  "pregrasp_distance", "lift_height", "release_clearance", "kto_control_points",
-                  "kto_collision_samples", "max_grasps")
+        _positive(self, "placement_samples", "max_attempts", "min_distance",
+                  "pregrasp_distance", "lift_height", "kto_control_points",
+                  "kto_collision_samples", "max_grasps", "approach_limit_deg", "place_gap")
+        if self.approach_limit_deg > 120.0:
+            raise ValueError(f"PlannerConfig.approach_limit_deg must be <= 120 (beyond it the gripper comes "
+                             f"from under the object), got {self.approach_limit_deg!r}")
         if self.ik_starts < 0:
             raise ValueError(f"PlannerConfig.ik_starts must be >= 0, got {self.ik_starts}")
         if self.kto_control_points < 4:

@@ -85,31 +85,11 @@ def oriented_normals(points: np.ndarray, reference: np.ndarray, radius: float = 
 
     For a cumulative cloud: the directions are estimated on the merged points, the sign
     comes from the per-view normals carried with them (each oriented towards the camera
-    that captured it, see :func:`voxel_down_oriented`).
+    that captured it, see :func:`fliptosee.geometry.clouds.voxel_down_oriented`).
     """
     n = _pca_normals(points, radius)
     n[np.einsum("ij,ij->i", n, reference) < 0] *= -1
     return n
-
-
-def voxel_down(points: np.ndarray, voxel: float) -> np.ndarray:
-    """Voxel-grid downsampling (one centroid per occupied voxel), (M, 3)."""
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, float)))
-    return np.asarray(pcd.voxel_down_sample(voxel).points)
-
-
-def voxel_down_oriented(points: np.ndarray, normals: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`voxel_down` carrying normals: (M, 3) the same points, (M, 3) unit mean normals.
-
-    A voxel's normal is the renormalised mean of its points' unit normals (a voxel whose
-    normals cancel, e.g. on a wall thinner than ``voxel``, keeps a near-arbitrary one).
-    """
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, float)))
-    n = np.asarray(normals, float)
-    pcd.normals = o3d.utility.Vector3dVector(n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12))
-    down = pcd.voxel_down_sample(voxel)
-    mean = np.asarray(down.normals)
-    return np.asarray(down.points), mean / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-12)
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,13 @@
 """Feasibility of ranked support normals: grasp, IK at five stages, trajectories between them.
 
-For a proposal n_C the object must turn by the minimal rotation taking n_C onto
-g = [0, 0, -1] (Rodrigues, :func:`fliptosee.geometry.rotations.rotation_aligning`),
+For a proposal n_C the object must turn by the minimal rotation taking its resting
+normal onto g = [0, 0, -1] (Rodrigues, :func:`fliptosee.geometry.rotations.rotation_aligning`),
 then by a free yaw about g, and land at a free table position; yaw and position are
-sampled (:func:`placement_motion`).  The motion is X_rel: the rigid transform that maps
+sampled (:func:`placement_motion`).  The resting normal is the hull face nearest n_C
+within eps that holds (:meth:`RegraspPlanner.resting_normal`): of the cumulative hull, or of
+it completed down to the table; a proposal with none is infeasible.  Placing is by contact, not by drop: the object is
+carried with that face parallel to the table and lowered until the face is
+``place_gap`` (3 mm) above it, then released.  The motion is X_rel: the rigid transform that maps
 the object's current pose to its placed pose, ``X_WO_placed = X_rel X_WO_now``, so a
 grasp ``X_WT`` becomes ``X_rel X_WT`` at the place.
 
@@ -16,6 +20,11 @@ is the convex hull of the cumulative cloud, in one of two planning plants (built
 per step): ``free`` (object welded to W at a settable anchor) and ``carry`` (object
 welded to the TCP at the grasp).  Frame poses are Context parameters, so moving the
 anchor costs nothing.
+
+An infeasible proposal names the constraint that failed (:data:`CONSTRAINTS`): no
+antipodal pair within the stroke; every grasp collides with the table (or the object) at
+the pick; no grasp keeps a reachable approach after the turn; every grasp collides with the table at
+the place; IK finds no solution; the trajectory optimiser finds no collision-free path.
 """
 
 from __future__ import annotations
@@ -43,9 +52,20 @@ from pydrake.solvers import Solve
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.trajectories import BsplineTrajectory, PiecewisePolynomial
 
-from fliptosee.geometry.rotations import GRAVITY_W, rot_z, rotation_aligning
+from fliptosee.geometry.modes import EPS_RAD
+from fliptosee.geometry.rotations import GRAVITY_W, angle_between, rot_z, rotation_aligning
+from fliptosee.geometry.stable_faces import stable_faces
 from fliptosee.robot.config import PlannerConfig
-from fliptosee.robot.grasps import TCP_OFFSET_G, Grasp, gripper_above_table
+from fliptosee.robot.grasps import (
+    NO_ANTIPODAL_PAIR,
+    OBJECT_AT_PICK,
+    TABLE_AT_PICK,
+    TCP_OFFSET_G,
+    Grasp,
+    cloud_hull,
+    gripper_above_table,
+    hull_centroid,
+)
 from fliptosee.robot.models import ARM_JOINTS, FINGER_JOINTS, TABLE_URL
 from fliptosee.robot.station import Q_HOME, Q_READY, add_robot, convex_from_points
 
@@ -53,6 +73,20 @@ STAGES = ("pregrasp", "grasp", "lift", "preplace", "place")
 ARM_VELOCITY_LIMIT = 1.0   # rad/s, planned speed (UR10e allows 2.1-3.1; slower is gentler on the grasp)
 POSITION_TOL = 1e-3        # m, IK TCP position tolerance
 ORIENTATION_TOL = np.deg2rad(1.0)
+NO_REACH_AFTER_TURN = "no grasp keeps a reachable approach after the turn"
+TABLE_AT_PLACE = "every grasp collides with the table at the place"
+NO_IK = "IK finds no solution"
+NO_PATH = "the trajectory optimiser finds no collision-free path"
+CONSTRAINTS = (NO_ANTIPODAL_PAIR, TABLE_AT_PICK, OBJECT_AT_PICK, NO_REACH_AFTER_TURN,
+               TABLE_AT_PLACE, NO_IK, NO_PATH)
+# Hull faces of a scanned object merge at 3 deg, as the YCB dataset's stable faces do.
+REST_FACE_COPLANAR_DEG = 3.0
+# The placed face is the cumulative hull's stable face nearest the proposal (COM at the hull's
+# centroid).  No gate on how far a face tilts before the object tips off it: a one-view hull
+# misjudges that angle (the L block's end: -2 deg observed, 22 true; a padlock side 10 observed, 3
+# true), and gating on it (>= 12 deg observed, or >= 20 completed down to the table) cut the
+# sweep's executed steps from 60.3 to 25.0 % and its median coverage from 88.1 to 72.5 % for
+# 100 % settled-as-predicted on what remained (BUILD-NOTES, robot/).
 
 
 @dataclass
@@ -107,6 +141,7 @@ def _build_planning_plant(hull_points_W: np.ndarray, carry: bool, min_distance: 
     upper = GeometrySet(ids["base_link"] + ids["shoulder_link"] + ids["upper_arm_link"])
     lower = GeometrySet(ids["wrist_2_link"] + ids["wrist_3_link"] + gripper_ids)
     table_set = GeometrySet(plant.GetCollisionGeometriesForBody(plant.GetBodyByName("table_top", table)))
+    object_set = GeometrySet(plant.GetCollisionGeometriesForBody(body))
     manager = scene_graph.collision_filter_manager()
     manager.Apply(CollisionFilterDeclaration().ExcludeWithin(robot))
     manager.Apply(CollisionFilterDeclaration().AllowBetween(upper, lower))
@@ -117,7 +152,9 @@ def _build_planning_plant(hull_points_W: np.ndarray, carry: bool, min_distance: 
     fingers_ids = [g for n in ("left_finger", "right_finger")
                    for g in plant.GetCollisionGeometriesForBody(plant.GetBodyByName(n, gripper))]
     manager.Apply(CollisionFilterDeclaration().ExcludeBetween(
-        GeometrySet(gripper_ids if carry else fingers_ids), GeometrySet(plant.GetCollisionGeometriesForBody(body))))
+        GeometrySet(gripper_ids if carry else fingers_ids), object_set))
+    if carry:   # placed by contact: the carried object ends place_gap (< min_distance) above the table
+        manager.Apply(CollisionFilterDeclaration().ExcludeBetween(object_set, table_set))
     diagram = builder.Build()
     diagram_context = diagram.CreateDefaultContext()
     context = plant.GetMyMutableContextFromRoot(diagram_context)
@@ -259,7 +296,8 @@ def placement_motion(cloud_W: np.ndarray, n_C: np.ndarray, yaw: float, xy: np.nd
 
     The rotation is about the cloud centroid; the placed cloud's lowest point is
     ``clearance`` above the table (the unseen underside is bounded by the hull of
-    what has been seen, so this is an estimate).
+    what has been seen, so this is an estimate).  With ``n_C`` a hull face's normal,
+    that face is then parallel to the table at height ``clearance``.
 
     Args:
         cloud_W: (N, 3) the (cumulative) object cloud at its current pose, in W (m).
@@ -295,6 +333,8 @@ class RegraspPlan:
         X_rel: (4, 4) predicted object motion in W (placed = X_rel @ now).
         yaw, xy: the sampled placement.  visibility: its objective value (m^2).
         q: arm angles (6,) per stage.  segments: (name, PiecewisePolynomial, opening (m)).
+        n_rest_C: (3,) the normal it is predicted to rest on (a hull face's, or the proposal's).
+        on_hull_face: whether ``n_rest_C`` is a stable face of the cumulative hull.
     """
 
     grasp: Grasp
@@ -304,11 +344,17 @@ class RegraspPlan:
     visibility: float
     q: dict = field(default_factory=dict)
     segments: list = field(default_factory=list)
+    n_rest_C: np.ndarray | None = None
+    on_hull_face: bool = False
 
 
 @dataclass
 class Feasibility:
-    """Verdict on one proposal: ``feasible`` with a ``plan``, or the ``reason`` it is not."""
+    """Verdict on one proposal: ``feasible`` with a ``plan``, or the ``reason`` it is not.
+
+    ``constraint`` is the failed one of :data:`CONSTRAINTS` ("" when feasible); ``reason``
+    is it with the details (which stages or segments failed, how often).
+    """
 
     proposal: object
     feasible: bool
@@ -316,18 +362,49 @@ class Feasibility:
     plan: RegraspPlan | None = None
     seconds: float = 0.0
     attempts: int = 0
+    constraint: str = ""
+
+
+def resting_faces(points_W: np.ndarray) -> np.ndarray:
+    """(F, 3) outward normals (W) of the stable faces of the hull of ``points_W`` (N, 3), its COM at
+    the hull's centroid (none when the centroid is on the hull's boundary).
+
+    Raises:
+        ValueError: a flat or degenerate point set (no convex hull).
+    """
+    hull = cloud_hull(points_W, "RegraspPlanner")
+    try:
+        faces = stable_faces(hull.points[hull.vertices] - hull_centroid(hull), coplanar_tol_deg=REST_FACE_COPLANAR_DEG)
+    except ValueError:   # the COM estimate on the hull's boundary: no face is known stable
+        faces = []
+    return np.array([f.normal_O for f in faces if f.stable]).reshape(-1, 3)
 
 
 class RegraspPlanner:
     """Checks ranked proposals against one step's planning scene; caches pick-side work per grasp."""
 
-    def __init__(self, scene: PlanningScene, cloud_W: np.ndarray, grasps: list[Grasp], rng: np.random.Generator):
+    def __init__(self, scene: PlanningScene, cloud_W: np.ndarray, grasps: list[Grasp], rng: np.random.Generator,
+                 no_grasp_reason: str = NO_ANTIPODAL_PAIR):
+        """``no_grasp_reason``: the constraint that left ``grasps`` empty (``GraspSearch.failure``)."""
         self.scene, self.cloud_W, self.grasps, self.rng = scene, np.asarray(cloud_W, float), grasps, rng
         self.config = scene.config
+        self.no_grasp_reason = no_grasp_reason
         self._pick: dict[int, tuple | None] = {}
+        self.rest_normals = resting_faces(self.cloud_W)
+
+    def resting_normal(self, n_C: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The normal the object rests on when ``n_C`` (3,) is turned down, and whether it is a
+        hull face: the cumulative hull's stable face nearest ``n_C`` within eps, else ``n_C`` itself."""
+        n_C = np.asarray(n_C, float)
+        if len(self.rest_normals):
+            angles = np.array([angle_between(n_C, n) for n in self.rest_normals])
+            k = int(np.argmin(angles))
+            if angles[k] <= EPS_RAD:
+                return self.rest_normals[k], True
+        return n_C, False
 
     def _pick_side(self, gi: int):
-        """(q per pick stage, segments) for grasp ``gi``, or a reason string; cached."""
+        """(q per pick stage, segments) for grasp ``gi``, or (constraint, stage); cached."""
         if gi in self._pick:
             return self._pick[gi]
         cfg, g = self.config, self.grasps[gi]
@@ -342,24 +419,24 @@ class RegraspPlanner:
         out = None
         q_pre = solve_ik(free, X_pre, open_half, Q_READY, self.rng, cfg.ik_starts, cfg.min_distance)
         if q_pre is None:
-            out = "IK failed at pregrasp"
+            out = (NO_IK, "pregrasp")
         else:
             q_grasp = solve_ik(free, X_grasp, open_half, q_pre, self.rng, cfg.ik_starts, cfg.min_distance)
             if q_grasp is None:
-                out = "IK failed at grasp"
+                out = (NO_IK, "grasp")
             else:
                 q_lift = solve_ik(carry, X_lift, closed_half, q_grasp, self.rng, cfg.ik_starts, cfg.min_distance)
                 if q_lift is None:
-                    out = "IK failed at lift"
+                    out = (NO_IK, "lift")
                 else:
                     s1 = plan_segment(free, q_pre, q_grasp, open_half, cfg)
                     free.set_anchor(far_away())   # the lifted object moves with the gripper
                     s2 = plan_segment(free, q_grasp, q_lift, closed_half, cfg) if s1 is not None else None
                     free.set_anchor(np.eye(4))
                     if s1 is None:
-                        out = "no trajectory pregrasp->grasp"
+                        out = (NO_PATH, "pregrasp->grasp")
                     elif s2 is None:
-                        out = "no trajectory grasp->lift"
+                        out = (NO_PATH, "grasp->lift")
                     else:
                         out = ({"pregrasp": q_pre, "grasp": q_grasp, "lift": q_lift},
                                [("approach", s1, g.opening), ("lift", s2, g.width)])
@@ -370,23 +447,25 @@ class RegraspPlanner:
         """Feasibility of one proposal (anything with ``normal_C``)."""
         t0 = time.perf_counter()
         cfg = self.config
-        n_C = np.asarray(proposal.normal_C, float)
-        cos_cone = np.cos(np.deg2rad(cfg.approach_cone_deg))
+        if not self.grasps:
+            return Feasibility(proposal, False, self.no_grasp_reason, constraint=self.no_grasp_reason)
+        n_rest, on_face = self.resting_normal(proposal.normal_C)
+        cos_limit = np.cos(np.deg2rad(cfg.approach_limit_deg))
         lo, hi = np.asarray(cfg.place_region_min), np.asarray(cfg.place_region_max)
         placements = []
         for _ in range(cfg.placement_samples):
             yaw = float(self.rng.uniform(-np.pi, np.pi))
             xy = self.rng.uniform(lo, hi)
-            X_rel = placement_motion(self.cloud_W, n_C, yaw, xy, cfg.release_clearance)
+            X_rel = placement_motion(self.cloud_W, n_rest, yaw, xy, cfg.place_gap)
             placements.append((visibility(X_rel) if visibility else 0.0, yaw, xy, X_rel))
         placements.sort(key=lambda p: -p[0])
-        # Grasps whose approach still points down after the rotation (yaw keeps the angle).
+        # Grasps whose approach is still within the limit after the turn (yaw keeps the angle).
         R = placements[0][3][:3, :3]
-        usable = [i for i, g in enumerate(self.grasps) if -(R @ g.approach_W)[2] >= cos_cone]
+        usable = [i for i, g in enumerate(self.grasps) if -(R @ g.approach_W)[2] >= cos_limit - 1e-9]
         if not usable:
-            return Feasibility(proposal, False, "no grasp keeps a downward approach after the flip",
-                               seconds=time.perf_counter() - t0)
-        reasons: list[str] = []
+            return Feasibility(proposal, False, NO_REACH_AFTER_TURN, seconds=time.perf_counter() - t0,
+                               constraint=NO_REACH_AFTER_TURN)
+        failures: list[tuple[str, str]] = []   # (constraint, stage or segment) per failed attempt
         attempts = 0
         carry = self.scene.carry
         for vis, yaw, xy, X_rel in placements:
@@ -394,14 +473,13 @@ class RegraspPlanner:
                 g = self.grasps[gi]
                 X_place = X_rel @ g.X_WT
                 if not gripper_above_table(X_place, g.opening):
-                    reasons.append("gripper hits the table at place")
                     continue
                 if attempts >= cfg.max_attempts:
                     break
                 attempts += 1
                 pick = self._pick_side(gi)
-                if isinstance(pick, str):
-                    reasons.append(pick)
+                if isinstance(pick[0], str):
+                    failures.append(pick)
                     continue
                 q_pick, segs = pick
                 carry.set_anchor(np.linalg.inv(X_WG_for(g.X_WT).GetAsMatrix4()))
@@ -409,44 +487,62 @@ class RegraspPlanner:
                 X_pre = _up(X_place, cfg.lift_height)
                 q_pre = solve_ik(carry, X_pre, closed_half, q_pick["lift"], self.rng, cfg.ik_starts, cfg.min_distance)
                 if q_pre is None:
-                    reasons.append("IK failed at preplace")
+                    failures.append((NO_IK, "preplace"))
                     continue
                 q_place = solve_ik(carry, X_place, closed_half, q_pre, self.rng, cfg.ik_starts, cfg.min_distance)
                 if q_place is None:
-                    reasons.append("IK failed at place")
+                    failures.append((NO_IK, "place"))
                     continue
                 s3 = plan_segment(carry, q_pick["lift"], q_pre, closed_half, cfg)
                 if s3 is None:
-                    reasons.append("no trajectory lift->preplace")
+                    failures.append((NO_PATH, "lift->preplace"))
                     continue
                 s4 = plan_segment(carry, q_pre, q_place, closed_half, cfg)
                 if s4 is None:
-                    reasons.append("no trajectory preplace->place")
+                    failures.append((NO_PATH, "preplace->place"))
                     continue
                 plan = RegraspPlan(g, X_rel, yaw, np.asarray(xy), vis,
                                    {**q_pick, "preplace": q_pre, "place": q_place},
-                                   segs + [("carry", s3, g.width), ("lower", s4, g.width)])
+                                   segs + [("carry", s3, g.width), ("lower", s4, g.width)], n_rest, on_face)
                 return Feasibility(proposal, True, "ok", plan, time.perf_counter() - t0, attempts)
             if attempts >= cfg.max_attempts:
                 break
-        reason = max(set(reasons), key=reasons.count) if reasons else "no attempt"
-        return Feasibility(proposal, False, reason, None, time.perf_counter() - t0, attempts)
+        constraint, reason = failure_reason(failures)
+        return Feasibility(proposal, False, reason, None, time.perf_counter() - t0, attempts, constraint)
 
     def retreat(self, plan: RegraspPlan) -> list:
-        """Segments after the place: open, back off along the approach, go home (best effort)."""
+        """Segments after the place: back off along the approach, rise ``lift_height``, go home
+        (best effort; the placed object stays an obstacle throughout).  When backing off finds no
+        path, the gripper rises straight up from the place instead (the open fingers slide up
+        along the faces they held).
+
+        The rise matters for side grasps: backed off sideways, the open fingers (which the free
+        plant does not check against the object) would otherwise swing home past it.  Without
+        either, the move home (:meth:`Explorer.go_home`) sweeps through the placed object: that
+        knocked a duplo brick onto another face.
+        """
         cfg, free = self.config, self.scene.free
         free.set_anchor(plan.X_rel)
         g = plan.grasp
-        X_back = _back(plan.X_rel @ g.X_WT, cfg.pregrasp_distance)
-        q_back = solve_ik(free, X_back, g.opening / 2, plan.q["place"], self.rng, cfg.ik_starts, cfg.min_distance)
+        X_place = plan.X_rel @ g.X_WT
+        X_back = _back(X_place, cfg.pregrasp_distance)
+        half = g.opening / 2
         segments = []
-        if q_back is not None:
-            s = plan_segment(free, plan.q["place"], q_back, g.opening / 2, cfg)
-            if s is not None:
-                segments.append(("retreat", s, g.opening))
-                home = plan_segment(free, q_back, Q_HOME, g.opening / 2, cfg)
+        for route in ((("retreat", X_back), ("rise", _up(X_back, cfg.lift_height))),
+                      (("rise", _up(X_place, cfg.lift_height)),)):
+            segments, q_from = [], plan.q["place"]
+            for name, X in route:
+                q = solve_ik(free, X, half, q_from, self.rng, cfg.ik_starts, cfg.min_distance)
+                s = plan_segment(free, q_from, q, half, cfg) if q is not None else None
+                if s is None:
+                    break
+                segments.append((name, s, g.opening))
+                q_from = q
+            else:
+                home = plan_segment(free, q_from, Q_HOME, half, cfg)
                 if home is not None:
                     segments.append(("home", home, g.opening))
+                break
         free.set_anchor(np.eye(4))
         return segments
 
@@ -455,6 +551,19 @@ class RegraspPlanner:
         free = self.scene.free
         free.set_anchor(np.eye(4))
         return plan_segment(free, q_now, plan.q["pregrasp"], plan.grasp.opening / 2, self.config)
+
+
+def failure_reason(failures: list[tuple[str, str]]) -> tuple[str, str]:
+    """(constraint, reason) of a proposal from its failed attempts [(constraint, stage)]:
+    the most frequent constraint, with its stages and counts; none attempted means every
+    usable grasp hit the table at the place."""
+    if not failures:
+        return TABLE_AT_PLACE, TABLE_AT_PLACE
+    constraints = [c for c, _ in failures]
+    constraint = max(dict.fromkeys(constraints), key=constraints.count)
+    stages = [stage for c, stage in failures if c == constraint]
+    detail = ", ".join(f"{stage} x{stages.count(stage)}" for stage in dict.fromkeys(stages))
+    return constraint, f"{constraint} ({detail})"
 
 
 def far_away() -> np.ndarray:

@@ -4,7 +4,7 @@ Input port ``point_cloud``: a pydrake ``PointCloud`` of the object (any world-al
 frame with +z against gravity; the station's is W, fed by its segmenter).  Output port
 ``proposals``: an ``AbstractValue`` holding a ``list[RankedNormal]``, best first.  With
 ``voxel`` set, the cloud is first voxel-downsampled exactly as the regrasp loop's capture
-(:func:`fliptosee.robot.perception.voxel_down`, float64), so the prior sees the same points.
+(:func:`fliptosee.geometry.clouds.voxel_down`, float64), so the prior sees the same points.
 
 The method is chosen by name: ``vmf`` loads the learned prior
 (:class:`fliptosee.prior.PlacementPrior`, committed weights by default; torch is
@@ -24,7 +24,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.perception import PointCloud
 from pydrake.systems.framework import LeafSystem
 
-MIN_CLOUD_POINTS = 32  # fewer points cannot describe a view (fliptosee.prior.MIN_POINTS)
+from fliptosee.geometry.clouds import MIN_POINTS, normalise, voxel_down
 
 
 @dataclass(frozen=True)
@@ -60,7 +60,7 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
     A geometric method draws its rng from ``seed`` and the cloud's bytes, so a proposal is a
     function of its input alone (no state outside the Context of a system that wraps it).
     It sees the cloud normalised as the evaluation's views are (zero mean, unit max radius:
-    :func:`fliptosee.data.views.normalise`), since its thresholds are in those units (RPF's
+    :func:`fliptosee.geometry.clouds.normalise`), since its thresholds are in those units (RPF's
     2 % inlier distance, CHSA's margin); support normals are invariant to that, so the
     proposals are for the metric cloud as given.
 
@@ -100,8 +100,6 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
         return propose_vmf
     if method not in GEOMETRIC_METHODS:
         raise ValueError(f"unknown proposal method {method!r}: use vmf or one of {sorted(GEOMETRIC_METHODS)}")
-    from fliptosee.data.views import normalise
-
     fn = GEOMETRIC_METHODS[method]
 
     def propose_geometric(points_C: np.ndarray) -> list[RankedNormal]:
@@ -140,11 +138,9 @@ class PlacementPriorSystem(LeafSystem):
         xyz = self._cloud.Eval(context).xyzs().T
         xyz = xyz[np.all(np.isfinite(xyz), axis=1)]
         if self.voxel is not None and len(xyz):
-            from fliptosee.robot.perception import voxel_down
-
             xyz = voxel_down(xyz, self.voxel)
         return xyz
 
     def _calc(self, context, output) -> None:
         xyz = self.points(context)
-        output.set_value([] if len(xyz) < MIN_CLOUD_POINTS else self._propose(xyz))
+        output.set_value([] if len(xyz) < MIN_POINTS else self._propose(xyz))

@@ -8,15 +8,18 @@ One step (:meth:`Explorer.step`):
      diagram context right after each capture, on the segmented cloud in W (+z against
      gravity), voxel-downsampled exactly as the capture; proposals already visited
      (within 10 deg in M) are dropped;
-  3. antipodal grasps on the cumulative cloud, whose normals are oriented as at capture
+  3. antipodal grasps from every reachable side on the cumulative cloud
+     (:func:`fliptosee.robot.grasps.antipodal_grasps`), whose normals are oriented as at capture
      time (each view's towards its own camera, carried with the points into M: a surface
      an earlier view saw may face away from the camera now); each proposal is checked by the
      :class:`RegraspPlanner`, whose placement samples are ranked by the visibility
-     objective (:class:`VisibilityObjective`);
+     objective (:class:`VisibilityObjective`); an infeasible one names the failed
+     constraint (:data:`fliptosee.robot.planning.CONSTRAINTS`);
   4. the feasible proposal with the largest expected newly observed area is executed
      in the station simulator: the object is carried physically by friction between
-     the finger pads and the object, released ``release_clearance`` above the table and
-     left to settle;
+     the finger pads and the object with its predicted resting face parallel to the
+     table, lowered until that face is ``place_gap`` above it (placed by contact, not
+     dropped), released, and left to settle;
   5. a new cloud is captured, registered by ICP seeded with the planned motion, and
      merged.  A failed execution is reported; the loop goes home, observes again and
      plans afresh (the object may have moved), never retrying a normal that failed.
@@ -32,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import ConvexHull, cKDTree
 
+from fliptosee.geometry.clouds import voxel_down, voxel_down_oriented
 from fliptosee.geometry.modes import EPS_RAD
 from fliptosee.geometry.rotations import GRAVITY_W, angle_between
 from fliptosee.robot.grasps import antipodal_grasps, cloud_hull, sample_hull_surface
@@ -44,8 +48,6 @@ from fliptosee.robot.perception import (
     oriented_normals,
     register_view,
     surface_samples,
-    voxel_down,
-    voxel_down_oriented,
 )
 from fliptosee.robot.planning import (
     Feasibility,
@@ -121,9 +123,9 @@ def make_planner(cloud_W: np.ndarray, outward_W: np.ndarray, views_W: list[Depth
     normals_W = oriented_normals(cloud_W, outward_W)
     hull_points, _, _ = sample_hull_surface(hull, 2000, rng)
     obstacles = np.concatenate([cloud_W, hull_points[~carved(hull_points, views_W)]])
-    grasps = antipodal_grasps(cloud_W, normals_W, rng, obstacles, max_grasps=config.max_grasps,
-                              approach_cone_deg=config.approach_cone_deg, hull=hull)
-    planner = RegraspPlanner(PlanningScene.build(cloud_W, config), cloud_W, grasps, rng)
+    search = antipodal_grasps(cloud_W, normals_W, rng, obstacles, max_grasps=config.max_grasps,
+                              approach_limit_deg=config.approach_limit_deg, hull=hull)
+    planner = RegraspPlanner(PlanningScene.build(cloud_W, config), cloud_W, search.grasps, rng, search.failure)
     return planner, VisibilityObjective(cloud_W, views_W, camera_W, rng, hull=hull)
 
 
@@ -134,11 +136,18 @@ class ProposalReport:
     status: str          # "feasible", "infeasible: <reason>", "visited", "failed this step"
     visibility: float = 0.0
     method: str = ""     # who proposed it (RankedNormal.method)
+    constraint: str = ""  # infeasible: the failed one of planning.CONSTRAINTS
 
 
 @dataclass
 class StepReport:
-    """One exploration step (step 0 is the first observation, no regrasp)."""
+    """One exploration step (step 0 is the first observation, no regrasp).
+
+    ``settle_error_deg``: the settled support normal's angle from the executed proposal;
+    ``rest_error_deg``: from the resting normal the plan predicted (a hull face near the
+    proposal, or the proposal); ``release_gap_mm``: the object's lowest point above the
+    table when the gripper opened (simulator truth, for the report only).
+    """
 
     step: int
     proposals: list = field(default_factory=list)
@@ -146,6 +155,8 @@ class StepReport:
     executed: str = ""
     settled_as_predicted: bool | None = None
     settle_error_deg: float | None = None
+    rest_error_deg: float | None = None
+    release_gap_mm: float | None = None
     coverage: float = 0.0
     registration_error_deg: float | None = None
     registration_error_mm: float | None = None
@@ -183,6 +194,8 @@ class Explorer:
         self.fov_y = np.deg2rad(camera.fov_y_deg)
         obj = self.parts.obj
         self.surface_O = surface_samples(obj.mesh_O, 4000, seed=0)
+        self.hull_O = obj.hull_vertices_O()
+        self.release_gap_mm: float | None = None
         self.X_WO0 = self.parts.object_pose(self.context).GetAsMatrix4()   # truth, for reports only
         self.X_MW = np.eye(4)           # estimated; M = W at the first observation
         self.cloud_M = np.zeros((0, 3))
@@ -285,6 +298,9 @@ class Explorer:
                 n_now_O = X_WO_after[:3, :3].T @ GRAVITY_W
                 err = float(angle_between(n_pred_O, n_now_O))
                 report.settle_error_deg = float(np.rad2deg(err))
+                report.rest_error_deg = float(np.rad2deg(angle_between(
+                    X_WO_before[:3, :3].T @ f.plan.n_rest_C, n_now_O)))
+                report.release_gap_mm = self.release_gap_mm
                 report.settled_as_predicted = bool(err <= EPS_RAD)
                 self.observe(report, self.X_MW @ np.linalg.inv(f.plan.X_rel))
                 return report
@@ -313,11 +329,11 @@ class Explorer:
                 report.proposals.append(ProposalReport(p.normal_C, p.score, skip, method=p.method))
                 verdicts.append(None)
                 continue
-            f = planner.check(p, visibility) if planner.grasps else Feasibility(p, False, "no antipodal grasp")
+            f = planner.check(p, visibility)
             verdicts.append(f)
             report.proposals.append(ProposalReport(
                 p.normal_C, p.score, "feasible" if f.feasible else f"infeasible: {f.reason}",
-                f.plan.visibility if f.feasible else 0.0, p.method))
+                f.plan.visibility if f.feasible else 0.0, p.method, f.constraint))
         report.plan_seconds += time.perf_counter() - t0
         return planner, verdicts
 
@@ -352,21 +368,30 @@ class Explorer:
             self.follow(arm_trajectory(segment, arm))
             if name == "carry" and self.parts.opening(self.context) < 0.004:
                 return "object dropped while carried"
+        self.release_gap_mm = self._lowest_point_mm()
         self.gripper(plan.grasp.opening, 0.2)
         for name, segment, _ in planner.retreat(plan):
             self.follow(arm_trajectory(segment, arm))
-        self.go_home(planner)
+        self.go_home(planner, obstacle=plan.X_rel)   # the placed object where it was put
         self.simulator.AdvanceTo(self.context.get_time() + self.settle_time)
         return "ok"
 
-    def go_home(self, planner: RegraspPlanner) -> None:
-        """Back to Q_HOME: a planned path if one exists, else a slow joint-space move."""
+    def _lowest_point_mm(self) -> float:
+        """The object's lowest hull vertex above the table (mm), from the simulator (report only)."""
+        X_WO = self.parts.object_pose(self.context).GetAsMatrix4()
+        return float(1e3 * transform(X_WO, self.hull_O)[:, 2].min())
+
+    def go_home(self, planner: RegraspPlanner, obstacle: np.ndarray | None = None) -> None:
+        """Back to Q_HOME: a planned path if one exists, else a slow joint-space move.
+
+        ``obstacle``: (4, 4) the planning object's anchor (the object's motion since planning)
+        to plan around; None plans for the arm alone (where the object is is not known)."""
         q = self.parts.arm_q(self.context)
         if np.abs(q - Q_HOME).max() < 1e-2:
             return
         from pydrake.trajectories import PiecewisePolynomial
 
-        planner.scene.free.set_anchor(far_away())   # plan for the arm only
+        planner.scene.free.set_anchor(far_away() if obstacle is None else obstacle)
         seg = plan_segment(planner.scene.free, q, Q_HOME, max(self.parts.opening(self.context) / 2, 0.0), self.config)
         planner.scene.free.set_anchor(np.eye(4))
         if seg is not None:

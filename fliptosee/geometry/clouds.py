@@ -1,0 +1,347 @@
+"""Point-cloud preparation, the one home for it: clean, resample, normalise, voxel-downsample.
+
+Numpy only (no torch, pydrake, open3d or scipy), so reading and checking a cloud costs
+nothing the prediction does not need.  Every other module calls these:
+
+- :func:`clean`: drop non-finite rows and isolated far outliers (:func:`far_outliers`), and
+  refuse a cloud that is not (N, 3), has too few points left or no extent.
+- :func:`normalise`: zero mean, unit max radius.
+- :func:`prepare_cloud`: the prior's input, cleaned, resampled to its point count in a
+  seeded random order and normalised.
+- :func:`voxel_down`, :func:`voxel_down_oriented`: one centroid per occupied voxel, equal to
+  open3d 0.20's ``voxel_down_sample`` bit for bit and in its order (below).
+- :func:`check_support_plane`: warn when the cloud does not look like an object resting on a
+  table under it, e.g. a cloud with +z pointing down.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+MIN_POINTS = 32          # fewer points cannot describe a view
+MAX_COORDINATE = 1e100   # beyond this, float64 sums and squares of coordinates overflow: a row counts as non-finite
+OUTLIER_K = 4            # a far outlier has fewer than this many other points near it ...
+OUTLIER_REACH = 32.0     # ... within this many times the cloud's median distance to the k-th neighbour
+SPACING_PROBES = 32      # points the median k-th-neighbour distance is measured on
+
+
+def kth_neighbour_spacing(points: np.ndarray, k: int = OUTLIER_K, probes: int = SPACING_PROBES) -> float:
+    """The median distance from a point to its k-th nearest other point (at a distinct place).
+
+    Measured on ``probes`` points spread evenly through the array (every (N / probes)-th),
+    against all N; duplicates of a point do not count as its neighbours.
+
+    Args:
+        points: (N, 3) finite.
+    Returns:
+        the median distance (the cloud's unit); inf if most probes have fewer than k
+        distinct neighbours.
+    """
+    n = len(points)
+    probe = points[np.linspace(0, n - 1, min(n, probes)).astype(np.int64)]
+    best = np.full((len(probe), k), np.inf)
+    chunk = max(1, (1 << 18) // len(probe))
+    for i in range(0, n, chunk):
+        q = points[i:i + chunk]
+        d2 = sum((probe[:, a, None] - q[None, :, a]) ** 2 for a in range(3))   # (P, chunk); per axis: fast
+        d2[d2 == 0] = np.inf
+        best = np.partition(np.concatenate([best, d2], axis=1), k - 1, axis=1)[:, :k]
+    return float(np.median(np.sqrt(best.max(axis=1))))
+
+
+def _row_ids(cells: np.ndarray) -> np.ndarray:
+    """(N,) int64 ids of integer rows (N, 3), equal exactly where the rows are (any range)."""
+    _, x = np.unique(cells[:, 0], return_inverse=True)
+    _, y = np.unique(cells[:, 1], return_inverse=True)
+    _, xy = np.unique(x * (y.max() + 1) + y, return_inverse=True)
+    _, z = np.unique(cells[:, 2], return_inverse=True)
+    return xy.reshape(-1) * (z.max() + 1) + z.reshape(-1)
+
+
+def _squeeze_gaps(values: np.ndarray) -> np.ndarray:
+    """Integer coordinates with every gap wider than 2 narrowed to 2: neighbours (|a - b| <= 1)
+    stay exactly the neighbours, and the range drops to at most 2 N."""
+    u, inverse = np.unique(values, return_inverse=True)
+    squeezed = np.concatenate([[0], np.cumsum(np.minimum(np.diff(u), 2))])
+    return squeezed[inverse.reshape(-1)]
+
+
+_BLOCK = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)])   # (27, 3)
+
+
+def _block_counts(cells: np.ndarray) -> np.ndarray:
+    """(N,) the number of rows of ``cells`` (N, 3) in the 3 x 3 x 3 block of cells around each row's."""
+    c = np.column_stack([_squeeze_gaps(cells[:, a]) for a in range(3)]) + 1   # offsets -1 stay >= 0
+    dy, dz = int(c[:, 1].max()) + 2, int(c[:, 2].max()) + 2
+    _, first, inverse, counts = np.unique(_row_ids(c), return_index=True, return_inverse=True, return_counts=True)
+    cc = c[first]                                                       # (M, 3) the occupied cells
+    xy = (cc[:, 0, None] + _BLOCK[None, :, 0]) * dy + cc[:, 1, None] + _BLOCK[None, :, 1]   # (M, 27)
+    xy_rank = np.searchsorted(np.unique(xy), xy)                       # < 27 M: the keys below fit int64
+    keys = xy_rank * dz + cc[:, 2, None] + _BLOCK[None, :, 2]
+    own = keys[:, 13]                                                   # offset (0, 0, 0)
+    order = np.argsort(own)
+    pos = np.searchsorted(own[order], keys).clip(max=len(own) - 1)
+    found = own[order][pos] == keys
+    return (counts[order][pos] * found).sum(axis=1)[inverse.reshape(-1)]
+
+
+def far_outliers(points: np.ndarray, k: int = OUTLIER_K, reach: float = OUTLIER_REACH) -> np.ndarray:
+    """(N,) bool: the isolated far outliers of a cloud (N, 3) of finite points.
+
+    The rule: with s the cloud's :func:`kth_neighbour_spacing` and a grid of cubes of edge
+    R = ``reach`` * s, a point is an outlier when fewer than ``k`` other points lie in the
+    3 x 3 x 3 block of cubes around its own.  So a point with k others within R always stays,
+    and one with fewer than k others within 2 sqrt(3) R (~3.5 R) always goes: a stray
+    sensor point, or a clump of up to k - 1 of them, far from the object.  Rendered views
+    (1024 points, FPS) have points up to 21.6 s from their 4th neighbour (all 9 708 views
+    of the evaluation: 9 108 block, 600 YCB), so each keeps every point and the committed
+    results stand; denser clouds of the same objects are tighter still.
+
+    A cloud with no spacing (fewer than k + 1 points, or mostly duplicates) has none.
+    """
+    out = np.zeros(len(points), dtype=bool)
+    if len(points) <= k:
+        return out
+    s = kth_neighbour_spacing(points, k)
+    if not np.isfinite(s) or s <= 0:
+        return out
+    low = points.min(axis=0)
+    if np.all(points.max(axis=0) - low <= reach * s):   # two cells an axis at most: one block holds all
+        return out
+    cells = np.floor(np.minimum((points - low) / (reach * s), 2.0 ** 40)).astype(np.int64)
+    return _block_counts(cells) - 1 < k
+
+
+def clean(points: np.ndarray) -> np.ndarray:
+    """Validate a cloud and drop its non-finite rows and :func:`far_outliers`.
+
+    A row is non-finite with a NaN or an infinite coordinate, or one beyond
+    :data:`MAX_COORDINATE` in magnitude (garbage in any unit, and it would overflow).
+
+    Args:
+        points: (N, 3) array-like of real numbers.
+    Returns:
+        (N', 3) float64, the kept rows in their order (all of them for a clean cloud).
+    Raises:
+        ValueError: not (N, 3) real numbers, fewer than :data:`MIN_POINTS` points kept, or
+            all of them at one place.
+    """
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"a point cloud must have shape (N, 3), got {points.shape}")
+    try:
+        if points.dtype.kind not in "iufO":   # integers, floats, or objects that convert to them
+            raise TypeError
+        points = points.astype(np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"a point cloud holds real coordinates, got dtype {points.dtype}") from None
+    with np.errstate(invalid="ignore"):
+        finite = points[np.all(np.abs(points) <= MAX_COORDINATE, axis=1)]   # False for NaN and inf
+    kept = finite[~far_outliers(finite)] if len(finite) >= MIN_POINTS else finite
+    if len(kept) < MIN_POINTS:
+        raise ValueError(f"need at least {MIN_POINTS} finite points, got {len(kept)} (of {len(points)}; "
+                         f"NaN/inf rows and isolated far outliers are dropped)")
+    if np.all(kept == kept[0]):
+        raise ValueError("all points are identical: the cloud has no extent")
+    return kept
+
+
+def normalise(points_W: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Zero-mean, unit-max-radius copy of (N, 3) points in W.
+
+    Returns:
+        points_C (N, 3), centroid_W (3,) in m, scale (m per unit): p_C = (p_W - centroid_W) / scale.
+    Raises:
+        ValueError: the points have no extent (max radius <= 1e-12).
+    """
+    centroid_W = points_W.mean(axis=0)
+    scale = float(np.linalg.norm(points_W - centroid_W, axis=1).max())
+    if not scale > 1e-12:
+        raise ValueError("all points are identical: the cloud has no extent")
+    return (points_W - centroid_W) / scale, centroid_W, scale
+
+
+def prepare_cloud(points: np.ndarray, n_points: int, seed: int = 0, keep_order: bool = False) -> np.ndarray:
+    """Validate, :func:`clean`, resample and :func:`normalise` one cloud, in a seeded random order.
+
+    The order matters: the encoder's ball query takes the *first* neighbours by index
+    and its FPS starts at index 0, and the training clouds come in random order.  A
+    raster-ordered cloud (a depth camera's) fed as is biases both; on dense rendered
+    val views the Success@1 proxy fell from 0.89 to 0.72 (``benchmarks/point_order.py``).
+    So the points are put in a random order drawn from ``seed`` (a permutation of the
+    input order: turning the cloud about z keeps the proposals exactly equivariant).
+
+    Args:
+        points: (N, 3) array-like.  n_points: output size.  seed: resampling and order seed.
+        keep_order: keep the input order (after the subsampling) instead, for clouds
+            already sampled as the training views are (FPS, random order), e.g. the
+            evaluation's views.
+    Returns:
+        (n_points, 3) float32, zero mean, max radius 1.
+    Raises:
+        ValueError: see :func:`clean`.
+    """
+    kept = clean(points)
+    rng = np.random.default_rng(seed)
+    if len(kept) >= n_points:
+        idx = rng.choice(len(kept), n_points, replace=False)          # in random order
+        idx = np.sort(idx) if keep_order else idx
+    else:  # keep every point once, then repeat random ones
+        idx = np.concatenate([np.arange(len(kept)), rng.choice(len(kept), n_points - len(kept))])
+        idx = idx if keep_order else rng.permutation(idx)
+    return normalise(kept[idx])[0].astype(np.float32)
+
+
+SUPPORT_POINTS = 1024    # the support-plane check looks at this many points spread through the cloud
+SUPPORT_BAND = 0.5       # bottom / top: within this many spacings of the lowest / highest z
+SUPPORT_REACH = 3.0      # a point is inside a face with other face points within this many spacings all round
+SUPPORT_INSIDE = 0.02    # warn from this fraction of the points inside a bottom face ...
+SUPPORT_FLAT = 0.25      # ... unless height < this fraction of the largest horizontal extent
+
+
+def _inside_face(xy: np.ndarray, reach: float) -> np.ndarray:
+    """(B,) bool: points (B, 2) with another point within ``reach`` in each quadrant around them."""
+    dx, dy = xy[None, :, 0] - xy[:, None, 0], xy[None, :, 1] - xy[:, None, 1]   # (B, B): from i to j
+    d2 = dx * dx + dy * dy
+    near = (d2 > 0) & (d2 <= reach * reach)
+    right, up = dx >= 0, dy >= 0
+    return np.all([(near & (right == r) & (up == u)).any(axis=1) for r in (False, True) for u in (False, True)],
+                  axis=0)
+
+
+def support_plane_problem(points: np.ndarray) -> str | None:
+    """Why a cloud (N, 3) of finite points does not look like one resting on a table under it, or None.
+
+    A camera sees an object on a table from above the table, so no face can be seen at the
+    cloud's bottom: the points there are the lower rims of its sides.  A face seen there
+    means the cloud is upside down (+z pointing down) or the table is not under it.  The
+    rule, on :data:`SUPPORT_POINTS` points spread through the cloud, s their
+    :func:`kth_neighbour_spacing`: the bottom (top) points lie within s / 2 of the lowest
+    (highest) z; a point is inside a face when the face's other points reach within 3 s of
+    it in each quadrant of the xy plane.  The problem is at least 2 % of the points inside
+    a bottom face and more than twice as many as inside a top face.  A flat cloud (height
+    below 1/4 of its largest horizontal extent) passes: its top and bottom cannot be told
+    apart.  On the evaluation's rendered views: none of the 9 108 block views and 4 of the
+    600 YCB views (the bowl's: its floor lies within s / 2 of the table) have it; upside
+    down, 38-50 % do (of 3 636 of them; the others see no top face, so show no floor).
+    """
+    if len(points) > SUPPORT_POINTS:
+        points = points[np.linspace(0, len(points) - 1, SUPPORT_POINTS).astype(np.int64)]
+    height = float(np.ptp(points[:, 2]))
+    if height < SUPPORT_FLAT * float(np.ptp(points[:, :2], axis=0).max()):
+        return None
+    s = kth_neighbour_spacing(points)
+    if not np.isfinite(s):
+        return None
+    z = points[:, 2]
+    bottom = _inside_face(points[z <= z.min() + SUPPORT_BAND * s, :2], SUPPORT_REACH * s).sum() / len(points)
+    if bottom < SUPPORT_INSIDE:   # the common case: only a rim at the bottom
+        return None
+    top = _inside_face(points[z >= z.max() - SUPPORT_BAND * s, :2], SUPPORT_REACH * s).sum() / len(points)
+    if bottom <= 2 * top:
+        return None
+    return (f"a face is seen at the bottom of the cloud ({100 * bottom:.0f} % of its points; {100 * top:.0f} % "
+            f"at the top), which a camera above the table cannot see: is +z pointing down? The prior assumes "
+            f"+z against gravity, the table under the object")
+
+
+def check_support_plane(points: np.ndarray, name: str = "the cloud") -> None:
+    """Warn (``UserWarning``, naming ``name``) when :func:`support_plane_problem` finds one."""
+    problem = support_plane_problem(np.asarray(points, dtype=np.float64))
+    if problem is not None:
+        warnings.warn(f"{name}: {problem}", stacklevel=2)
+
+
+# libstdc++'s std::unordered_map bucket counts as it grows (the first above twice the last in
+# its prime table, from 13 for the first insert, max load factor 1): what orders open3d's output.
+_BUCKETS = (13, 29, 59, 127, 257, 541, 1109, 2357, 5087, 10273, 20753, 42043, 85229, 172933, 351061, 712697,
+            1447153, 2938679)
+
+
+def _voxel_hash(cells: np.ndarray) -> np.ndarray:
+    """open3d's ``hash_eigen`` of integer voxel indices (M, 3): boost's hash_combine, mod 2^64."""
+    h = np.zeros(len(cells), dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        for a in range(3):
+            h ^= cells[:, a].astype(np.uint64) + np.uint64(0x9E3779B9) + (h << np.uint64(6)) + (h >> np.uint64(2))
+    return h
+
+
+def _unordered_map_order(h: np.ndarray) -> np.ndarray:
+    """The iteration order of a libstdc++ unordered_map after inserting distinct keys of hashes
+    ``h`` (M,) in turn: (M,) insertion indices.
+
+    A new key goes to the front of its bucket's run of the map's one linked list, or starts a
+    run at the list's front; a rehash re-threads the list in its order by the same rule.  So
+    between rehashes the list is the last one followed by the new keys, sorted by the first
+    time its bucket appears (latest first), then by time (latest first).  Past the last
+    bucket count listed (2 938 679 voxels) the order is no longer open3d's.
+    """
+    n = len(h)
+    order, start = np.zeros(0, dtype=np.int64), 0
+    for i, buckets in enumerate(_BUCKETS):
+        end = n if i == len(_BUCKETS) - 1 else min(n, buckets)
+        seq = np.concatenate([order, np.arange(start, end)])
+        _, first, inverse = np.unique(h[seq] % np.uint64(buckets), return_index=True, return_inverse=True)
+        order = seq[np.lexsort((-np.arange(len(seq)), -first[inverse.reshape(-1)]))]
+        start = end
+        if end == n:
+            break
+    return order
+
+
+def _voxel_groups(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """Voxel of each point (N,) numbered in open3d's output order, and each voxel's point count (M,).
+
+    The voxel grid is open3d's: indices floor((p - (min - voxel / 2)) / voxel).
+    """
+    if not voxel > 0:
+        raise ValueError(f"voxel must be > 0, got {voxel!r}")
+    cells = np.floor((points - (points.min(axis=0) - voxel * 0.5)) / voxel).astype(np.int64)
+    _, first, inverse = np.unique(_row_ids(cells), return_index=True, return_inverse=True)
+    inserted = np.argsort(first)                          # voxels in the order their first point comes
+    out = np.empty(len(first), dtype=np.int64)
+    out[inserted[_unordered_map_order(_voxel_hash(cells[first[inserted]]))]] = np.arange(len(first))
+    group = out[inverse.reshape(-1)]
+    return group, np.bincount(group).astype(np.float64)
+
+
+def _group_mean(values: np.ndarray, group: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """(M, 3) per-voxel means, summed in point order as open3d does, then divided by the count."""
+    return np.column_stack([np.bincount(group, weights=values[:, a], minlength=len(counts))
+                            for a in range(3)]) / counts[:, None]
+
+
+def voxel_down(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Voxel-grid downsampling (one centroid per occupied voxel), (M, 3) float64.
+
+    Bit for bit what open3d 0.20's ``PointCloud.voxel_down_sample`` returns, in its order
+    (that of its std::unordered_map of voxels; ``tests/test_clouds.py`` checks both against
+    open3d), so clouds downsampled before this moved here prepare and rank the same.
+
+    Args:
+        points: (N, 3), N >= 1.  voxel: edge (the points' unit), > 0.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(points) == 0:
+        return np.zeros((0, 3))
+    group, counts = _voxel_groups(points, voxel)
+    return _group_mean(points, group, counts)
+
+
+def voxel_down_oriented(points: np.ndarray, normals: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`voxel_down` carrying normals: (M, 3) the same points, (M, 3) unit mean normals.
+
+    A voxel's normal is the renormalised mean of its points' unit normals (a voxel whose
+    normals cancel, e.g. on a wall thinner than ``voxel``, keeps a near-arbitrary one).
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    if len(points) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    group, counts = _voxel_groups(points, voxel)
+    mean = _group_mean(n, group, counts)
+    return _group_mean(points, group, counts), mean / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-12)
