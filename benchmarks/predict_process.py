@@ -9,18 +9,22 @@
    rotating order so that load from other processes falls on all alike.  Medians of the wall
    time and of the CPU time (user + sys: less moved by other processes on a shared box, but
    it counts every thread), and the ratio predict / torch of each (goal, issue 36: <= 1.3).
+   ``--before DIR``: also the same predict with DIR's ``fliptosee`` package on PYTHONPATH, e.g.
+   the last commit's (``git archive HEAD fliptosee | tar -x -C DIR``), at its own defaults.
 2. Batch: ``fliptosee predict DIR --json`` on ``--clouds`` clouds (the example cloud turned
    about z, one .npy each) in one process, against one single-cloud process plus as many
    ``PlacementPrior.propose`` calls in this process (what a batch cannot avoid); the two
    process kinds interleaved, ``--batch-runs`` each.  Ratio batch / (single + n x propose)
    (goal: <= 1.5).
 
-The committed weights unless ``--weights``; threads as the CLI leaves them (torch's default).
+The committed weights unless ``--weights``; ``--threads`` torch threads, in the CLI and in this
+process alike (default 1, the CLI's).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import resource
 import statistics
@@ -42,11 +46,11 @@ def cpu_model() -> str:
     return platform.processor() or "unknown CPU"
 
 
-def timed(cmd: list[str]) -> tuple[float, float]:
-    """(wall, CPU) seconds of one run of ``cmd``; CPU = its user + sys time."""
+def timed(cmd: list[str], env: dict | None = None) -> tuple[float, float]:
+    """(wall, CPU) seconds of one run of ``cmd`` (in ``env``); CPU = its user + sys time."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, env=env)
     t = time.perf_counter() - t
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
@@ -54,15 +58,16 @@ def timed(cmd: list[str]) -> tuple[float, float]:
     return t, after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
 
 
-def interleaved(cmds: dict[str, list[str]], runs: int) -> dict[str, list[tuple[float, float]]]:
-    """(wall, CPU) seconds of each command, ``runs`` each, in a rotating order; one untimed run each first."""
-    for cmd in cmds.values():
-        timed(cmd)
+def interleaved(cmds: dict[str, tuple[list[str], dict | None]], runs: int) -> dict[str, list[tuple[float, float]]]:
+    """(wall, CPU) seconds of each (command, environment), ``runs`` each, in a rotating order;
+    one untimed run each first."""
+    for cmd, env in cmds.values():
+        timed(cmd, env)
     out = {name: [] for name in cmds}
     names = list(cmds)
     for r in range(runs):
         for name in names[r % len(names):] + names[:r % len(names)]:
-            out[name].append(timed(cmds[name]))
+            out[name].append(timed(*cmds[name]))
     return out
 
 
@@ -72,6 +77,9 @@ def main() -> None:
     parser.add_argument("--clouds", type=int, default=100)
     parser.add_argument("--batch-runs", type=int, default=5)
     parser.add_argument("--weights", default=None, help="checkpoint (default: the committed vMF prior)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1, as the CLI's default)")
+    parser.add_argument("--before", default=None, metavar="DIR",
+                        help="a source tree whose fliptosee package to time too (e.g. the last commit's)")
     args = parser.parse_args()
 
     from fliptosee.examples import EXAMPLE_CLOUD
@@ -79,7 +87,7 @@ def main() -> None:
 
     cloud = read_cloud(EXAMPLE_CLOUD)
     fliptosee = [sys.executable, "-m", "fliptosee.cli", "predict"]
-    weights = ["--weights", args.weights] if args.weights else []
+    weights = ["--threads", str(args.threads), *(["--weights", args.weights] if args.weights else [])]
     with tempfile.TemporaryDirectory() as tmp:
         one = Path(tmp) / "cloud.npy"
         np.save(one, cloud)
@@ -89,19 +97,30 @@ def main() -> None:
             a = 2 * np.pi * i / args.clouds
             R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
             np.save(folder / f"cloud_{i:04d}.npy", cloud @ R.T)
-        print(f"{cpu_model()}, {platform.python_version()}; medians of {args.runs} interleaved runs (s)")
-        t = interleaved({"import torch": [sys.executable, "-c", "import torch"],
-                         "import fliptosee.prior": [sys.executable, "-c", "import fliptosee.prior"],
-                         "fliptosee predict cloud.npy --json": [*fliptosee, str(one), "--json", *weights]}, args.runs)
+        print(f"{cpu_model()}, Python {platform.python_version()}, {args.threads} torch thread(s); "
+              f"medians of {args.runs} interleaved runs (s)")
+        cmds = {"import torch": ([sys.executable, "-c", "import torch"], None),
+                "import fliptosee.prior": ([sys.executable, "-c", "import fliptosee.prior"], None),
+                "fliptosee predict cloud.npy --json": ([*fliptosee, str(one), "--json", *weights], None)}
+        if args.before:
+            env = {**os.environ, "PYTHONPATH": str(Path(args.before).resolve())}
+            cmds["the same, --before's package"] = ([*fliptosee, str(one), "--json"], env)
+        t = interleaved(cmds, args.runs)
         med = {name: [statistics.median(x[i] for x in v) for i in (0, 1)] for name, v in t.items()}
         print(f"  {'':<36} {'wall':>6}  {'(min)':>7}  {'CPU':>6}")
         for name, v in t.items():
             print(f"  {name:<36} {med[name][0]:6.3f}  ({min(x[0] for x in v):5.3f})  {med[name][1]:6.3f}")
         ratio = [med["fliptosee predict cloud.npy --json"][i] / med["import torch"][i] for i in (0, 1)]
         print(f"  predict / import torch: {ratio[0]:.2f}x wall, {ratio[1]:.2f}x CPU (goal <= 1.3)")
+        if args.before:
+            was = [med["the same, --before's package"][i] / med["import torch"][i] for i in (0, 1)]
+            print(f"  --before's predict / import torch: {was[0]:.2f}x wall, {was[1]:.2f}x CPU")
+
+        import torch
 
         from fliptosee.prior import PlacementPrior
 
+        torch.set_num_threads(args.threads)
         prior = PlacementPrior.load(args.weights)
         for _ in range(5):
             prior.propose(cloud)
@@ -111,8 +130,8 @@ def main() -> None:
             s = time.perf_counter()
             prior.propose(p)
             calls.append(time.perf_counter() - s)
-        b = interleaved({"single": [*fliptosee, str(one), "--json", *weights],
-                         "batch": [*fliptosee, str(folder), "--json", *weights]}, args.batch_runs)
+        b = interleaved({"single": ([*fliptosee, str(one), "--json", *weights], None),
+                         "batch": ([*fliptosee, str(folder), "--json", *weights], None)}, args.batch_runs)
         single, batch = (statistics.median(x[0] for x in b[name]) for name in ("single", "batch"))
         propose = statistics.median(calls)
         floor = single + args.clouds * propose

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
 import numpy as np
 import torch
@@ -36,21 +35,7 @@ from fliptosee.models.canonical import canonical_yaw, to_K
 from fliptosee.models.pointnet2 import gather
 from fliptosee.models.sampling import ball_query, farthest_point_sample
 from fliptosee.prior import PlacementPrior
-
-
-def timed(fns: dict, repeats: int) -> dict[str, list[float]]:
-    """Wall times (ms) of each function, ``repeats`` each, in a rotating order; 5 untimed calls each first."""
-    for fn in fns.values():
-        for _ in range(5):
-            fn()
-    out = {name: [] for name in fns}
-    names = list(fns)
-    for r in range(repeats):
-        for name in names[r % len(names):] + names[:r % len(names)]:
-            t = time.perf_counter()
-            fns[name]()
-            out[name].append(1e3 * (time.perf_counter() - t))
-    return out
+from predict_latency import timed   # benchmarks/, the script's folder
 
 
 def main() -> None:

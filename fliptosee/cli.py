@@ -52,6 +52,8 @@ def _predict(args: argparse.Namespace) -> int:
     from fliptosee.geometry.clouds import check_support_plane, clean
 
     # Every input and output is checked before the model (and torch) loads.
+    if args.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {args.threads}")
     paths = cloud_paths(args.clouds)
     if args.plot is not None:
         if len(paths) > 1:
@@ -82,8 +84,11 @@ def _predict(args: argparse.Namespace) -> int:
     if bad:
         return 2
 
+    import torch
+
     from fliptosee.prior import PlacementPrior
 
+    torch.set_num_threads(args.threads)
     prior = PlacementPrior.load(args.weights, bf16=args.bf16)
     for i, (path, points) in enumerate(zip(paths, clouds)):
         proposals = prior.propose(points, k=args.k, ranking=args.ranking, hull=args.hull, mirror=args.mirror)
@@ -202,6 +207,9 @@ def main(argv: list[str] | None = None) -> int:
                          "14 for the committed vMF)")
     pr.add_argument("--ranking", choices=["density", "robustness", "joint"], default="joint")
     pr.add_argument("--weights", default=None, help="checkpoint (default: the committed vMF prior)")
+    pr.add_argument("--threads", type=int, default=1,
+                    help="torch threads (default 1: a prediction gains ~1 ms a cloud from a second thread on an "
+                         "idle core, and loses ~0.3 s a cloud when another process holds it)")
     pr.add_argument("--bf16", action="store_true",
                     help="encoder under bfloat16 autocast, as trained (faster on CPUs with AMX/AVX512-BF16, "
                          "much slower on others: it warns there)")

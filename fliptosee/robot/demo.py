@@ -96,8 +96,8 @@ def run(config: DemoConfig, progress: bool = True) -> DemoResult:
         result.html = mc.save_html(meshcat, config.html)
     result.seconds = time.perf_counter() - t_start
     if meshcat is not None and config.meshcat:
-        say(f"meshcat is serving the replay at {meshcat.web_url()}; press Ctrl-C to exit")
-        try:
+        try:   # Ctrl-C may come while the line is still being written (a reader acts on it at once)
+            say(f"meshcat is serving the replay at {meshcat.web_url()}; press Ctrl-C to exit", flush=True)
             while True:
                 time.sleep(1.0)
         except KeyboardInterrupt:
