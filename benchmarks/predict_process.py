@@ -9,8 +9,8 @@
    rotating order so that load from other processes falls on all alike.  Medians of the wall
    time and of the CPU time (user + sys: less moved by other processes on a shared box, but
    it counts every thread), and the ratio predict / torch of each (goal, issue 36: <= 1.3).
-   ``--before DIR``: also the same predict with DIR's ``fliptosee`` package on PYTHONPATH, e.g.
-   the last commit's (``git archive HEAD fliptosee | tar -x -C DIR``), at its own defaults.
+   ``--before DIR``: also the same predict run in DIR, on DIR's ``fliptosee`` package, e.g. the
+   last commit's (``git archive HEAD fliptosee | tar -x -C DIR``), at its own defaults.
 2. Batch: ``fliptosee predict DIR --json`` on ``--clouds`` clouds (the example cloud turned
    about z, one .npy each) in one process, against one single-cloud process plus as many
    ``PlacementPrior.propose`` calls in this process (what a batch cannot avoid); the two
@@ -24,7 +24,6 @@ process alike (default 1, the CLI's).
 from __future__ import annotations
 
 import argparse
-import os
 import platform
 import resource
 import statistics
@@ -46,11 +45,12 @@ def cpu_model() -> str:
     return platform.processor() or "unknown CPU"
 
 
-def timed(cmd: list[str], env: dict | None = None) -> tuple[float, float]:
-    """(wall, CPU) seconds of one run of ``cmd`` (in ``env``); CPU = its user + sys time."""
+def timed(cmd: list[str], cwd: Path = ROOT) -> tuple[float, float]:
+    """(wall, CPU) seconds of one run of ``cmd`` in ``cwd`` (``-m`` imports the package there);
+    CPU = its user + sys time."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, env=env)
+    proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
     t = time.perf_counter() - t
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
@@ -58,11 +58,11 @@ def timed(cmd: list[str], env: dict | None = None) -> tuple[float, float]:
     return t, after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
 
 
-def interleaved(cmds: dict[str, tuple[list[str], dict | None]], runs: int) -> dict[str, list[tuple[float, float]]]:
-    """(wall, CPU) seconds of each (command, environment), ``runs`` each, in a rotating order;
-    one untimed run each first."""
-    for cmd, env in cmds.values():
-        timed(cmd, env)
+def interleaved(cmds: dict[str, tuple[list[str], Path]], runs: int) -> dict[str, list[tuple[float, float]]]:
+    """(wall, CPU) seconds of each (command, folder), ``runs`` each, in a rotating order; one
+    untimed run each first."""
+    for cmd, cwd in cmds.values():
+        timed(cmd, cwd)
     out = {name: [] for name in cmds}
     names = list(cmds)
     for r in range(runs):
@@ -99,12 +99,11 @@ def main() -> None:
             np.save(folder / f"cloud_{i:04d}.npy", cloud @ R.T)
         print(f"{cpu_model()}, Python {platform.python_version()}, {args.threads} torch thread(s); "
               f"medians of {args.runs} interleaved runs (s)")
-        cmds = {"import torch": ([sys.executable, "-c", "import torch"], None),
-                "import fliptosee.prior": ([sys.executable, "-c", "import fliptosee.prior"], None),
-                "fliptosee predict cloud.npy --json": ([*fliptosee, str(one), "--json", *weights], None)}
+        cmds = {"import torch": ([sys.executable, "-c", "import torch"], ROOT),
+                "import fliptosee.prior": ([sys.executable, "-c", "import fliptosee.prior"], ROOT),
+                "fliptosee predict cloud.npy --json": ([*fliptosee, str(one), "--json", *weights], ROOT)}
         if args.before:
-            env = {**os.environ, "PYTHONPATH": str(Path(args.before).resolve())}
-            cmds["the same, --before's package"] = ([*fliptosee, str(one), "--json"], env)
+            cmds["the same, --before's package"] = ([*fliptosee, str(one), "--json"], Path(args.before).resolve())
         t = interleaved(cmds, args.runs)
         med = {name: [statistics.median(x[i] for x in v) for i in (0, 1)] for name, v in t.items()}
         print(f"  {'':<36} {'wall':>6}  {'(min)':>7}  {'CPU':>6}")
@@ -130,8 +129,8 @@ def main() -> None:
             s = time.perf_counter()
             prior.propose(p)
             calls.append(time.perf_counter() - s)
-        b = interleaved({"single": ([*fliptosee, str(one), "--json", *weights], None),
-                         "batch": ([*fliptosee, str(folder), "--json", *weights], None)}, args.batch_runs)
+        b = interleaved({"single": ([*fliptosee, str(one), "--json", *weights], ROOT),
+                         "batch": ([*fliptosee, str(folder), "--json", *weights], ROOT)}, args.batch_runs)
         single, batch = (statistics.median(x[0] for x in b[name]) for name in ("single", "batch"))
         propose = statistics.median(calls)
         floor = single + args.clouds * propose

@@ -190,14 +190,20 @@ class DatasetConfig:
             raise ValueError(f"DatasetConfig: id_counts {self.id_counts} and ood_counts {self.ood_counts} "
                              f"share a voxel count, so a shape could land in both ID and OOD")
 
-    def digest(self) -> str:
-        """Hash of every field that changes the table (not ``workers`` or ``out_dir``)."""
+    def table_fields(self) -> dict:
+        """Every field that changes the table, as the table's header records it: not ``workers``,
+        ``out_dir`` or ``ycb_dir``, nor an empty ``shape_counts`` (added with the shapes: the blocks
+        and YCB tables keep their bytes and digests)."""
         d = to_dict(self)
         for k in ("workers", "out_dir", "ycb_dir"):
             d.pop(k)
-        if not d["shape_counts"]:   # added with the shapes: the blocks and YCB tables keep their digests
+        if not d["shape_counts"]:
             d.pop("shape_counts")
-        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+        return d
+
+    def digest(self) -> str:
+        """Hash of :meth:`table_fields`."""
+        return hashlib.sha256(json.dumps(self.table_fields(), sort_keys=True).encode()).hexdigest()[:16]
 
 
 def _require_positive(cfg, *names: str) -> None:

@@ -250,9 +250,7 @@ def merge(config: DatasetConfig, specs: list[dict], meshes: dict[str, str | None
         timings[spec["id"]] = round(shard["wall_time_s"], 3)
     out = Path(config.out_dir)
     header = {"schema": SCHEMA, "dataset": config.name, "config_digest": config.digest(),
-              "config": to_dict(config)}
-    for volatile in ("out_dir", "ycb_dir", "workers"):
-        header["config"].pop(volatile)
+              "config": config.table_fields()}
     write_atomic(out / TABLE_NAME, dumps_table(header, records))
     write_atomic(out / TIMINGS_NAME, json.dumps({"wall_time_s": timings}, indent=0, sort_keys=True) + "\n")
     return out / TABLE_NAME
