@@ -545,6 +545,7 @@ def test_output_and_input_paths_are_checked_before_the_model_loads(checkpoint, c
     empty = tmp_path / "empty"
     empty.mkdir()
     _one_error_line(_predict(empty, "--weights", junk), "empty is a directory without point cloud files")
+    _one_error_line(_predict(path, "--threads", "0", "--weights", junk), "--threads must be >= 1, got 0")
     _one_error_line(_predict(path, "--k", "15", "--weights", checkpoint), "k must be in [1, 14]")
 
 
