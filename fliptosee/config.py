@@ -29,8 +29,6 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
-
 from fliptosee.geometry.modes import EPS_DEG
 
 INPUT_PATH = {"path": "input"}
@@ -452,7 +450,7 @@ def _resolve_input_paths(hint, node, bases: list[Path]) -> None:
             _resolve_input_paths(_child_hint(hint, i), value, bases)
 
 
-def _yaml_problem(exc: yaml.YAMLError) -> str:
+def _yaml_problem(exc) -> str:
     """PyYAML's message on one line, without its "<unicode string>" marks."""
     context, mark = getattr(exc, "context", None), getattr(exc, "context_mark", None)
     if context and mark is not None:
@@ -462,6 +460,8 @@ def _yaml_problem(exc: yaml.YAMLError) -> str:
 
 
 def _read_yaml(path: Path) -> dict:
+    import yaml   # here, not at import: prediction reads no YAML (models/precision imports this module)
+
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except UnicodeDecodeError as exc:
@@ -489,6 +489,8 @@ def load_config(cls, path: str | Path | None = None, overrides: typing.Sequence[
         FileNotFoundError: the YAML file is missing.  ValueError: malformed YAML (naming the file
             and line), a bad override, or a bad field or value (naming the key).
     """
+    import yaml
+
     data: dict = {}
     if path is not None:
         path = Path(path)
