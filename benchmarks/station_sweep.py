@@ -14,7 +14,8 @@ the object settled within 10 deg of the proposal, and the surface coverage; a ru
 that raises is recorded with its error and the others go on.  It prints, per
 method, the share of steps that executed, of executed steps that settled as
 predicted, and the median coverage after the first view and after the last step.
-A step's ``tries`` counts its executions (a failed one re-observes and re-plans).
+A step's ``tries`` counts its executions of a proposal (a failed one re-observes and
+re-plans), and ``intermediate`` its intermediate pick-and-places (a regrasp sequence).
 
 Every infeasible proposal names the constraint that failed
 (:data:`fliptosee.robot.planning.CONSTRAINTS`); a run counts them in ``reasons`` and
@@ -64,7 +65,9 @@ def one_run(unit: tuple[str, str], regrasps: int, ycb_dir: str | None) -> dict:
             result = run(load_config(DemoConfig, DEMO_YAML, overrides), progress=False)
         except Exception as exc:   # recorded, so one object's failure does not hide the others
             return {"object": obj, "method": method, "error": f"{type(exc).__name__}: {exc}"}
-    steps = [{"executed": s.executed, "ok": s.executed.endswith(": ok"), "tries": s.executed.count("; ") + 1,
+    steps = [{"executed": s.executed, "ok": s.chosen is not None,
+              "tries": sum(part.startswith("#") for part in s.executed.split("; ")),
+              "intermediate": len(s.intermediate),
               "settled_as_predicted": s.settled_as_predicted, "coverage": round(s.coverage, 4),
               "settle_error_deg": _round(s.settle_error_deg, 2), "rest_error_deg": _round(s.rest_error_deg, 2),
               "release_gap_mm": _round(s.release_gap_mm, 1),

@@ -51,9 +51,13 @@ def _predict(args: argparse.Namespace) -> int:
     from fliptosee.geometry.cloud_files import cloud_paths, read_cloud
     from fliptosee.geometry.clouds import check_support_plane, clean
 
-    # Every input and output is checked before the model (and torch) loads.
+    # Every input and output is checked before the model loads.
     if args.threads < 1:
         raise ValueError(f"--threads must be >= 1, got {args.threads}")
+    if args.device != "cpu":   # torch is imported here only where CUDA must be asked for
+        from fliptosee.models.precision import resolve_device
+
+        resolve_device(args.device, "--device")
     paths = cloud_paths(args.clouds)
     if args.plot is not None:
         if len(paths) > 1:
@@ -89,7 +93,7 @@ def _predict(args: argparse.Namespace) -> int:
     from fliptosee.prior import PlacementPrior
 
     torch.set_num_threads(args.threads)
-    prior = PlacementPrior.load(args.weights, bf16=args.bf16)
+    prior = PlacementPrior.load(args.weights, bf16=args.bf16, device=args.device)
     for i, (path, points) in enumerate(zip(paths, clouds)):
         proposals = prior.propose(points, k=args.k, ranking=args.ranking, hull=args.hull, mirror=args.mirror)
         if args.json:
@@ -133,12 +137,37 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from fliptosee.eval.calibrate import calibrate
+
+    weights = args.weights
+    if weights is None:
+        from fliptosee.prior import DEFAULT_WEIGHTS
+
+        weights = DEFAULT_WEIGHTS
+    record = calibrate(weights, args.data, args.split, args.views, args.seed, args.label, progress=not args.quiet)
+    for variant, held in record["held_out"].items():
+        for label, r in held.items():
+            print(f"{variant:>5} {label:>11}: held-out ECE {r['ece']:.4f}, Brier {r['brier']:.4f}, "
+                  f"positives {r['positive_rate']:.3f}, mean p_stable true modes {r['mean_p_true_mode']} "
+                  f"vs not {r['mean_p_not_mode']} ({r['n']} proposals)")
+    print(f"calibration ({record['label']}) written to {Path(weights).with_suffix('.json')}")
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
+    import contextlib
+    import json
+    import warnings
+
     from fliptosee.config import load_config
     from fliptosee.robot.config import DemoConfig
-    from fliptosee.robot.demo import run
+    from fliptosee.robot.demo import demo_record, run
 
-    overrides = list(args.set)
+    to_stdout = args.json == "-"   # --json alone: the record is stdout's only text; the rest goes to stderr
+    overrides = list(args.set) + ([] if args.json is None or to_stdout else [f"json={args.json}"])
     for key, value in (("station.object", args.object), ("regrasps", args.regrasps), ("html", args.html),
                        ("method", args.method), ("weights", args.weights), ("out_dir", args.out_dir),
                        ("seed", args.seed)):
@@ -149,13 +178,23 @@ def _demo(args: argparse.Namespace) -> int:
     for flag in ("hull", "mirror"):
         if getattr(args, flag):
             overrides.append(f"{flag}=true")
-    result = run(load_config(DemoConfig, args.config, overrides), progress=not args.quiet)
-    print(f"demo: {len(result.steps) - 1} regrasp steps in {result.seconds:.1f} s; coverage "
-          + " -> ".join(f"{100 * c:.1f} %" for c in result.coverages))
-    for path in [result.html, *result.pngs]:
-        if path is not None:
-            print(path)
+    config = load_config(DemoConfig, args.config, overrides)
+    with warnings.catch_warnings(), contextlib.redirect_stdout(sys.stderr if to_stdout else sys.stdout):
+        warnings.showwarning = _print_warning
+        result = run(config, progress=not args.quiet)
+        print(f"demo: {len(result.steps) - 1} regrasp steps in {result.seconds:.1f} s; coverage "
+              + " -> ".join(f"{100 * c:.1f} %" for c in result.coverages))
+        for path in [result.html, *result.pngs, config.json]:
+            if path is not None:
+                print(path)
+    if to_stdout:
+        print(json.dumps(demo_record(config, result), indent=1))
     return 0
+
+
+def _print_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning as one ``fliptosee: warning:`` line on stderr (in place of Python's two)."""
+    print(f"fliptosee: warning: {' '.join(str(message).split())}", file=sys.stderr)
 
 
 def _executor_args(parser: argparse.ArgumentParser) -> None:
@@ -213,6 +252,9 @@ def main(argv: list[str] | None = None) -> int:
     pr.add_argument("--bf16", action="store_true",
                     help="encoder under bfloat16 autocast, as trained (faster on CPUs with AMX/AVX512-BF16, "
                          "much slower on others: it warns there)")
+    pr.add_argument("--device", choices=["auto", "cpu", "cuda"], default="cpu",
+                    help="where the encoder runs (default cpu; auto: CUDA where torch sees it; cuda: an error "
+                         "where there is none); the heads and the ranking run on the CPU")
     pr.add_argument("--hull", action="store_true",
                     help="the observed hull check: add the visible hull's stable faces to the candidates and "
                          "score all by prior and hull (an extension of the paper; see README)")
@@ -246,10 +288,27 @@ def main(argv: list[str] | None = None) -> int:
     _executor_args(ev)
     ev.set_defaults(func=_evaluate)
 
+    ca = sub.add_parser("calibrate", help="fit P(a proposal is a stable face) on a blocks split; store it in "
+                                          "the weights' model card")
+    ca.add_argument("--weights", default=None, metavar="MODEL.pt",
+                    help="a published checkpoint with its <name>.json card (default: fliptosee/weights/vmf_blocks.pt)")
+    ca.add_argument("--data", default="data/blocks", help="ground-truth table directory (default data/blocks)")
+    ca.add_argument("--split", default="val", help="split to fit on (default val; never ycb, the zero-shot test set)")
+    ca.add_argument("--views", type=int, default=None,
+                    help="a seeded subsample of the split's eval views (default: all)")
+    ca.add_argument("--seed", type=int, default=0, help="seeds the views (as `fliptosee evaluate`), subsample, halves")
+    ca.add_argument("--label", default="mode", choices=["mode", "robust_mode"],
+                    help="what p_stable predicts: within 10 deg of a true mode (default), or of one with "
+                         "tilt robustness >= 0.5")
+    ca.add_argument("--quiet", action="store_true", help="no progress bar")
+    ca.set_defaults(func=_calibrate)
+
     dm = sub.add_parser("demo", help="UR10e + RG6 exploratory regrasps in simulation; Meshcat replay + cloud PNGs")
     dm.add_argument("--config", default=None,
                     help="configs/demo*.yaml (default: built-in L block, 2 regrasps, vmf prior)")
-    dm.add_argument("--object", default=None, help="l_block (default), l_small, or a YCB id (needs FLIPTOSEE_YCB_DIR)")
+    dm.add_argument("--object", default=None,
+                    help="l_block (default), l_small, a YCB id (needs FLIPTOSEE_YCB_DIR), or a mesh file "
+                         "(.obj, .stl, .ply, .off, .glb; metres, or --set station.mesh_scale=0.001 for mm)")
     dm.add_argument("--regrasps", type=int, default=None, help="exploratory regrasps (default 2)")
     dm.add_argument("--html", default=None, metavar="OUT.html",
                     help="static Meshcat replay (default runs/demo/demo.html; --set html=null: no Meshcat)")
@@ -262,6 +321,10 @@ def main(argv: list[str] | None = None) -> int:
     dm.add_argument("--mirror", action="store_true", help="the mirror average of the vmf proposals (see README)")
     dm.add_argument("--out-dir", default=None, help="where the per-step cloud PNGs go (default runs/demo)")
     dm.add_argument("--seed", type=int, default=None, help="the run's seed (default 0)")
+    dm.add_argument("--json", nargs="?", const="-", default=None, metavar="FILE",
+                    help="the run's record as JSON (per step: what was executed, tries, intermediate "
+                         "placements, settled as predicted, settle error, coverage, why nothing was feasible): "
+                         "written to FILE, or alone (or -) printed as stdout's only text, the rest on stderr")
     dm.add_argument("--meshcat", action="store_true", help="serve Meshcat live on localhost; wait for Ctrl-C")
     dm.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides, e.g. planner.ik_starts=4")
     dm.add_argument("--quiet", action="store_true", help="no per-step progress lines")

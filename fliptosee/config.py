@@ -32,7 +32,9 @@ from pathlib import Path
 from fliptosee.geometry.modes import EPS_DEG
 
 INPUT_PATH = {"path": "input"}
-"""Field metadata of a path the run reads: :func:`load_config` resolves it against the config file."""
+"""Field metadata of a path the run reads: :func:`load_config` resolves it against the config file.
+A field that holds a path only for some values adds ``"when": predicate`` (e.g. an object
+name that may be a mesh file); other values are left as written."""
 
 
 @dataclass(frozen=True)
@@ -216,6 +218,16 @@ def check_bf16(value, name: str = "bf16") -> None:
     :func:`fliptosee.models.precision.resolve_bf16`)."""
     if not (isinstance(value, bool) or value == "auto"):
         raise ValueError(f"{name} must be true, false or auto, got {value!r}")
+
+
+DEVICES = ("auto", "cpu", "cuda")
+
+
+def check_device(value, name: str = "device") -> None:
+    """Raise unless ``value`` is a ``device`` setting: ``auto``, ``cpu`` or ``cuda`` (see
+    :func:`fliptosee.models.precision.resolve_device`)."""
+    if not isinstance(value, str) or value not in DEVICES:
+        raise ValueError(f"{name} must be auto, cpu or cuda, got {value!r}")
 
 
 def to_dict(cfg) -> dict:
@@ -439,9 +451,9 @@ def _resolved(value, bases: list[Path]):
 def _resolve_input_paths(hint, node, bases: list[Path]) -> None:
     """Resolve in place every ``INPUT_PATH`` field of the YAML data ``node`` of type ``hint``."""
     if dataclasses.is_dataclass(hint) and isinstance(node, dict):
-        paths = {f.name for f in dataclasses.fields(hint) if f.metadata.get("path") == "input"}
+        paths = {f.name: f.metadata.get("when") for f in dataclasses.fields(hint) if f.metadata.get("path") == "input"}
         for key, value in node.items():
-            if key in paths:
+            if key in paths and (paths[key] is None or paths[key](value)):   # "when": only values that are paths
                 node[key] = _resolved(value, bases)
             else:
                 _resolve_input_paths(_child_hint(hint, key), value, bases)
@@ -560,6 +572,10 @@ class TrainConfig:
             for ``lsg`` the number of hypotheses, a shape of the network.  seed: the one seed of the run.
         threads: torch intra-op threads.  workers: render-cache processes.
         cache_dir: where rendered view caches live (outside git).
+        device: where the encoder trains: ``auto`` (CUDA where torch sees it, else the CPU),
+            ``cpu`` or ``cuda`` (an error where there is none, before any work).  The heads,
+            losses and augmentation stay on the CPU (:mod:`fliptosee.models.train`).  A machine
+            setting: a resumed run may change it, and the config records it as given.
     """
 
     name: str = "tiny_vmf"
@@ -600,6 +616,7 @@ class TrainConfig:
     threads: int = 2
     workers: int = 2
     cache_dir: str = "cache"
+    device: str = "auto"
 
     def __post_init__(self):
         if self.method not in ("vmf", "gmm", "mlp", "lsg"):
@@ -608,6 +625,7 @@ class TrainConfig:
                           "batch_size", "lr", "plateau_patience", "early_stop_patience", "max_epochs",
                           "head_epochs", "head_lr", "head_patience", "eps_deg", "top_k", "threads", "workers")
         check_bf16(self.bf16, "TrainConfig.bf16")
+        check_device(self.device, "TrainConfig.device")
         if self.batch_size < 2:
             raise ValueError(f"TrainConfig.batch_size must be >= 2 (BatchNorm needs two samples), got {self.batch_size}")
         if self.method in ("vmf", "gmm") and self.robustness_heads and self.top_k > self.n_components:

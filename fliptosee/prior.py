@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
 
@@ -27,10 +27,11 @@ import torch
 
 from fliptosee.geometry.clouds import prepare_cloud
 from fliptosee.memory import retain_freed_memory
+from fliptosee.models.calibration import Calibration, read_calibration
 from fliptosee.models.canonical import canonical_yaw, encode_in_K, to_K
 from fliptosee.models.checkpoint import load_checkpoint, load_net, save_checkpoint, write_model_card
 from fliptosee.models.pointnet2 import PointNet2Encoder
-from fliptosee.models.precision import resolve_bf16
+from fliptosee.models.precision import resolve_bf16, resolve_device, to_device
 from fliptosee.models.robustness import RANKINGS, RobustnessHead
 from fliptosee.rescoring import MIRROR, HullCheck, MirrorAverage, Rescoring, rescore
 
@@ -53,6 +54,10 @@ class Proposal:
         score: the ranking score (density, log q or their sum; plus log(hull + HULL_FLOOR)
             with the hull check).
         hull: with the hull check, the observed hull's landing probability for this normal.
+        p_stable: the probability that the normal is a stable face of the object, from the
+            calibration of these scores in the weights' model card
+            (:mod:`fliptosee.models.calibration`); None without one, with the mirror average
+            (other scores than were calibrated) or without the robustness head it was fitted on.
     """
 
     normal_C: np.ndarray
@@ -60,6 +65,7 @@ class Proposal:
     robustness: float | None
     score: float
     hull: float | None = None
+    p_stable: float | None = None
 
     def to_dict(self) -> dict:
         d = {"normal": [round(float(x), 6) for x in self.normal_C], "density": round(self.density, 6),
@@ -67,6 +73,8 @@ class Proposal:
              "score": round(self.score, 6)}
         if self.hull is not None:
             d["hull"] = round(self.hull, 6)
+        if self.p_stable is not None:
+            d["p_stable"] = round(self.p_stable, 6)
         return d
 
 
@@ -158,19 +166,28 @@ class PreparedClouds:
 
 
 class PlacementPrior:
-    """A trained network (vMF/GMM prior with an optional robustness head, or a regressor)."""
+    """A trained network (vMF/GMM prior with an optional robustness head, or a regressor).
 
-    def __init__(self, net: torch.nn.Module, checkpoint: dict, robustness: str | None, bf16: bool | str = False):
+    Its encoder runs on :attr:`device`; the clouds' preparation, FPS / ball-query indices,
+    heads, ranking and rescoring stay on the CPU, so every output is a CPU tensor or numpy array.
+    """
+
+    def __init__(self, net: torch.nn.Module, checkpoint: dict, robustness: str | None, bf16: bool | str = False,
+                 device: str = "cpu"):
+        self.device = resolve_device(device)
         self.net = net.eval()
+        self.net.encoder.to(self.device)
         self.checkpoint = checkpoint
         self.robustness = robustness
-        self.bf16 = resolve_bf16(bf16)
+        self.bf16 = resolve_bf16(bf16, self.device)
         self.n_points = int(checkpoint["train_config"]["n_points"])
         self.top_k = int(checkpoint["train_config"]["top_k"])   # the candidates the robustness heads were trained on
+        self.calibration: dict[str, Calibration] = {}   # by variant; load() reads the model card's
 
     @classmethod
     def load(cls, path: str | Path | None = None, robustness: str | None = "candidate_aligned",
-             bf16: bool | str = False, retain_memory: bool = True) -> "PlacementPrior":
+             bf16: bool | str = False, retain_memory: bool = True, device: str = "cpu",
+             calibration: bool = True) -> "PlacementPrior":
         """Load a checkpoint (``model.pt`` of ``fliptosee train``); no path: the committed weights.
 
         Args:
@@ -183,7 +200,18 @@ class PlacementPrior:
             retain_memory: let glibc keep freed memory for reuse, for the whole process
                 (:func:`fliptosee.memory.retain_freed_memory`), so that a batch-1 call
                 stops faulting its activations back in (BUILD-NOTES, "Speed: prediction").
+            device: where the encoder runs: ``cpu`` (the default: a batch-1 prediction is
+                milliseconds there), ``cuda``, or ``auto`` (CUDA where torch sees it).  On CUDA,
+                ``bf16="auto"`` asks the GPU.  The checkpoint is read onto the CPU whatever
+                device saved it.
+            calibration: read the model card's calibration (:func:`card_calibration`), so that
+                proposals carry ``p_stable``; False: none (``fliptosee calibrate`` refits it).
+
+        Raises:
+            ValueError: ``device`` is not auto, cpu or cuda, or ``cuda`` where there is none
+                (before the checkpoint is read); a model card whose calibration is malformed or stale.
         """
+        resolve_device(device)
         if path is None and not DEFAULT_WEIGHTS.is_file():
             raise FileNotFoundError(f"no committed weights at {DEFAULT_WEIGHTS} yet; train one with "
                                     f"`fliptosee train --config configs/train_vmf.yaml` and pass its model.pt")
@@ -205,7 +233,10 @@ class PlacementPrior:
             net.robustness = head.eval()
         if retain_memory:
             retain_freed_memory()
-        return cls(net, ck, robustness, bf16)
+        prior = cls(net, ck, robustness, bf16, device)
+        if calibration:
+            prior.calibration = card_calibration(path)
+        return prior
 
     @cached_property
     def weights_digest(self) -> str:
@@ -215,13 +246,17 @@ class PlacementPrior:
         for name, value in self.net.state_dict().items():
             if not name.startswith("robustness."):
                 h.update(name.encode())
-                h.update(value.detach().contiguous().numpy().tobytes())
+                h.update(value.detach().cpu().contiguous().numpy().tobytes())
         return h.hexdigest()[:16]
 
     def _forward(self, batch: torch.Tensor, indices: tuple | None = None,
                  R_CK: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-        """The network on prepared clouds (B, n_points, 3); ``indices``, ``R_CK``: theirs, if known."""
-        return self.net.decode(*encode_in_K(self.net.encoder, batch, indices, self.bf16, R_CK))
+        """The network on prepared clouds (B, n_points, 3); ``indices``, ``R_CK``: theirs, if known.
+
+        The encoder runs on :attr:`device`, the heads on the CPU (moves to the CPU are no-ops)."""
+        h, R_CK = encode_in_K(self.net.encoder, batch.to(self.device), to_device(indices, self.device), self.bf16,
+                              to_device(R_CK, self.device))
+        return self.net.decode(h.cpu(), R_CK.cpu())
 
     def _check_request(self, k: int, ranking: str, hull: bool, mirror: bool) -> None:
         if ranking not in RANKINGS:
@@ -334,12 +369,22 @@ class PlacementPrior:
         if hull:
             rescorings.append(HullCheck(clouds.hull_faces()))
         if rescorings:
-            return [_proposals(r["normals"], r["density"], r.get("q"), r["scores"], r.get("hull"))
-                    for r in rescore(self.net, out, p["normals"], k, ranking, rescorings)]
+            return self._with_p_stable([_proposals(r["normals"], r["density"], r.get("q"), r["scores"], r.get("hull"))
+                                        for r in rescore(self.net, out, p["normals"], k, ranking, rescorings)],
+                                       hull, out_mirror is not None)
         p = {name: v.numpy() for name, v in p.items()}
         q = np.exp(p["log_q"]) if "log_q" in p else None
-        return [_proposals(p["normals"][b], p["density"][b], None if q is None else q[b], p["scores"][b])
-                for b in range(len(clouds))]
+        return self._with_p_stable([_proposals(p["normals"][b], p["density"][b], None if q is None else q[b],
+                                               p["scores"][b]) for b in range(len(clouds))], hull, False)
+
+    def _with_p_stable(self, batch: list[list[Proposal]], hull: bool, mirror: bool) -> list[list[Proposal]]:
+        """The proposals with ``p_stable`` from the calibration of their variant (``hull`` or
+        ``plain``) where this prior ranks with the head it was fitted on; the mirror average has none."""
+        cal = None if mirror else self.calibration.get("hull" if hull else "plain")
+        if cal is None or cal.head != self.robustness:
+            return batch
+        return [[replace(p, p_stable=cal.probability(p.density, p.robustness, p.hull)) for p in props]
+                for props in batch]
 
     def _propose_net(self, out: dict[str, torch.Tensor], k: int, ranking: str) -> dict[str, torch.Tensor]:
         """The network's k proposals: a mixture prior reranks the heads' K candidates, then cuts to
@@ -361,6 +406,31 @@ class PlacementPrior:
         with torch.no_grad():
             out = self._encode([points_C], seed, keep_order=False, mirror=False)[1]
         return {k: v[0].numpy() for k, v in self.net.mixture_C(out).items()}
+
+
+def card_calibration(path: Path) -> dict[str, Calibration]:
+    """The calibrations in the model card beside a checkpoint (``<path>.json``), by variant; {} without one.
+
+    Raises:
+        ValueError: naming the card, if its calibration is malformed or was fitted for other
+            weights (its ``fit.weights_sha256`` is not the checkpoint file's).
+    """
+    import json
+
+    card_path = path.with_suffix(".json")
+    if not card_path.is_file():
+        return {}
+    try:
+        card = json.loads(card_path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{card_path}: not a JSON model card ({e})") from e
+    calibration = read_calibration(card, str(card_path))
+    if calibration:
+        fitted = card["calibration"].get("fit", {}).get("weights_sha256")
+        if fitted != hashlib.sha256(path.read_bytes()).hexdigest():
+            raise ValueError(f"{card_path}: its calibration was fitted for other weights than {path} "
+                             f"(rerun `fliptosee calibrate --weights {path}`)")
+    return calibration
 
 
 def publish(checkpoint: str | Path, name: str | None = None, weights_dir: str | Path = WEIGHTS_DIR) -> Path:

@@ -29,7 +29,7 @@ import re
 from dataclasses import dataclass, field
 
 from fliptosee.baselines.geometric import GEOMETRIC_METHODS
-from fliptosee.config import INPUT_PATH, from_dict
+from fliptosee.config import INPUT_PATH, check_device, from_dict
 
 RANKINGS = ("density", "robustness", "joint")          # fliptosee.models.robustness.RANKINGS
 HEADS = ("candidate_aligned", "mode_supervised")       # robustness heads in a model.pt
@@ -172,6 +172,11 @@ class EvalConfig:
         max_targets: 0 (default): every alternative mode of a placement is a target, so
             Recall@k's denominator is all of them; n > 0: only the n most frequent, as in
             training (14 there), which leaves a placement's rarest modes out of Recall@k.
+        device: where each worker runs the learned priors' encoder (``PlacementPrior.load``):
+            ``cpu`` (the default: the Drake verification, on the CPU, is most of the time, and
+            each worker on a GPU holds its own CUDA context), ``cuda`` (an error where there is
+            none, before any work) or ``auto`` (CUDA where torch sees it).  The results do not
+            depend on it beyond float rounding.
     """
 
     name: str = "eval"
@@ -187,6 +192,7 @@ class EvalConfig:
     seed: int = 0
     stop_at_first_success: bool = True
     max_targets: int = 0
+    device: str = "cpu"
 
     def __post_init__(self):
         # Mappings, as EvalConfig(sets=[{...}]) gives them (load_config gives EvalSets already).
@@ -224,6 +230,7 @@ class EvalConfig:
             raise ValueError(f"EvalConfig.stop_at_first_success must be true or false, got {self.stop_at_first_success!r}")
         if not self.results_dir:
             raise ValueError("EvalConfig.results_dir must be a directory, got ''")
+        check_device(self.device, "EvalConfig.device")
 
     @property
     def k_max(self) -> int:

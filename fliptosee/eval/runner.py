@@ -201,7 +201,7 @@ def _prior(path: str, head: str | None):
     if key not in _STATE:
         from fliptosee.prior import PlacementPrior
 
-        _STATE[key] = PlacementPrior.load(path, robustness=head)
+        _STATE[key] = PlacementPrior.load(path, robustness=head, device=_STATE["config"].device)
     return _STATE[key]
 
 
@@ -377,6 +377,10 @@ def run(config: EvalConfig, progress: bool = True, executor: str = "local", addr
          "summary_seconds": of it, after the last object (metrics, result files, reports)}.
     """
     t0 = time.perf_counter()
+    if config.device != "cpu":   # `cuda` without one fails before any work
+        from fliptosee.models.precision import resolve_device
+
+        resolve_device(config.device, "EvalConfig.device")
     tables = check_inputs(config)
     if config.cache_dir:   # what workers killed mid-write left (a rerun redoes their drops); sets may share a table
         for digest in {t.header["config_digest"] for t in tables.values()}:

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import trimesh
 
-from fliptosee.geometry.objects import RigidObject, rigid_object_from_mesh
+from fliptosee.geometry.objects import RigidObject, read_mesh, rigid_object_from_mesh
 
 YCB_DIR_ENV = "FLIPTOSEE_YCB_DIR"
 MESH_FILENAME = "textured.obj"
@@ -113,10 +113,10 @@ def load_ycb_mesh(ycb_id: str, root: str | Path | None = None,
                   min_body_fraction: float = MIN_BODY_FACE_FRACTION) -> trimesh.Trimesh:
     """Load one YCB scan as a watertight, outward-oriented surface (metres, scan frame).
 
-    Steps: load geometry only (texture and normals are dropped), merge coincident
-    vertices, drop degenerate and duplicate faces, split into edge-connected bodies,
-    and keep every body with at least ``min_body_fraction`` of the largest body's
-    faces, each turned to enclose positive volume.  Kept bodies are disjoint in this
+    Steps: read the cleaned triangles (:func:`fliptosee.geometry.objects.read_mesh`: geometry
+    only, coincident vertices merged, degenerate and duplicate faces dropped), split them
+    into edge-connected bodies, and keep every body with at least ``min_body_fraction`` of
+    the largest body's faces, each turned to enclose positive volume.  Kept bodies are disjoint in this
     set (022_windex_bottle: bottle plus spray head, 2 cm gap; 028_skillet_lid: lid
     plus knob), so together they are one rigid object with well-defined mass
     properties.  ``min_body_fraction=1.0`` keeps only the largest body.
@@ -129,18 +129,13 @@ def load_ycb_mesh(ycb_id: str, root: str | Path | None = None,
         Mesh with (V, 3) float vertices in metres and (F, 3) int faces.
     Raises:
         FileNotFoundError: if the folder or the id is missing.
-        ValueError: if ``min_body_fraction`` is out of range, or the kept bodies do not
+        ValueError: if ``min_body_fraction`` is out of range, the file is unreadable or holds
+            no triangles (:func:`~fliptosee.geometry.objects.read_mesh`), or the kept bodies do not
             form a closed, consistently wound surface.
     """
     if not 0 < min_body_fraction <= 1:
         raise ValueError(f"min_body_fraction must be in (0, 1], got {min_body_fraction}")
-    loaded = trimesh.load(mesh_file(ycb_id, root), force="mesh", process=False)
-    loaded.merge_vertices(merge_tex=True, merge_norm=True)
-    mesh = trimesh.Trimesh(vertices=loaded.vertices, faces=loaded.faces, process=False)
-    mesh.update_faces(mesh.nondegenerate_faces())
-    mesh.update_faces(mesh.unique_faces())
-    mesh.remove_unreferenced_vertices()
-
+    mesh = read_mesh(mesh_file(ycb_id, root))
     bodies = mesh.split(only_watertight=False)
     largest = max(len(b.faces) for b in bodies)
     kept = [b for b in bodies if len(b.faces) >= min_body_fraction * largest]

@@ -1,4 +1,4 @@
-"""``fliptosee train``: the prior, then its robustness heads, on CPU, top to bottom.
+"""``fliptosee train``: the prior, then its robustness heads, top to bottom.
 
 1. Render caches (train: ``train_views`` views per placement; val: the 4 eval views),
    then the FPS / ball-query indices of every cached cloud, once.  Both depend on
@@ -16,7 +16,24 @@
    head is trained on candidate-aligned targets and one mode-supervised.
 Each epoch writes ``last.pt`` (resumable) and the best one ``best.pt``; a
 checkpoint (:mod:`fliptosee.models.checkpoint`) carries the model args, the train
-config, the RNG states and the table digest.  ``log.csv`` and ``curve.png`` record the run.
+config, the RNG states and the table digest.  ``log.csv`` and ``curve.png`` record the run:
+per epoch, ``time_s`` is the wall-clock seconds of training so far and ``cpu_hours`` the
+CPU-hours so far, defined as core-hours: each leg's wall-clock hours times its torch
+intra-op threads (``torch.get_num_threads()``), summed over the resumed legs (both continue
+from ``last.pt``); ``cpu_kind`` names the machine of the epoch
+(:func:`~fliptosee.models.precision.device_kind`: ``AMX``, ``AVX512-BF16``, ``AVX2``, or
+``CUDA <GPU>``).  Both clocks count the epochs (training, validation, checkpoints), not the
+one-off render caches and indices that runs share.  ``benchmarks/learning_curve.py`` plots
+runs against CPU-hours.
+
+Device (``TrainConfig.device``, :func:`~fliptosee.models.precision.resolve_device`): the
+encoder, nearly all of the work, runs there; the heads, losses, augmentation, RNG and
+cached indices stay on the CPU, so the data path and the random draws are the same on every
+device, and checkpoints hold CPU tensors (a run from CUDA loads and resumes on a CPU).  Per
+device: ``bf16: auto`` asks the GPU on CUDA; ``torch.compile`` and the fused (torch's)
+BatchNorm apply on both as set (cuDNN's BatchNorm is the fused one on CUDA); the thread count
+still sets the CPU's share.  On CUDA ``cpu_hours`` is still wall-clock hours times threads:
+compare curves of one ``cpu_kind`` only.
 """
 
 from __future__ import annotations
@@ -42,7 +59,7 @@ from fliptosee.data.table import GroundTruthTable
 from fliptosee.models.canonical import encode_in_K, to_K
 from fliptosee.models.checkpoint import build_net, load_checkpoint, model_args, save_checkpoint, write_model_card
 from fliptosee.models.pointnet2 import SAIndices
-from fliptosee.models.precision import resolve_bf16
+from fliptosee.models.precision import device_kind, resolve_bf16, resolve_device, to_device
 from fliptosee.models.prior import PlacementPriorNet
 from fliptosee.models.regression import REGRESSORS
 from fliptosee.models.robustness import (RobustnessHead, candidate_aligned_targets, mode_supervised_targets,
@@ -146,12 +163,16 @@ def take_indices(cached: tuple[np.ndarray, ...], rows: np.ndarray) -> tuple[SAIn
     return SAIndices(c1, n1), SAIndices(c2, n2)
 
 
-def forward(net: nn.Module, encoder, points: Tensor, indices, bf16: bool) -> dict[str, Tensor]:
+def forward(net: nn.Module, encoder, points: Tensor, indices, bf16: bool,
+            device: torch.device = torch.device("cpu")) -> dict[str, Tensor]:
     """``net(points, indices)`` through ``encoder`` (e.g. compiled), optionally under bf16 autocast.
 
-    Autocast covers the encoder only: the heads and losses run in float32.
+    Autocast covers the encoder only: the heads and losses run in float32.  The encoder runs
+    on ``device`` (where the caller put it); its feature comes back to the CPU, where the heads
+    and losses run (on the CPU every move is a no-op).
     """
-    return net.decode(*encode_in_K(encoder, points, indices, bf16))
+    h, R_CK = encode_in_K(encoder, points.to(device), to_device(indices, device), bf16)
+    return net.decode(h.cpu(), R_CK.cpu())
 
 
 @torch.no_grad()
@@ -162,8 +183,10 @@ def evaluate(net: nn.Module, cache: ViewCache, eps_rad: float, rows: np.ndarray 
     Args:
         rows: the cache rows to evaluate (default all).  indices: :func:`cache_indices`
             of exactly those rows, in that order (default: computed on the fly).
+    The encoder runs where its parameters are (:func:`forward`).
     """
     net.eval()
+    device = next(net.encoder.parameters()).device
     rows = np.arange(len(cache)) if rows is None else rows
     losses, hits = [], []
     for b in _batches(len(rows), batch_size, None):
@@ -171,7 +194,7 @@ def evaluate(net: nn.Module, cache: ViewCache, eps_rad: float, rows: np.ndarray 
         points = torch.from_numpy(cache.points_C[idx])
         e = cache.entry[idx]
         targets, mask = torch.from_numpy(cache.targets_C[e]), torch.from_numpy(cache.target_mask[e])
-        out = forward(net, net.encoder, points, take_indices(indices, b) if indices else None, bf16)
+        out = forward(net, net.encoder, points, take_indices(indices, b) if indices else None, bf16, device)
         losses.append(float(net.nll(out, targets, mask)) * len(idx))
         hits.append(success_at_1(net, out, targets, mask, eps_rad))
     return {"loss": sum(losses) / len(rows), "success1": float(torch.cat(hits).float().mean())}
@@ -228,19 +251,26 @@ def cosine_lr(cfg: TrainConfig, start_lr: float, epoch: int, i: int, steps_per_e
 # What a resumed run may change: the run's place, its machine settings, the schedule (lr, mirroring) from here on,
 # when to stop and the heads.  Anything else (data, model, optimiser, sampling) must be the checkpoint's.
 RESUMABLE_CHANGES = frozenset({
-    "name", "out_dir", "cache_dir", "threads", "workers", "compile", "bf16", "max_epochs", "cosine_from_epoch",
+    "name", "out_dir", "cache_dir", "threads", "workers", "device", "compile", "bf16", "max_epochs", "cosine_from_epoch",
     "cosine_restarts", "restart_lr", "mirror_from_epoch", "time_budget_min", "early_stop_patience", "plateau_patience",
     "robustness_heads", "head_epochs", "head_lr", "head_patience", "top_k"})   # top_k: not for LSG (below)
 
 
 def _check_resume(ck: dict, cfg: TrainConfig, table_digest: str | None, path: Path) -> None:
-    """Refuse to resume ``path`` under another table or a config that trains something else."""
+    """Refuse to resume ``path`` under another table or a config that trains something else.
+
+    ``data`` is a path as the leg's working directory saw it (a config read from elsewhere
+    gives it absolute): where both digests are known, the same table digest is the same data
+    wherever the table is found; without them the paths must match.
+    """
     if table_digest and ck.get("table_digest") and ck["table_digest"] != table_digest:
         raise ValueError(f"{path} was trained on table {ck['table_digest']}, not {table_digest}: "
                          f"the data changed; use another run name (or delete the run) to start afresh")
     now = to_dict(cfg)
     # An LSG's top_k is its number of hypotheses, a shape of the network.
     resumable = RESUMABLE_CHANGES - {"top_k"} if cfg.method in REGRESSORS else RESUMABLE_CHANGES
+    if table_digest and ck.get("table_digest"):   # equal: checked above
+        resumable = resumable | {"data"}
     changed = sorted(k for k in set(now) | set(ck["train_config"])
                      if k not in resumable and now.get(k) != ck["train_config"].get(k))
     if changed:
@@ -255,18 +285,22 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
 
     A resumed run must train the same thing (:data:`RESUMABLE_CHANGES` lists what may differ)
     on the same table (``table_digest``, recorded in every checkpoint); a run that has
-    already stopped (early stopping, time budget, ``max_epochs``) trains no further epoch."""
+    already stopped (early stopping, time budget, ``max_epochs``) trains no further epoch.
+    ``net.encoder`` moves to ``cfg.device``; the rest of ``net`` stays on the CPU."""
     eps = math.radians(cfg.eps_deg)
+    device = resolve_device(cfg.device, "TrainConfig.device")
+    net.encoder.to(device)
     auto = cfg.bf16 == "auto"
-    cfg = replace(cfg, bf16=resolve_bf16(cfg.bf16))   # the checkpoints (and so the model card) record what ran
+    cfg = replace(cfg, bf16=resolve_bf16(cfg.bf16, device))   # the checkpoints (and so the model card) record what ran
     if auto and progress:
-        tqdm.write(f"bf16: auto -> {'bf16 autocast' if cfg.bf16 else 'float32 (no native bf16 on this CPU)'}")
+        tqdm.write(f"bf16: auto -> {'bf16 autocast' if cfg.bf16 else f'float32 (no native bf16 on this {device.type})'}")
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     plateau = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=cfg.plateau_patience)
     np_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1]))
     gen = torch.Generator().manual_seed(cfg.seed)
     start_epoch, step, best, since_best, rows = 0, 0, {"loss": math.inf, "success1": 0.0, "epoch": -1}, 0, []
     elapsed0 = 0.0   # training seconds of the earlier legs (the time budget spans them)
+    cpu_hours0 = 0.0   # and their CPU-hours (wall-clock hours x threads, leg by leg)
     decay_lr = None   # the lr the cosine starts from (set when it starts)
     last = run_dir / "last.pt"
     remove_stale_temporaries(run_dir)   # a checkpoint a killed leg was writing
@@ -281,6 +315,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
                                                     ck["log"])
         decay_lr = ck.get("decay_lr")
         elapsed0 = ck.get("elapsed_s", rows[-1]["time_s"] if rows else 0.0)   # the log's time_s is rounded
+        cpu_hours0 = ck.get("cpu_hours", elapsed0 / 3600 * ck["train_config"]["threads"])   # a run from before
     n_entries = len(train.targets_C)
     steps_per_epoch = sum(1 for _ in _train_batches(n_entries, cfg.batch_size, None))
     views_of = _views_per_entry(train)
@@ -288,6 +323,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
     vrows = val_rows(cfg, val)
     val_idx = cache_indices(net, val.points_C[vrows], progress=progress, desc="val indices", root=cfg.cache_dir)
     encoder = torch.compile(net.encoder) if cfg.compile else net.encoder   # shares parameters
+    threads, kind = torch.get_num_threads(), device_kind(device)
     t0 = time.perf_counter()
     bar = tqdm(range(start_epoch, cfg.max_epochs), desc=f"train {cfg.name}", unit="ep", disable=not progress)
     for epoch in bar:
@@ -312,7 +348,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
             points, targets = yaw_batch(torch.from_numpy(train.points_C[s]), torch.from_numpy(train.targets_C[idx]),
                                         gen, cfg.jitter_sigma, mirror)
             mask = torch.from_numpy(train.target_mask[idx])
-            out = forward(net, encoder, points, take_indices(train_idx, s), cfg.bf16)
+            out = forward(net, encoder, points, take_indices(train_idx, s), cfg.bf16, device)
             loss = net.nll(out, targets, mask)
             if not torch.isfinite(loss):
                 raise FloatingPointError(f"{cfg.name}: non-finite training loss ({loss.item()}) at epoch {epoch}, "
@@ -326,24 +362,28 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
         if not cosine:
             plateau.step(metrics["loss"])
         elapsed = elapsed0 + time.perf_counter() - t0
+        cpu_hours = cpu_hours0 + (elapsed - elapsed0) / 3600 * threads
         rows.append({"epoch": epoch, "step": step, "lr": opt.param_groups[0]["lr"], "train_loss": total / max(count, 1),
-                     "val_loss": metrics["loss"], "val_success1": metrics["success1"], "time_s": round(elapsed, 1)})
+                     "val_loss": metrics["loss"], "val_success1": metrics["success1"], "time_s": round(elapsed, 1),
+                     "cpu_hours": round(cpu_hours, 6), "cpu_kind": kind})
         improved = metrics["loss"] < best["loss"]
         if improved:
             best, since_best = {**metrics, "epoch": epoch}, 0
         else:
             since_best += 1
-        payload = {"model_args": model_args(cfg), "train_config": to_dict(cfg), "state_dict": net.state_dict(),
-                   "optimizer": opt.state_dict(), "plateau": plateau.state_dict(), "rng": _rng_state(np_rng, gen),
+        payload = {"model_args": model_args(cfg), "train_config": to_dict(cfg),
+                   "state_dict": to_device(net.state_dict(), "cpu"), "optimizer": to_device(opt.state_dict(), "cpu"),
+                   "plateau": plateau.state_dict(), "rng": _rng_state(np_rng, gen),
                    "epoch": epoch, "step": step, "best": best, "since_best": since_best, "log": rows,
-                   "decay_lr": decay_lr, "table_digest": table_digest, "elapsed_s": elapsed}
+                   "decay_lr": decay_lr, "table_digest": table_digest, "elapsed_s": elapsed, "cpu_hours": cpu_hours}
         save_checkpoint(last, payload)
         if improved:
             save_checkpoint(run_dir / "best.pt", payload)
         bar.set_postfix(loss=f"{rows[-1]['train_loss']:.3f}", val=f"{metrics['loss']:.3f}",
                         s1=f"{metrics['success1']:.3f}")
     log = io.StringIO(newline="")
-    writer = csv.DictWriter(log, fieldnames=list(rows[0]))
+    # Every column of any row: a run resumed from before a column existed leaves its first rows blank there.
+    writer = csv.DictWriter(log, fieldnames=list(dict.fromkeys(k for r in rows for k in r)), restval="")
     writer.writeheader()
     writer.writerows(rows)
     write_atomic(run_dir / "log.csv", log.getvalue())
@@ -367,16 +407,18 @@ class Features:
 @torch.no_grad()
 def prior_features(net: PlacementPriorNet, cache: ViewCache, k: int, batch_size: int = 128,
                    progress: bool = False, desc: str = "features", root: str | Path | None = None) -> Features:
-    """Features of every cached cloud, float32 and un-augmented, as at inference.
+    """Features of every cached cloud, float32 and un-augmented, as at inference, on the CPU.
 
     Args:
         root: where :func:`cache_indices` keeps the clouds' indices (computed if absent).
     """
+    device = next(net.encoder.parameters()).device
     net.eval()
     indices = cache_indices(net, cache.points_C, root=root)
     hs, cands, frames = [], [], []
     for idx in tqdm(list(_batches(len(cache), batch_size, None)), desc=desc, unit="batch", disable=not progress):
-        out = net(torch.from_numpy(cache.points_C[idx]), take_indices(indices, idx))
+        out = forward(net, net.encoder, torch.from_numpy(cache.points_C[idx]), take_indices(indices, idx), False,
+                      device)
         hs.append(out["h"])
         cands.append(net.propose(out, k=k)["normals"])
         frames.append(out["R_CK"])
@@ -470,6 +512,7 @@ def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> 
     Args:
         command: the command line that asked for it, recorded in the model card.
     """
+    resolve_device(cfg.device, "TrainConfig.device")   # `cuda` without one fails before any work
     with torch.random.fork_rng(devices=[]):   # seeds the run, then gives the caller its global RNG back
         torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)

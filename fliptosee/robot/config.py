@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fliptosee.config import INPUT_PATH
+from fliptosee.geometry.objects import is_mesh_path
 
 
 def _positive(cfg, *names: str) -> None:
@@ -63,9 +64,24 @@ class StationConfig:
     """The simulated station: UR10e + RG6 on a table, one object, one fixed depth camera.
 
     Attributes:
-        object: ``l_block`` / ``l_small`` (embedded polycubes) or a YCB id (needs ``ycb_dir``
-            or ``$FLIPTOSEE_YCB_DIR``).
-        ycb_dir: YCB mesh root.  voxel_edge: polycube voxel edge (m).  density: kg/m^3.
+        object: ``l_block`` / ``l_small`` (embedded polycubes), a YCB id (needs ``ycb_dir``
+            or ``$FLIPTOSEE_YCB_DIR``), or a mesh file of one's own (``.obj``, ``.stl``, ``.ply``,
+            ``.off``, ``.glb``; :func:`fliptosee.geometry.objects.mesh_file_object`).  A mesh file
+            is read in metres times ``mesh_scale``, in its own frame; it must be 1 cm to 1 m
+            across after scaling.  A closed surface gives its own centre of mass and inertia;
+            an open one (a scan with holes, a triangle soup) those of its convex hull, with a
+            warning on stderr.  It starts resting on its ``start_face`` (as a YCB scan: the
+            hull's stable faces merged as in ``configs/ycb.yaml``).  A broken file (missing,
+            unreadable, empty, flat, out of size) is refused before the station is built.
+            A relative path in a config file is read from the file's folder, then its
+            repository, as the other input paths (``INPUT_PATH``); on the command line, from
+            the working directory.
+        ycb_dir: YCB mesh root.  voxel_edge: polycube voxel edge (m).
+        density: kg/m^3, uniform, for every object (YCB scans: see
+            :data:`fliptosee.geometry.ycb.DEFAULT_DENSITY`).
+        mass: kg; when set, the object's mass, in place of the one ``density`` gives (the
+            inertia scales with it: the density stays uniform).  None: from ``density``.
+        mesh_scale: metres per unit of a mesh file (0.001 for a millimetre mesh); 1 otherwise.
         object_xy: where the object starts on the table (m).  start_yaw_deg: its yaw (deg).
         start_face: index of the starting stable face, by decreasing quasi-static probability.
         time_step: SAP step (s).  friction: object-table Coulomb friction.
@@ -82,10 +98,12 @@ class StationConfig:
         crop_min_W, crop_max_W: the box that segments the object's points from the scene.
     """
 
-    object: str = "l_block"
+    object: str = field(default="l_block", metadata={**INPUT_PATH, "when": is_mesh_path})
     ycb_dir: str | None = field(default=None, metadata=INPUT_PATH)
     voxel_edge: float = 0.04
     density: float = 500.0
+    mass: float | None = None
+    mesh_scale: float = 1.0
     object_xy: tuple[float, float] = (0.65, 0.0)
     start_yaw_deg: float = 20.0
     start_face: int = 0
@@ -109,6 +127,12 @@ class StationConfig:
         if not 25.0 <= self.grip_force <= 120.0:
             raise ValueError(f"StationConfig.grip_force must be within the RG6's 25-120 N (data sheet), "
                              f"got {self.grip_force!r}")
+        if self.mass is not None:
+            _positive(self, "mass")
+        _positive(self, "mesh_scale")
+        if self.mesh_scale != 1.0 and not is_mesh_path(self.object):
+            raise ValueError(f"StationConfig.mesh_scale applies to a mesh file object only, got "
+                             f"mesh_scale={self.mesh_scale!r} with object {self.object!r}")
         _vector(self, "object_xy", 2)
         _vector(self, "crop_min_W", 3)
         _vector(self, "crop_max_W", 3)
@@ -141,6 +165,11 @@ class PlannerConfig:
             120).
         place_gap: place by contact: the predicted support face is lowered to this height
             above the table (m) before the gripper opens.
+        max_intermediate: intermediate placements per exploration step when no single
+            pick-and-place reaches an unvisited proposal (0: never search;
+            :mod:`fliptosee.robot.regrasp_graph`).  Their cost is a planner per reached
+            intermediate and a feasibility check per edge tested.
+        max_intermediate_nodes: candidate intermediate placements per search.
     """
 
     place_region_min: tuple[float, float] = (0.55, -0.12)
@@ -156,6 +185,8 @@ class PlannerConfig:
     max_grasps: int = 24
     approach_limit_deg: float = 100.0
     place_gap: float = 0.003
+    max_intermediate: int = 2
+    max_intermediate_nodes: int = 4
 
     def __post_init__(self):
         _vector(self, "place_region_min", 2)
@@ -171,6 +202,10 @@ class PlannerConfig:
                              f"from under the object), got {self.approach_limit_deg!r}")
         if self.ik_starts < 0:
             raise ValueError(f"PlannerConfig.ik_starts must be >= 0, got {self.ik_starts}")
+        if self.max_intermediate < 0:
+            raise ValueError(f"PlannerConfig.max_intermediate must be >= 0, got {self.max_intermediate}")
+        if self.max_intermediate_nodes < 1:
+            raise ValueError(f"PlannerConfig.max_intermediate_nodes must be >= 1, got {self.max_intermediate_nodes}")
         if self.kto_control_points < 4:
             raise ValueError(f"PlannerConfig.kto_control_points must be >= 4 (cubic B-spline), "
                              f"got {self.kto_control_points}")
@@ -196,6 +231,8 @@ class DemoConfig:
         html: static Meshcat replay written here (None: no Meshcat at all).
         out_dir: PNGs of the cumulative cloud per step go here.  Both default under
             ``runs/demo/`` (git-ignored), relative to the working directory.
+        json: the run's record as JSON (:func:`fliptosee.robot.demo.demo_record`) is written
+            here, atomically, relative to the working directory (None: not written).
         meshcat: serve Meshcat live on localhost and wait for Ctrl-C at the end.
         settle_time: simulated seconds to let the object settle after release.
         registration: ``estimate`` (free-space-consistency search + ICP around the planned
@@ -214,6 +251,7 @@ class DemoConfig:
     max_tries: int = 3
     html: str | None = "runs/demo/demo.html"
     out_dir: str = "runs/demo"
+    json: str | None = None
     meshcat: bool = False
     settle_time: float = 1.5
     registration: str = "estimate"

@@ -10,20 +10,26 @@
 the object settle, takes the first view (step 0), then performs ``regrasps`` exploration
 steps (:class:`fliptosee.robot.regrasp.Explorer`, which reads the system's ``proposals``
 port after each capture), prints the step table, then writes one PNG of the cumulative
-cloud per step and the static Meshcat replay, and returns the step reports.  A step with
-no feasible or no successful proposal is reported and the run goes on.  Its inputs and
-every output path are checked before the station is built (:func:`check_inputs`).
+cloud per step, the static Meshcat replay and with ``json`` the run's record
+(:func:`demo_record`), and returns the step reports.  A step with no feasible or no
+successful proposal is reported and the run goes on.  Its inputs (the object included: a
+user's mesh file is read and checked) and every output path are checked before the
+station is built (:func:`check_inputs`).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from fliptosee.atomic import check_output_path
+from fliptosee.atomic import check_output_path, write_atomic
 from fliptosee.robot.config import DemoConfig
 
 
@@ -46,9 +52,10 @@ def run(config: DemoConfig, progress: bool = True) -> DemoResult:
         ValueError / FileNotFoundError: bad object id, missing YCB folder or weights, weights
             for a geometric method, an output path that cannot be written (see :func:`check_inputs`).
     """
-    check_inputs(config)   # before the imports: pydrake alone takes seconds to load
+    check_inputs(config)   # before the prior and the station: each takes seconds to build
     from pydrake.systems.analysis import Simulator
 
+    from fliptosee.geometry.objects import HullMassWarning
     from fliptosee.robot import meshcat as mc
     from fliptosee.robot.prior_system import PlacementPriorSystem
     from fliptosee.robot.regrasp import MERGE_VOXEL, Explorer, StepReport
@@ -62,7 +69,9 @@ def run(config: DemoConfig, progress: bool = True) -> DemoResult:
     meshcat = mc.make_meshcat() if (config.html or config.meshcat) else None
     if meshcat is not None and config.meshcat:
         say(f"meshcat: {meshcat.web_url()}")
-    diagram = make_station(config.station, meshcat, prior)
+    with warnings.catch_warnings():   # check_inputs gave it once
+        warnings.simplefilter("ignore", HullMassWarning)
+        diagram = make_station(config.station, meshcat, prior)
     simulator = Simulator(diagram)
     if meshcat is not None:
         mc.start_recording(diagram)
@@ -95,6 +104,8 @@ def run(config: DemoConfig, progress: bool = True) -> DemoResult:
     if meshcat is not None and config.html:
         result.html = mc.save_html(meshcat, config.html)
     result.seconds = time.perf_counter() - t_start
+    if config.json:
+        write_atomic(config.json, json.dumps(demo_record(config, result), indent=1) + "\n")
     if meshcat is not None and config.meshcat:
         try:   # Ctrl-C may come while the line is still being written (a reader acts on it at once)
             say(f"meshcat is serving the replay at {meshcat.web_url()}; press Ctrl-C to exit", flush=True)
@@ -110,22 +121,74 @@ def check_inputs(config: DemoConfig) -> None:
     the end of the simulation, or never.
 
     Raises:
-        ValueError: ``weights`` with a geometric method (they would be ignored); ``html``, a
-            step PNG or ``out_dir`` that cannot be written (see :func:`fliptosee.atomic.check_output_path`).
+        ValueError: ``weights`` with a geometric method (they would be ignored); ``html``,
+            ``json``, a step PNG or ``out_dir`` that cannot be written (see
+            :func:`fliptosee.atomic.check_output_path`); an unknown object or a broken mesh file
+            (:func:`fliptosee.robot.station.make_object`, which also warns of an open mesh).
+        FileNotFoundError: a missing mesh file or YCB folder.
     """
     if config.weights is not None and config.method != "vmf":
         raise ValueError(f"DemoConfig.weights is only for method vmf (the learned prior); method "
                          f"{config.method} takes none, got weights={config.weights}")
     if config.html:
         check_output_path(config.html, "DemoConfig.html")
+    if config.json:
+        check_output_path(config.json, "DemoConfig.json")
     check_output_path(config.out_dir, "DemoConfig.out_dir", folder=True)
     for k in range(config.regrasps + 1):
         check_output_path(png_path(config.out_dir, k), "DemoConfig.out_dir")
+    from fliptosee.robot.station import make_object
+
+    make_object(config.station)   # 0.2 s for a 16k-triangle scan; the station builds it again
 
 
 def png_path(out_dir: str | Path, step: int) -> Path:
     """Where the picture of the cumulative cloud after ``step`` goes."""
     return Path(out_dir) / f"step{step}_cloud.png"
+
+
+def demo_record(config: DemoConfig, result: DemoResult) -> dict:
+    """The run as JSON data: ``object``, ``method``, ``seed``, ``regrasps``, ``seconds`` and
+    ``steps``, one :func:`step_record` per step (0 = the first view)."""
+    return {"object": config.station.object, "method": config.method, "seed": config.seed,
+            "regrasps": config.regrasps, "seconds": result.seconds,
+            "steps": [step_record(s) for s in result.steps]}
+
+
+def step_record(report) -> dict:
+    """One :class:`~fliptosee.robot.regrasp.StepReport` as JSON data: every field, as the step
+    table prints it before rounding (``dataclasses.asdict``, so a new field appears without
+    change here; arrays become lists, NaN and infinities None), plus
+
+    * ``tries``: the executions it made (each ``#<proposal> (<normal>): <outcome>`` in
+      ``executed``; a failed one re-observes and re-plans);
+    * ``reason``: when no proposal of its last plan was feasible (a regrasp step only), why:
+      each proposal's status (``infeasible: <the failed constraint>``, ``visited``, ...);
+      None otherwise.
+    """
+    record = _plain(dataclasses.asdict(report))
+    record["tries"] = sum(part.startswith("#") for part in report.executed.split("; "))
+    record["reason"] = None
+    if report.step > 0 and not any(p.status == "feasible" for p in report.proposals):
+        record["reason"] = ("no feasible proposal: " + "; ".join(
+            f"#{i + 1} {p.status}" for i, p in enumerate(report.proposals))) if report.proposals else "no proposal"
+    return record
+
+
+def _plain(value):
+    """``value`` with numpy arrays and scalars as lists and Python numbers, non-finite floats as
+    None (strict JSON has no NaN) and paths as strings."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (np.ndarray, np.generic)):
+        return _plain(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Path):
+        return str(value)
+    return value
 
 
 def step_table(steps: list) -> str:
@@ -136,6 +199,11 @@ def step_table(steps: list) -> str:
                      f"{s.executed}")
         if s.step == 0:
             continue
+        for via in s.intermediate:
+            n = ", ".join(f"{x:+.2f}" for x in via["normal_C"])
+            settled = ("" if via["settle_error_deg"] is None else
+                       f"  (settled {via['settle_error_deg']:.1f} deg from it)")
+            lines.append(f"    via n_C = ({n})  intermediate placement: {via['outcome']}{settled}")
         for i, p in enumerate(s.proposals):
             mark = "*" if s.chosen == i else " "
             n = ", ".join(f"{x:+.2f}" for x in p.normal_C)

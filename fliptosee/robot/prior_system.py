@@ -37,6 +37,11 @@ class RankedNormal:
         rank: 0 for the best.
         method: who proposed it.
         density, robustness: the learned prior's terms (None for geometric methods).
+        p_stable: the probability that ``normal_C`` is a stable face of the object
+            (:attr:`fliptosee.prior.Proposal.p_stable`, calibrated on the blocks val split), for
+            the regrasp loop to weigh a proposal's view by.  None where it is not known: the
+            geometric methods (CHSA, BBF, RPF, flip, random) have no calibration, nor has the
+            learned prior with the mirror average or weights whose model card has none.
     """
 
     normal_C: np.ndarray
@@ -45,6 +50,7 @@ class RankedNormal:
     method: str
     density: float | None = None
     robustness: float | None = None
+    p_stable: float | None = None
 
 
 Proposer = Callable[[np.ndarray], list[RankedNormal]]
@@ -93,7 +99,7 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
 
         def propose_vmf(points_C: np.ndarray) -> list[RankedNormal]:
             return [RankedNormal(np.asarray(p.normal_C, float), float(p.score), r, "vmf", float(p.density),
-                                 p.robustness)
+                                 p.robustness, p.p_stable)
                     for r, p in enumerate(prior.propose(points_C, k=k, ranking=ranking, seed=seed,
                                                                 hull=hull, mirror=mirror))]
 

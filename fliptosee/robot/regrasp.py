@@ -15,7 +15,9 @@ One step (:meth:`Explorer.step`):
      :class:`RegraspPlanner`, whose placement samples are ranked by the visibility
      objective (:class:`VisibilityObjective`); an infeasible one names the failed
      constraint (:data:`fliptosee.robot.planning.CONSTRAINTS`);
-  4. the feasible proposal with the largest expected newly observed area is executed
+  4. the feasible proposal with the largest expected newly observed area (the visibility
+     gain times the prior's calibrated probability that it is a stable face,
+     :func:`expected_gain`) is executed
      in the station simulator: the object is carried physically by friction between
      the finger pads and the object with its predicted resting face parallel to the
      table, lowered until that face is ``place_gap`` above it (placed by contact, not
@@ -23,6 +25,12 @@ One step (:meth:`Explorer.step`):
   5. a new cloud is captured, registered by ICP seeded with the planned motion, and
      merged.  A failed execution is reported; the loop goes home, observes again and
      plans afresh (the object may have moved), never retrying a normal that failed.
+When no unvisited proposal is feasible in one pick-and-place, the step plans a regrasp
+sequence through intermediate placements (:mod:`fliptosee.robot.regrasp_graph`: placements
+seen before and the cumulative hull's stable faces), executes its first pick-and-place,
+re-observes as after any placement, and plans again from there with the sequence's target
+carried among the proposals; at most ``PlannerConfig.max_intermediate``
+intermediate placements per step, reported in ``StepReport.intermediate``.
 Ground truth (simulator poses) is used only for reporting: settled-where-predicted
 and coverage of the true surface.
 """
@@ -30,7 +38,7 @@ and coverage of the true surface.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial import ConvexHull, cKDTree
@@ -56,6 +64,12 @@ from fliptosee.robot.planning import (
     arm_trajectory,
     far_away,
     plan_segment,
+)
+from fliptosee.robot.regrasp_graph import (
+    PlanningEdges,
+    RegraspSequence,
+    intermediate_candidates,
+    shortest_sequence,
 )
 from fliptosee.robot.station import Q_HOME, StationParts, camera_pose_W
 
@@ -129,6 +143,14 @@ def make_planner(cloud_W: np.ndarray, outward_W: np.ndarray, views_W: list[Depth
     return planner, VisibilityObjective(cloud_W, views_W, camera_W, rng, hull=hull)
 
 
+def expected_gain(f: Feasibility) -> float:
+    """A feasible proposal's expected new surface: its plan's visibility gain times the
+    calibrated probability that the proposal is a stable face (``RankedNormal.p_stable``);
+    where the method has none (the geometric baselines), the gain alone."""
+    p = getattr(f.proposal, "p_stable", None)   # an intermediate placement is no proposal
+    return f.plan.visibility * (1.0 if p is None else p)
+
+
 @dataclass
 class ProposalReport:
     normal_C: np.ndarray
@@ -137,6 +159,7 @@ class ProposalReport:
     visibility: float = 0.0
     method: str = ""     # who proposed it (RankedNormal.method)
     constraint: str = ""  # infeasible: the failed one of planning.CONSTRAINTS
+    p_stable: float | None = None   # the prior's calibrated P(stable face), None where unknown
 
 
 @dataclass
@@ -147,6 +170,10 @@ class StepReport:
     ``rest_error_deg``: from the resting normal the plan predicted (a hull face near the
     proposal, or the proposal); ``release_gap_mm``: the object's lowest point above the
     table when the gripper opened (simulator truth, for the report only).
+    ``intermediate``: the intermediate pick-and-places executed on the way (a regrasp
+    sequence), in order, each ``{"normal_C": [x, y, z] (at the pose it was planned from),
+    "outcome": "ok" or what went wrong, "settle_error_deg": float or None}``.
+    ``plan_seconds`` includes the search for a sequence.
     """
 
     step: int
@@ -166,6 +193,19 @@ class StepReport:
     registration_cost_at_truth: float | None = None
     n_points: int = 0
     plan_seconds: float = 0.0
+    intermediate: list = field(default_factory=list)
+
+
+@dataclass
+class StepPlan:
+    """One plan of a step: the planner and visibility objective at the current estimate, the
+    proposals it checked (the prior's, then any carried target) and a verdict per proposal
+    (None: skipped, visited or failed this step)."""
+
+    planner: RegraspPlanner
+    visibility: VisibilityObjective
+    proposals: list
+    verdicts: list
 
 
 class Explorer:
@@ -264,8 +304,10 @@ class Explorer:
         report.coverage = self.coverage_now = coverage(self.surface_O, cloud_O, COVERAGE_TOL)
         report.n_points = len(self.cloud_M)
 
-    def views_W(self) -> list[DepthView]:
-        X_WM = np.linalg.inv(self.X_MW)
+    def views_W(self, X_WM: np.ndarray | None = None) -> list[DepthView]:
+        """The past depth views with the object at ``X_WM`` (4, 4) (default: the current estimate)."""
+        if X_WM is None:
+            X_WM = np.linalg.inv(self.X_MW)
         return [DepthView(v.depth, X_WM @ v.X_MK, v.fov_y) for v in self.views]
 
     # ---------------------------------------------------------------- one step
@@ -273,69 +315,151 @@ class Explorer:
         """One regrasp: plan on the current estimate, execute the feasible proposal that
         reveals the most.  A failed execution may have moved the object, so the loop goes
         home, observes again and plans afresh on the new estimate, up to ``max_tries``
-        executions; a normal whose execution failed (in M) is not tried again this step."""
+        executions; a normal whose execution failed (in M) is not tried again this step.
+
+        With no feasible proposal, the first pick-and-place of the shortest regrasp sequence
+        (:meth:`_plan_sequence`) is executed as an intermediate (not a try), the object is
+        observed again, and the loop plans afresh with the sequence's target carried."""
         report = StepReport(index)
         report.coverage, report.n_points = self.coverage_now, len(self.cloud_M)   # until a new view
         failed_M: list[np.ndarray] = []
-        for _ in range(self.max_tries):
-            planner, verdicts = self._plan(report, failed_M)
+        pending: list = []   # [(proposal, n_M)]: the target of the sequence under way
+        tries = 0
+        while tries < self.max_tries:
+            plan = self._plan(report, failed_M, pending)
+            verdicts = plan.verdicts
             order = sorted((i for i, f in enumerate(verdicts) if f is not None and f.feasible),
-                           key=lambda i: -verdicts[i].plan.visibility)
+                           key=lambda i: -expected_gain(verdicts[i]))
             if not order:
-                report.executed = (report.executed + "; " if report.executed else "") + "no feasible proposal"
-                return report
+                found = self._plan_sequence(report, plan, failed_M)
+                if found is None:
+                    self._log(report, "no feasible proposal")
+                    return report
+                sequence, target = found
+                pending = [(target, self.X_MW[:3, :3] @ np.asarray(target.normal_C))]
+                self._execute_intermediate(report, plan.planner, sequence.hops[0], failed_M)
+                continue
+            tries += 1
             i = order[0]
             f = verdicts[i]
             X_WO_before = self.parts.object_pose(self.context).GetAsMatrix4()
-            outcome = self.execute(planner, f.plan)
+            outcome = self.execute(plan.planner, f.plan)
             n = np.asarray(f.proposal.normal_C)   # named too: a re-plan numbers its proposals afresh
-            report.executed = ((report.executed + "; " if report.executed else "")
-                               + f"#{i + 1} ({n[0]:+.2f}, {n[1]:+.2f}, {n[2]:+.2f}): {outcome}")
+            self._log(report, f"#{i + 1} ({n[0]:+.2f}, {n[1]:+.2f}, {n[2]:+.2f}): {outcome}")
             if outcome == "ok":
                 report.chosen = i
-                X_WO_after = self.parts.object_pose(self.context).GetAsMatrix4()
-                n_pred_O = X_WO_before[:3, :3].T @ np.asarray(f.proposal.normal_C)
-                n_now_O = X_WO_after[:3, :3].T @ GRAVITY_W
-                err = float(angle_between(n_pred_O, n_now_O))
-                report.settle_error_deg = float(np.rad2deg(err))
-                report.rest_error_deg = float(np.rad2deg(angle_between(
-                    X_WO_before[:3, :3].T @ f.plan.n_rest_C, n_now_O)))
+                report.settle_error_deg, report.rest_error_deg = self._settle_errors(X_WO_before, n, f.plan.n_rest_C)
                 report.release_gap_mm = self.release_gap_mm
-                report.settled_as_predicted = bool(err <= EPS_RAD)
+                report.settled_as_predicted = bool(report.settle_error_deg <= np.rad2deg(EPS_RAD))
                 self.observe(report, self.X_MW @ np.linalg.inv(f.plan.X_rel))
                 return report
-            failed_M.append(self.X_MW[:3, :3] @ np.asarray(f.proposal.normal_C))
-            self.go_home(planner)
+            failed_M.append(self.X_MW[:3, :3] @ n)
+            self.go_home(plan.planner)
             self.observe(report, self.X_MW)   # the object may have been disturbed: re-plan on what is seen
         return report
 
-    def _plan(self, report: StepReport, failed_M: list[np.ndarray]) -> tuple[RegraspPlanner, list]:
+    @staticmethod
+    def _log(report: StepReport, what: str) -> None:
+        report.executed = (report.executed + "; " if report.executed else "") + what
+
+    def _settle_errors(self, X_WO_before: np.ndarray, n_C: np.ndarray, n_rest_C: np.ndarray) -> tuple[float, float]:
+        """(deg) the settled support normal's angle from the executed proposal ``n_C`` (3,) and
+        from the predicted resting normal ``n_rest_C`` (3,), both in the frame planned in
+        (simulator truth, for the report only)."""
+        R_OW = X_WO_before[:3, :3].T
+        n_now_O = self.parts.object_pose(self.context).GetAsMatrix4()[:3, :3].T @ GRAVITY_W
+        return (float(np.rad2deg(angle_between(R_OW @ n_C, n_now_O))),
+                float(np.rad2deg(angle_between(R_OW @ n_rest_C, n_now_O))))
+
+    def _execute_intermediate(self, report: StepReport, planner: RegraspPlanner, hop: Feasibility,
+                              failed_M: list[np.ndarray]) -> None:
+        """Execute one intermediate pick-and-place (``hop``, planned at the current estimate),
+        report it, and observe again (after a failure, from home; its normal is not tried again)."""
+        n = np.asarray(hop.proposal.normal_C)
+        X_WO_before = self.parts.object_pose(self.context).GetAsMatrix4()
+        outcome = self.execute(planner, hop.plan)
+        self._log(report, f"via ({n[0]:+.2f}, {n[1]:+.2f}, {n[2]:+.2f}): {outcome}")
+        entry = {"normal_C": n.tolist(), "outcome": outcome, "settle_error_deg": None}
+        report.intermediate.append(entry)
+        if outcome == "ok":
+            entry["settle_error_deg"] = self._settle_errors(X_WO_before, n, hop.plan.n_rest_C)[0]
+            self.observe(report, self.X_MW @ np.linalg.inv(hop.plan.X_rel))
+            return
+        failed_M.append(self.X_MW[:3, :3] @ n)
+        self.go_home(planner)
+        self.observe(report, self.X_MW)
+
+    def _planner_at(self, X_a: np.ndarray) -> tuple[RegraspPlanner, VisibilityObjective]:
+        """:func:`make_planner` on the cumulative cloud (its normals, its views) with the object
+        moved by ``X_a`` (4, 4) from the current estimate (identity: where it is now)."""
+        X_WM = X_a @ np.linalg.inv(self.X_MW)
+        return make_planner(transform(X_WM, self.cloud_M), self.normals_M @ X_WM[:3, :3].T, self.views_W(X_WM),
+                            self.X_WK[:3, 3], self.config, self.rng)
+
+    def _plan(self, report: StepReport, failed_M: list[np.ndarray], pending: list = ()) -> StepPlan:
         """Planner on the current estimate and a verdict per current proposal (None: skipped).
 
-        Fills ``report.proposals`` afresh (the last plan's are the ones reported) and adds to
+        ``pending``: [(proposal, n_M)] targets carried from a sequence under way, checked after
+        the prior's proposals unless one of those is within eps of it.  Fills
+        ``report.proposals`` afresh (the last plan's are the ones reported) and adds to
         ``report.plan_seconds``."""
         t0 = time.perf_counter()
-        X_WM = np.linalg.inv(self.X_MW)
-        cloud_W = transform(X_WM, self.cloud_M)
-        planner, visibility = make_planner(cloud_W, self.normals_M @ X_WM[:3, :3].T, self.views_W(),
-                                           self.X_WK[:3, 3], self.config, self.rng)
+        planner, visibility = self._planner_at(np.eye(4))
+        R_MW = self.X_MW[:3, :3]
+        proposals = list(self.proposals)
+        for p, n_M in pending:
+            if not any(angle_between(n_M, R_MW @ np.asarray(q.normal_C)) <= EPS_RAD for q in proposals):
+                proposals.append(replace(p, normal_C=R_MW.T @ n_M))
         report.proposals = []
         verdicts: list[Feasibility | None] = []
-        for p in self.proposals:
-            n_M = self.X_MW[:3, :3] @ np.asarray(p.normal_C)
+        for p in proposals:
+            n_M = R_MW @ np.asarray(p.normal_C)
             skip = ("visited" if any(angle_between(n_M, v) <= EPS_RAD for v in self.visited_M) else
                     "failed this step" if any(angle_between(n_M, v) <= EPS_RAD for v in failed_M) else None)
             if skip:
-                report.proposals.append(ProposalReport(p.normal_C, p.score, skip, method=p.method))
+                report.proposals.append(ProposalReport(p.normal_C, p.score, skip, method=p.method,
+                                                       p_stable=p.p_stable))
                 verdicts.append(None)
                 continue
             f = planner.check(p, visibility)
             verdicts.append(f)
             report.proposals.append(ProposalReport(
                 p.normal_C, p.score, "feasible" if f.feasible else f"infeasible: {f.reason}",
-                f.plan.visibility if f.feasible else 0.0, p.method, f.constraint))
+                f.plan.visibility if f.feasible else 0.0, p.method, f.constraint, p.p_stable))
         report.plan_seconds += time.perf_counter() - t0
-        return planner, verdicts
+        return StepPlan(planner, visibility, proposals, verdicts)
+
+    def _plan_sequence(self, report: StepReport, plan: StepPlan,
+                       failed_M: list[np.ndarray]) -> tuple[RegraspSequence, object] | None:
+        """The shortest regrasp sequence (fewest pick-and-places, then the most new area) from
+        the current placement to an unvisited proposal of ``plan``, or None.
+
+        Intermediate candidates: the placements seen before and the cumulative hull's stable
+        faces, none that failed this step (:func:`intermediate_candidates`); at most
+        ``PlannerConfig.max_intermediate`` intermediates per step in all.  Searched only when ``plan``
+        has grasps; adds to ``report.plan_seconds``.
+        Returns:
+            (the sequence, its target proposal) or None.
+        """
+        targets = [i for i, f in enumerate(plan.verdicts) if f is not None]   # unvisited, all infeasible
+        budget = self.config.max_intermediate - len(report.intermediate)
+        if budget <= 0 or not targets or not plan.planner.grasps:
+            return None
+        t0 = time.perf_counter()
+        R_MW = self.X_MW[:3, :3]
+        targets_W = [np.asarray(plan.proposals[i].normal_C, float) for i in targets]
+        candidates_W = [n for n in [*(R_MW.T @ v for v in self.visited_M), *plan.planner.rest_normals]
+                        if not any(angle_between(R_MW @ n, f) <= EPS_RAD for f in failed_M)]
+        mids_W = intermediate_candidates(GRAVITY_W, targets_W, candidates_W, self.config.max_intermediate_nodes)
+        edges = PlanningEdges(np.array([GRAVITY_W, *targets_W, *mids_W]), plan.planner, plan.visibility,
+                              self._planner_at, {(0, 1 + k): plan.verdicts[i] for k, i in enumerate(targets)})
+        first_mid = 1 + len(targets)
+        sequence = shortest_sequence(edges, range(1, first_mid), range(first_mid, first_mid + len(mids_W)),
+                                     expected_gain, budget)
+        report.plan_seconds += time.perf_counter() - t0
+        if sequence is None:
+            return None
+        return sequence, plan.proposals[targets[sequence.nodes[-1] - 1]]
 
     # ---------------------------------------------------------------- execution
     def follow(self, trajectory) -> None:

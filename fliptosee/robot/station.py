@@ -65,7 +65,7 @@ from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, Leaf
 from pydrake.systems.primitives import ConstantValueSource
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
-from fliptosee.geometry.objects import RigidObject
+from fliptosee.geometry.objects import MESH_SUFFIXES, RigidObject, is_mesh_path, mesh_file_object
 from fliptosee.geometry.polycubes import polycube_object
 from fliptosee.geometry.rotations import resting_rotation, rot_z
 from fliptosee.geometry.stable_faces import stable_faces
@@ -109,21 +109,31 @@ DATASET_CONFIGS = {"blocks": MODELS_DIR.parent / "configs" / "blocks.yaml",
 
 
 def make_object(config: StationConfig) -> RigidObject:
-    """The station's object: an embedded polycube or a YCB scan.
+    """The station's object: an embedded polycube, a YCB scan or a mesh file (see
+    :class:`~fliptosee.robot.config.StationConfig`), of uniform ``config.density``, or of
+    ``config.mass`` when that is set.
 
     Raises:
-        ValueError: unknown embedded name that is not a YCB id either.
-        FileNotFoundError: a YCB id without a YCB folder (names ``FLIPTOSEE_YCB_DIR``).
+        ValueError: unknown embedded name that is not a YCB id or a mesh file either; a broken
+            mesh file (naming it; :func:`~fliptosee.geometry.objects.mesh_file_object`).
+        FileNotFoundError: a YCB id without a YCB folder (names ``FLIPTOSEE_YCB_DIR``), a
+            missing mesh file.
     """
-    if config.object in EMBEDDED_BLOCKS:
-        return polycube_object(EMBEDDED_BLOCKS[config.object], config.voxel_edge, config.density,
-                               config.object)
     from fliptosee.geometry.ycb import YCB_ID, ycb_object
 
-    if not YCB_ID.fullmatch(config.object):
-        raise ValueError(f"unknown object {config.object!r}: use one of {sorted(EMBEDDED_BLOCKS)} "
-                         f"or a YCB id such as '004_sugar_box'")
-    return ycb_object(config.object, config.ycb_dir)
+    if config.object in EMBEDDED_BLOCKS:
+        obj = polycube_object(EMBEDDED_BLOCKS[config.object], config.voxel_edge, config.density, config.object)
+    elif is_mesh_path(config.object):
+        obj = mesh_file_object(config.object, config.mesh_scale, config.density)
+    elif YCB_ID.fullmatch(config.object):
+        obj = ycb_object(config.object, config.ycb_dir, config.density)
+    else:
+        raise ValueError(f"unknown object {config.object!r}: use one of {sorted(EMBEDDED_BLOCKS)}, "
+                         f"a YCB id such as '004_sugar_box' or a mesh file ({', '.join(MESH_SUFFIXES)})")
+    if config.mass is None:
+        return obj
+    # Uniform density: the inertia is proportional to the mass.
+    return RigidObject(obj.name, obj.mesh_O, config.mass, obj.I_SScm_O * (config.mass / obj.mass))
 
 
 def convex_pieces_O(obj: RigidObject, config: StationConfig) -> list[tuple[RigidTransform, object]]:
