@@ -29,7 +29,9 @@ def _train(args: argparse.Namespace) -> int:
     import shlex
 
     command = shlex.join(["fliptosee", "train", "--config", args.config, *(["--set", *args.set] if args.set else [])])
-    print(run(load_config(TrainConfig, args.config, args.set), progress=not args.quiet, command=command))
+    final = run(load_config(TrainConfig, args.config, args.set), progress=not args.quiet, command=command)
+    if final is not None:   # None: a torchrun rank other than 0, which writes nothing
+        print(final)
     return 0
 
 

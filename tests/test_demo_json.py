@@ -19,7 +19,7 @@ from fliptosee.robot.regrasp import ProposalReport, StepReport
 REPO = Path(__file__).resolve().parents[1]
 TINY = REPO / "configs" / "demo_tiny.yaml"
 STEP_LINE = re.compile(r"^step (\d+): coverage +([\d.]+) %  points +(\d+)  (.*)$")
-PROPOSAL_LINE = re.compile(r"^   ([* ])(\d+)  n_C = \(([^)]*)\)  score +(\S+)  (.*?)(?:  new area .*)?$")
+PROPOSAL_LINE = re.compile(r"^   ([* ])(\d+)  n_C = \(([^)]*)\)  score +(\S+)(?:  P\(stable\) (\S+))?  (.*?)(?:  new area .*)?$")
 SETTLED_LINE = re.compile(r"^    settled as predicted: (yes|no) \(([\d.]+) deg from the proposal\)")
 
 
@@ -52,7 +52,8 @@ def test_demo_json_on_stdout_matches_the_printed_step_table(tmp_path):
             assert int(m[2]) == step["proposals"].index(p) + 1
             assert (m[1] == "*") == (step["chosen"] == int(m[2]) - 1)
             assert m[3] == ", ".join(f"{x:+.2f}" for x in p["normal_C"])
-            assert m[4] == f"{p['score']:.3f}" and m[5] == p["status"]
+            assert m[4] == f"{p['score']:.3f}" and m[6] == p["status"]
+            assert m[5] == (None if p["p_stable"] is None else f"{p['p_stable']:.2f}")
         elif m := SETTLED_LINE.match(line):
             assert step["chosen"] is not None
             seen["settled"] += 1
@@ -109,7 +110,7 @@ def test_step_record_serialises_every_field_counts_tries_and_names_why_nothing_w
     assert json.loads(json.dumps(record, allow_nan=False)) == record           # strict JSON
     assert record["proposals"][0] == {"normal_C": [0.0, 0.0, 1.0], "score": 0.5,
                                       "status": "infeasible: IK finds no solution", "visibility": 0.0,
-                                      "method": "", "constraint": "IK finds no solution"}
+                                      "method": "", "constraint": "IK finds no solution", "p_stable": None}
     assert record["settle_error_deg"] is None and record["coverage"] == 0.75 and record["n_points"] == 12
     assert record["intermediate"] == [{"normal_C": [0.0, 1.0, 0.0], "outcome": "ok", "settle_error_deg": 1.5}]
     assert record["tries"] == 1                                # the intermediate is not a try

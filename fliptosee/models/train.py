@@ -27,29 +27,54 @@ one-off render caches and indices that runs share.  ``benchmarks/learning_curve.
 runs against CPU-hours.
 
 Device (``TrainConfig.device``, :func:`~fliptosee.models.precision.resolve_device`): the
-encoder, nearly all of the work, runs there; the heads, losses, augmentation, RNG and
+encoder, nearly all of the work, runs there; in one process, the heads, losses, augmentation, RNG and
 cached indices stay on the CPU, so the data path and the random draws are the same on every
 device, and checkpoints hold CPU tensors (a run from CUDA loads and resumes on a CPU).  Per
 device: ``bf16: auto`` asks the GPU on CUDA; ``torch.compile`` and the fused (torch's)
 BatchNorm apply on both as set (cuDNN's BatchNorm is the fused one on CUDA); the thread count
 still sets the CPU's share.  On CUDA ``cpu_hours`` is still wall-clock hours times threads:
 compare curves of one ``cpu_kind`` only.
+
+Several GPUs: ``torchrun --nproc_per_node=N -m fliptosee.cli train --config ...`` starts N
+processes (ranks; :func:`torchrun_ranks` reads torchrun's environment, and a process without it
+is the single-process run, unchanged) in one process group: nccl on CUDA, rank on
+``cuda:LOCAL_RANK``, or gloo on the CPU.  Each epoch's batches are the single-process run's, in
+its seeded order, dealt round-robin to the ranks; DistributedDataParallel (DDP) averages the
+gradients, so an optimiser step takes ``batch_size x N`` samples, the effective batch, and an
+epoch N times fewer steps (warm-up and cosine count steps).  ``lr`` is not scaled: scale it
+yourself (``--set lr=...``) for the linear-scaling rule.  BatchNorm normalises each rank's
+``batch_size`` samples, as a plain run does (no SyncBatchNorm); rank 0's running statistics are
+broadcast before every step and at each epoch's end.  Validation is sharded, each rank scoring
+1/N of the clouds with the sums all-reduced: 1/N of the cost, and every rank takes the same
+plateau, early-stopping and best-checkpoint decisions (validating on rank 0 alone would leave the
+others idle and need those decisions broadcast).  Rank 0 alone renders the caches (the others
+wait, then read them), writes the checkpoints, ``log.csv`` and ``curve.png``, shows progress and
+trains the robustness heads (small, on CPU features).  Every rank resumes from ``last.pt``, with
+as many ranks as wrote it.  ``cpu_hours`` counts every rank's threads and ``cpu_kind`` says
+`` xN``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
 import json
 import math
+import os
 import time
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, replace
+from datetime import timedelta
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import torch
+import torch.distributed as dist
 from torch import Tensor, nn
+from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
 from fliptosee.atomic import atomic_open, remove_stale_temporaries, save_png, write_atomic
@@ -66,6 +91,21 @@ from fliptosee.models.robustness import (RobustnessHead, candidate_aligned_targe
                                          robustness_bce)
 
 ROBUSTNESS_TARGETS = ("candidate_aligned", "mode_supervised")
+T = TypeVar("T")
+
+
+def _yaw_draws(B: int, N: int, gen: torch.Generator, jitter: float, mirror: bool
+               ) -> tuple[Tensor, Tensor, Tensor | None]:
+    """The random draws of one :func:`yaw_batch` of B clouds of N points, in its order.
+
+    Returns:
+        (B,) yaw angles, (B,) mirror signs (all 1 without ``mirror``: nothing drawn) and
+        (B, N, 3) jitter offsets (None for ``jitter`` 0: nothing drawn).
+    """
+    a = torch.rand(B, generator=gen) * (2 * math.pi)
+    flip = torch.where(torch.rand(B, generator=gen) < 0.5, -1.0, 1.0) if mirror else torch.ones(B)
+    noise = jitter * torch.randn((B, N, 3), generator=gen) if jitter > 0 else None
+    return a, flip, noise
 
 
 def yaw_batch(points: Tensor, targets: Tensor, gen: torch.Generator, jitter: float,
@@ -80,15 +120,14 @@ def yaw_batch(points: Tensor, targets: Tensor, gen: torch.Generator, jitter: flo
     Args:
         points: (B, N, 3).  targets: (B, T, 3).
     """
-    B = points.shape[0]
-    a = torch.rand(B, generator=gen) * (2 * math.pi)
+    B, N = points.shape[:2]
+    a, flip, noise = _yaw_draws(B, N, gen, jitter, mirror)
     c, s = torch.cos(a), torch.sin(a)
-    flip = torch.where(torch.rand(B, generator=gen) < 0.5, -1.0, 1.0) if mirror else torch.ones(B)
     R = torch.zeros(B, 3, 3)   # yaw(a) @ diag(flip, 1, 1)
     R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = flip * c, -s, flip * s, c, 1.0
     points = points @ R.transpose(1, 2)
-    if jitter > 0:
-        points = points + jitter * torch.randn(points.shape, generator=gen)
+    if noise is not None:
+        points = points + noise
     return points, targets @ R.transpose(1, 2)
 
 
@@ -168,11 +207,44 @@ def forward(net: nn.Module, encoder, points: Tensor, indices, bf16: bool,
     """``net(points, indices)`` through ``encoder`` (e.g. compiled), optionally under bf16 autocast.
 
     Autocast covers the encoder only: the heads and losses run in float32.  The encoder runs
-    on ``device`` (where the caller put it); its feature comes back to the CPU, where the heads
-    and losses run (on the CPU every move is a no-op).
+    on ``device`` (where the caller put it); its feature goes to where the heads are: the CPU,
+    where the heads and losses run (on the CPU every move is a no-op), or ``device`` too in a
+    distributed run (:func:`train_prior`).
     """
     h, R_CK = encode_in_K(encoder, points.to(device), to_device(indices, device), bf16)
-    return net.decode(h.cpu(), R_CK.cpu())
+    heads = next(net.head.parameters()).device
+    return net.decode(h.to(heads), R_CK.to(heads))
+
+
+class _TrainStep(nn.Module):
+    """:func:`forward` as a module: the one :class:`DistributedDataParallel` wraps (it must see the forward
+    whose backward it averages); a plain run calls it unwrapped.  ``encoder`` is ``net.encoder``, or
+    that compiled (the same parameters)."""
+
+    def __init__(self, net: nn.Module, encoder: nn.Module, bf16: bool, device: torch.device):
+        super().__init__()
+        self.net, self.encoder, self.bf16, self.device = net, encoder, bf16, device
+
+    def forward(self, points: Tensor, indices: tuple[SAIndices, SAIndices]) -> dict[str, Tensor]:
+        return forward(self.net, self.encoder, points, indices, self.bf16, self.device)
+
+
+def _val_sums(net: nn.Module, cache: ViewCache, eps_rad: float, rows: np.ndarray,
+              indices: tuple[np.ndarray, ...] | None, bf16: bool, batch_size: int) -> tuple[float, Tensor]:
+    """The summed val loss and the (S,) Success@1 hits of the S cache ``rows`` (the caller sets eval mode)."""
+    device = next(net.encoder.parameters()).device
+    heads = next(net.head.parameters()).device
+    losses, hits = [], []
+    for b in _batches(len(rows), batch_size, None):
+        idx = rows[b]
+        points = torch.from_numpy(cache.points_C[idx])
+        e = cache.entry[idx]
+        targets = torch.from_numpy(cache.targets_C[e]).to(heads)
+        mask = torch.from_numpy(cache.target_mask[e]).to(heads)
+        out = forward(net, net.encoder, points, take_indices(indices, b) if indices else None, bf16, device)
+        losses.append(float(net.nll(out, targets, mask)) * len(idx))
+        hits.append(success_at_1(net, out, targets, mask, eps_rad))
+    return sum(losses), torch.cat(hits) if hits else torch.zeros(0, dtype=torch.bool)
 
 
 @torch.no_grad()
@@ -186,18 +258,22 @@ def evaluate(net: nn.Module, cache: ViewCache, eps_rad: float, rows: np.ndarray 
     The encoder runs where its parameters are (:func:`forward`).
     """
     net.eval()
-    device = next(net.encoder.parameters()).device
     rows = np.arange(len(cache)) if rows is None else rows
-    losses, hits = [], []
-    for b in _batches(len(rows), batch_size, None):
-        idx = rows[b]
-        points = torch.from_numpy(cache.points_C[idx])
-        e = cache.entry[idx]
-        targets, mask = torch.from_numpy(cache.targets_C[e]), torch.from_numpy(cache.target_mask[e])
-        out = forward(net, net.encoder, points, take_indices(indices, b) if indices else None, bf16, device)
-        losses.append(float(net.nll(out, targets, mask)) * len(idx))
-        hits.append(success_at_1(net, out, targets, mask, eps_rad))
-    return {"loss": sum(losses) / len(rows), "success1": float(torch.cat(hits).float().mean())}
+    loss, hits = _val_sums(net, cache, eps_rad, rows, indices, bf16, batch_size)
+    return {"loss": loss / len(rows), "success1": float(hits.float().mean())}
+
+
+@torch.no_grad()
+def evaluate_sharded(net: nn.Module, cache: ViewCache, eps_rad: float, rows: np.ndarray,
+                     indices: tuple[np.ndarray, ...], bf16: bool, ranks: Ranks, batch_size: int = 64) -> dict:
+    """:func:`evaluate` of ``rows`` under torchrun: rank r scores rows r, r + W, ... of the W ranks, and the sums
+    are all-reduced, so each rank scores 1/W of the clouds and every rank gets the same metrics of all of them
+    (its plateau rule, early stopping and best checkpoint agree with rank 0's)."""
+    net.eval()
+    mine = slice(ranks.rank, None, ranks.world_size)
+    loss, hits = _val_sums(net, cache, eps_rad, rows[mine], tuple(a[mine] for a in indices), bf16, batch_size)
+    loss, n_hits, n = _all_sum([loss, float(hits.sum()), len(hits)], next(net.parameters()).device)
+    return {"loss": loss / n, "success1": n_hits / n}
 
 
 def val_rows(cfg: TrainConfig, val: ViewCache) -> np.ndarray:
@@ -279,17 +355,143 @@ def _check_resume(ck: dict, cfg: TrainConfig, table_digest: str | None, path: Pa
                          f"(or delete the run) to start afresh")
 
 
+TORCHRUN_VARS = ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT")
+# The other ranks wait at a barrier while rank 0 renders the view caches (hours for a first full render); a longer
+# wait than the default 10 (nccl) / 30 (gloo) minutes.  A rank that fails ends the others through torchrun.
+PROCESS_GROUP_TIMEOUT = timedelta(hours=6)
+
+
+@dataclass(frozen=True)
+class Ranks:
+    """This process's place in a ``torchrun`` launch: ``rank`` of ``world_size``, ``local_rank`` on its node."""
+
+    rank: int
+    world_size: int
+    local_rank: int
+
+
+def torchrun_ranks(environ: Mapping[str, str]) -> Ranks | None:
+    """The launch that torchrun's environment describes; None in a plain process (no RANK, WORLD_SIZE, LOCAL_RANK).
+
+    Raises:
+        ValueError: some of :data:`TORCHRUN_VARS` set but not all of them, or not integers with
+            0 <= RANK, LOCAL_RANK < WORLD_SIZE.
+    """
+    if not any(k in environ for k in TORCHRUN_VARS[:3]):
+        return None
+    how = "launch with torchrun --nproc_per_node=N -m fliptosee.cli train ... (README), or unset them"
+    missing = [k for k in TORCHRUN_VARS if not environ.get(k)]
+    if missing:
+        given = [k for k in TORCHRUN_VARS if environ.get(k)]
+        raise ValueError(f"distributed training needs {', '.join(TORCHRUN_VARS)}; {', '.join(given) or 'none'} "
+                         f"set, {', '.join(missing)} not: {how}")
+    values = {k: environ[k] for k in TORCHRUN_VARS[:3]}
+    try:
+        rank, world, local = (int(v) for v in values.values())
+    except ValueError:
+        raise ValueError(f"RANK, WORLD_SIZE and LOCAL_RANK must be integers, got {values}: {how}") from None
+    if not (0 <= rank < world and 0 <= local < world):
+        raise ValueError(f"RANK and LOCAL_RANK must be in [0, WORLD_SIZE), got {values}: {how}")
+    return Ranks(rank, world, local)
+
+
+def _rank_device(device: torch.device, ranks: Ranks | None) -> torch.device:
+    """A distributed run's CUDA device is ``cuda:LOCAL_RANK``: one GPU per process."""
+    if ranks is None or device.type != "cuda":
+        return device
+    if ranks.local_rank >= torch.cuda.device_count():
+        raise ValueError(f"LOCAL_RANK is {ranks.local_rank}, but torch sees {torch.cuda.device_count()} CUDA "
+                         f"device(s): start at most that many processes per node (torchrun --nproc_per_node)")
+    return torch.device("cuda", ranks.local_rank)
+
+
+@contextlib.contextmanager
+def _process_group(ranks: Ranks | None, device: torch.device) -> Iterator[None]:
+    """torch.distributed's default group for a torchrun launch (nccl on CUDA, gloo on the CPU), destroyed
+    on the way out, on an error too; nothing for a plain process."""
+    if ranks is None:
+        yield
+        return
+    cuda = device.type == "cuda"
+    if cuda:
+        torch.cuda.set_device(device)
+    dist.init_process_group("nccl" if cuda else "gloo", rank=ranks.rank, world_size=ranks.world_size,
+                            timeout=PROCESS_GROUP_TIMEOUT, device_id=device if cuda else None)
+    try:
+        yield
+    finally:
+        dist.destroy_process_group()
+
+
+def _rank0_first(ranks: Ranks | None, make: Callable[[], T]) -> T:
+    """``make()`` on rank 0, then on the other ranks, which so read the files (caches) rank 0 wrote."""
+    if ranks is not None and ranks.rank != 0:
+        dist.barrier()
+    out = make()
+    if ranks is not None and ranks.rank == 0:
+        dist.barrier()
+    return out
+
+
+def _all_sum(values: list[float], device: torch.device) -> list[float]:
+    """The sums over all ranks of each value (float64; ``device``: the process group's, for nccl a GPU)."""
+    t = torch.tensor(values, dtype=torch.float64, device=device)
+    dist.all_reduce(t)
+    return t.tolist()
+
+
+def _from_rank0(value: T) -> T:
+    """Rank 0's ``value`` on every rank (a decision each rank must take alike, e.g. to stop on its clock)."""
+    box = [value]
+    dist.broadcast_object_list(box, src=0)
+    return box[0]
+
+
+def check_replicas_agree(state: dict[str, Tensor], epoch: int) -> None:
+    """Raise on every rank unless all ranks hold the same ``state`` (their CPU state dicts), bit for bit.
+
+    DDP keeps the replicas equal (same start, same averaged gradients, same optimiser), and
+    each epoch ends with rank 0's buffers broadcast; a divergence is a bug that would leave
+    rank 0's checkpoints describing another model than the others trained, so it stops the run.
+    """
+    h = hashlib.sha256()
+    for name, t in state.items():
+        h.update(name.encode())
+        h.update(t.contiguous().view(-1).view(torch.uint8).numpy().tobytes())
+    digests: list = [None] * dist.get_world_size()
+    dist.all_gather_object(digests, h.hexdigest())
+    if len(set(digests)) > 1:
+        raise RuntimeError(f"the ranks' models diverged after epoch {epoch}: state digests by rank {digests}")
+
+
 def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCache, run_dir: Path,
-                progress: bool = True, table_digest: str | None = None) -> dict:
+                progress: bool = True, table_digest: str | None = None, ranks: Ranks | None = None) -> dict:
     """Train ``net`` (resuming from ``run_dir/last.pt`` if present); returns the best val metrics.
 
     A resumed run must train the same thing (:data:`RESUMABLE_CHANGES` lists what may differ)
     on the same table (``table_digest``, recorded in every checkpoint); a run that has
     already stopped (early stopping, time budget, ``max_epochs``) trains no further epoch.
-    ``net.encoder`` moves to ``cfg.device``; the rest of ``net`` stays on the CPU."""
+    ``net.encoder`` moves to ``cfg.device``; the rest of ``net`` stays on the CPU.
+
+    With ``ranks`` (a torchrun launch, its process group initialised: :func:`run`), the whole
+    net moves to the device, as one :class:`DistributedDataParallel` replica per rank: DDP
+    averages the gradients of every parameter it wraps, bucket by bucket on one device, and the
+    heads train too, so they are wrapped with the encoder (the single-process split, heads on the
+    CPU, would leave their gradients unaveraged or mix a CPU bucket into nccl).  On return the
+    net is in the single-process layout again.  Each epoch's batches are the plain run's (same
+    seeded order); rank r trains batches r, r + W, ... (W ranks; the last ``n_batches mod W``
+    are left out so that every rank steps alike), and every rank draws the augmentation of
+    every batch, so all ranks' RNGs stay in step and rank 0's checkpoint resumes them all.
+    """
     eps = math.radians(cfg.eps_deg)
-    device = resolve_device(cfg.device, "TrainConfig.device")
-    net.encoder.to(device)
+    device = _rank_device(resolve_device(cfg.device, "TrainConfig.device"), ranks)
+    rank, world = (ranks.rank, ranks.world_size) if ranks else (0, 1)
+    lead = rank == 0   # writes the checkpoints and the log, and shows progress
+    progress = progress and lead
+    if ranks:
+        net.to(device)
+    else:
+        net.encoder.to(device)
     auto = cfg.bf16 == "auto"
     cfg = replace(cfg, bf16=resolve_bf16(cfg.bf16, device))   # the checkpoints (and so the model card) record what ran
     if auto and progress:
@@ -303,10 +505,15 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
     cpu_hours0 = 0.0   # and their CPU-hours (wall-clock hours x threads, leg by leg)
     decay_lr = None   # the lr the cosine starts from (set when it starts)
     last = run_dir / "last.pt"
-    remove_stale_temporaries(run_dir)   # a checkpoint a killed leg was writing
-    if last.is_file():
+    if lead:
+        remove_stale_temporaries(run_dir)   # a checkpoint a killed leg was writing
+    if last.is_file():   # every rank resumes from it (none is written before every rank has read it: DDP's start)
         ck = load_checkpoint(last)
         _check_resume(ck, cfg, table_digest, last)
+        if ck.get("world_size", 1) != world:   # like batch_size, the effective batch must stay the checkpoint's
+            raise ValueError(f"{last} was trained by {ck.get('world_size', 1)} process(es), not {world}: the "
+                             f"effective batch (batch_size x processes) would change; resume with as many "
+                             f"(torchrun --nproc_per_node, or no torchrun for 1), or use another run name")
         net.load_state_dict(ck["state_dict"])
         opt.load_state_dict(ck["optimizer"])
         plateau.load_state_dict(ck["plateau"])
@@ -317,18 +524,28 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
         elapsed0 = ck.get("elapsed_s", rows[-1]["time_s"] if rows else 0.0)   # the log's time_s is rounded
         cpu_hours0 = ck.get("cpu_hours", elapsed0 / 3600 * ck["train_config"]["threads"])   # a run from before
     n_entries = len(train.targets_C)
-    steps_per_epoch = sum(1 for _ in _train_batches(n_entries, cfg.batch_size, None))
+    n_batches = sum(1 for _ in _train_batches(n_entries, cfg.batch_size, None))
+    if n_batches < world:
+        raise ValueError(f"{n_entries} training placements make {n_batches} batches of batch_size {cfg.batch_size}, "
+                         f"fewer than the {world} ranks: lower batch_size or start fewer processes")
+    steps_per_epoch = n_batches // world
     views_of = _views_per_entry(train)
-    train_idx = cache_indices(net, train.points_C, progress=progress, desc="train indices", root=cfg.cache_dir)
     vrows = val_rows(cfg, val)
-    val_idx = cache_indices(net, val.points_C[vrows], progress=progress, desc="val indices", root=cfg.cache_dir)
+    train_idx, val_idx = _rank0_first(ranks, lambda: (
+        cache_indices(net, train.points_C, progress=progress, desc="train indices", root=cfg.cache_dir),
+        cache_indices(net, val.points_C[vrows], progress=progress, desc="val indices", root=cfg.cache_dir)))
     encoder = torch.compile(net.encoder) if cfg.compile else net.encoder   # shares parameters
-    threads, kind = torch.get_num_threads(), device_kind(device)
+    model = _TrainStep(net, encoder, cfg.bf16, device)
+    if ranks:   # after the resume: DDP starts every replica from rank 0's state
+        model = DistributedDataParallel(model, device_ids=[device] if device.type == "cuda" else None)
+    # CPU-hours count every rank's threads; the kind says how many ranks shared the work.
+    threads, kind = torch.get_num_threads() * world, device_kind(device) + (f" x{world}" if world > 1 else "")
     t0 = time.perf_counter()
     bar = tqdm(range(start_epoch, cfg.max_epochs), desc=f"train {cfg.name}", unit="ep", disable=not progress)
     for epoch in bar:
         elapsed = elapsed0 + time.perf_counter() - t0
-        if since_best >= cfg.early_stop_patience or (cfg.time_budget_min and elapsed > 60 * cfg.time_budget_min):
+        stop = since_best >= cfg.early_stop_patience or (cfg.time_budget_min and elapsed > 60 * cfg.time_budget_min)
+        if _from_rank0(stop) if ranks else stop:   # rank 0's clock decides for all
             break   # checked before the epoch, so resuming a run that has stopped trains nothing more
         net.train()
         pick = _pick_views(views_of, np_rng)
@@ -337,7 +554,11 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
         mirror = 0 <= cfg.mirror_from_epoch <= epoch
         if cosine and decay_lr is None:   # the plateau rule's lr, or the peak if still warming up
             decay_lr = opt.param_groups[0]["lr"] if step >= cfg.warmup_steps else cfg.lr
-        for i, idx in enumerate(_train_batches(n_entries, cfg.batch_size, np_rng)):
+        for j, idx in enumerate(_train_batches(n_entries, cfg.batch_size, np_rng)):
+            i, other = divmod(j, world)
+            if other != rank or i >= steps_per_epoch:   # another rank's batch, or one left over: its draws only
+                _yaw_draws(len(idx), train.points_C.shape[1], gen, cfg.jitter_sigma, mirror)
+                continue
             if cfg.warmup_steps and step < cfg.warmup_steps:
                 for g in opt.param_groups:
                     g["lr"] = cfg.lr * (step + 1) / cfg.warmup_steps
@@ -348,8 +569,9 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
             points, targets = yaw_batch(torch.from_numpy(train.points_C[s]), torch.from_numpy(train.targets_C[idx]),
                                         gen, cfg.jitter_sigma, mirror)
             mask = torch.from_numpy(train.target_mask[idx])
-            out = forward(net, encoder, points, take_indices(train_idx, s), cfg.bf16, device)
-            loss = net.nll(out, targets, mask)
+            out = model(points, take_indices(train_idx, s))
+            heads = out["h"].device   # the CPU, or the device in a distributed run
+            loss = net.nll(out, targets.to(heads), mask.to(heads))
             if not torch.isfinite(loss):
                 raise FloatingPointError(f"{cfg.name}: non-finite training loss ({loss.item()}) at epoch {epoch}, "
                                          f"step {step}; lower lr or check the data")
@@ -358,7 +580,13 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
             opt.step()
             step += 1
             total, count = total + loss.item() * len(idx), count + len(idx)
-        metrics = evaluate(net, val, eps, vrows, val_idx, cfg.bf16)
+        if ranks:
+            for b in net.buffers():   # BatchNorm's running statistics: each rank's last batch moved its own
+                dist.broadcast(b, src=0)
+            total, count = _all_sum([total, count], device)
+            metrics = evaluate_sharded(net, val, eps, vrows, val_idx, cfg.bf16, ranks)
+        else:
+            metrics = evaluate(net, val, eps, vrows, val_idx, cfg.bf16)
         if not cosine:
             plateau.step(metrics["loss"])
         elapsed = elapsed0 + time.perf_counter() - t0
@@ -371,23 +599,31 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
             best, since_best = {**metrics, "epoch": epoch}, 0
         else:
             since_best += 1
-        payload = {"model_args": model_args(cfg), "train_config": to_dict(cfg),
-                   "state_dict": to_device(net.state_dict(), "cpu"), "optimizer": to_device(opt.state_dict(), "cpu"),
-                   "plateau": plateau.state_dict(), "rng": _rng_state(np_rng, gen),
-                   "epoch": epoch, "step": step, "best": best, "since_best": since_best, "log": rows,
-                   "decay_lr": decay_lr, "table_digest": table_digest, "elapsed_s": elapsed, "cpu_hours": cpu_hours}
-        save_checkpoint(last, payload)
-        if improved:
-            save_checkpoint(run_dir / "best.pt", payload)
+        state = to_device(net.state_dict(), "cpu")
+        if ranks:
+            check_replicas_agree(state, epoch)
+        if lead:
+            payload = {"model_args": model_args(cfg), "train_config": to_dict(cfg), "state_dict": state,
+                       "optimizer": to_device(opt.state_dict(), "cpu"), "plateau": plateau.state_dict(),
+                       "rng": _rng_state(np_rng, gen), "epoch": epoch, "step": step, "best": best,
+                       "since_best": since_best, "log": rows, "decay_lr": decay_lr, "table_digest": table_digest,
+                       "elapsed_s": elapsed, "cpu_hours": cpu_hours, "world_size": world}
+            save_checkpoint(last, payload)
+            if improved:
+                save_checkpoint(run_dir / "best.pt", payload)
         bar.set_postfix(loss=f"{rows[-1]['train_loss']:.3f}", val=f"{metrics['loss']:.3f}",
                         s1=f"{metrics['success1']:.3f}")
-    log = io.StringIO(newline="")
-    # Every column of any row: a run resumed from before a column existed leaves its first rows blank there.
-    writer = csv.DictWriter(log, fieldnames=list(dict.fromkeys(k for r in rows for k in r)), restval="")
-    writer.writeheader()
-    writer.writerows(rows)
-    write_atomic(run_dir / "log.csv", log.getvalue())
-    _plot_curve(rows, run_dir / "curve.png")
+    if ranks:
+        net.cpu()   # the single-process layout, for what follows on rank 0
+        net.encoder.to(device)
+    if lead:
+        log = io.StringIO(newline="")
+        # Every column of any row: a run resumed from before a column existed leaves its first rows blank there.
+        writer = csv.DictWriter(log, fieldnames=list(dict.fromkeys(k for r in rows for k in r)), restval="")
+        writer.writeheader()
+        writer.writerows(rows)
+        write_atomic(run_dir / "log.csv", log.getvalue())
+        _plot_curve(rows, run_dir / "curve.png")
     return best
 
 
@@ -506,23 +742,32 @@ def train_robustness_head(cfg: TrainConfig, net: PlacementPriorNet, train: ViewC
     return head, {"val_bce": best}
 
 
-def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> Path:
+def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> Path | None:
     """Train everything ``cfg`` asks for; returns the path of the final checkpoint (``model.pt``).
+
+    Launched by ``torchrun`` (its environment: :func:`torchrun_ranks`), every rank trains the
+    prior in one process group (:func:`train_prior`); rank 0 then trains the robustness heads
+    and writes ``model.pt`` alone, and the other ranks return None.
 
     Args:
         command: the command line that asked for it, recorded in the model card.
     """
-    resolve_device(cfg.device, "TrainConfig.device")   # `cuda` without one fails before any work
-    with torch.random.fork_rng(devices=[]):   # seeds the run, then gives the caller its global RNG back
-        torch.set_num_threads(cfg.threads)
+    ranks = torchrun_ranks(os.environ)   # a bad launch, or `cuda` without one, fails before any work
+    device = _rank_device(resolve_device(cfg.device, "TrainConfig.device"), ranks)
+    lead = ranks is None or ranks.rank == 0
+    progress = progress and lead
+    with _process_group(ranks, device), torch.random.fork_rng(devices=[]):   # the fork seeds the run, then
+        torch.set_num_threads(cfg.threads)                                    # gives the caller its global RNG back
         torch.manual_seed(cfg.seed)
         table = GroundTruthTable.load(cfg.data)
         run_dir = Path(cfg.out_dir) / cfg.name
         run_dir.mkdir(parents=True, exist_ok=True)
         args = model_args(cfg)   # a bad model setting fails here, before the caches are rendered
-        caches = view_caches(cfg, table, progress)
+        caches = _rank0_first(ranks, lambda: view_caches(cfg, table, progress))
         net = build_net(args)
-        train_prior(cfg, net, caches["train"], caches["val"], run_dir, progress, table.header["config_digest"])
+        train_prior(cfg, net, caches["train"], caches["val"], run_dir, progress, table.header["config_digest"], ranks)
+        if not lead:
+            return None
         ck = load_checkpoint(run_dir / "best.pt")
         net.load_state_dict(ck["state_dict"])
         # The card's val metrics: float32 (as at inference) on every val cloud.

@@ -170,6 +170,14 @@ class PlannerConfig:
             :mod:`fliptosee.robot.regrasp_graph`).  Their cost is a planner per reached
             intermediate and a feasibility check per edge tested.
         max_intermediate_nodes: candidate intermediate placements per search.
+        push_overhang: a push (:mod:`fliptosee.robot.push`) slides the object across the table,
+            perpendicular to the table's -y edge (``station.TABLE_TOP_W``), until its hull
+            reaches this far beyond the edge (m).
+        push_height: height above the table of the pusher's contact, the leading bottom edge of
+            the closed fingers (m): low, so the object slides without tipping.
+        push_tilt_deg: the pusher leans this far from vertical with its fingertips leading (deg),
+            so only that edge touches an upright side (0: the fingers' whole front face).
+        push_speed: the pusher's peak speed (m/s), on a smooth-step profile.
     """
 
     place_region_min: tuple[float, float] = (0.55, -0.12)
@@ -187,6 +195,10 @@ class PlannerConfig:
     place_gap: float = 0.003
     max_intermediate: int = 2
     max_intermediate_nodes: int = 4
+    push_overhang: float = 0.04
+    push_height: float = 0.011
+    push_tilt_deg: float = 10.0
+    push_speed: float = 0.08
 
     def __post_init__(self):
         _vector(self, "place_region_min", 2)
@@ -206,6 +218,13 @@ class PlannerConfig:
             raise ValueError(f"PlannerConfig.max_intermediate must be >= 0, got {self.max_intermediate}")
         if self.max_intermediate_nodes < 1:
             raise ValueError(f"PlannerConfig.max_intermediate_nodes must be >= 1, got {self.max_intermediate_nodes}")
+        _positive(self, "push_overhang", "push_height", "push_speed")
+        if not 0.0 <= self.push_tilt_deg <= 45.0:
+            raise ValueError(f"PlannerConfig.push_tilt_deg must be within 0-45 (beyond it the fingertips "
+                             f"dig into the table before they meet the object), got {self.push_tilt_deg!r}")
+        if self.push_speed > 0.3:
+            raise ValueError(f"PlannerConfig.push_speed must be <= 0.3 m/s (a quasi-static push), "
+                             f"got {self.push_speed!r}")
         if self.kto_control_points < 4:
             raise ValueError(f"PlannerConfig.kto_control_points must be >= 4 (cubic B-spline), "
                              f"got {self.kto_control_points}")

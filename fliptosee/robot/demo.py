@@ -208,7 +208,8 @@ def step_table(steps: list) -> str:
             mark = "*" if s.chosen == i else " "
             n = ", ".join(f"{x:+.2f}" for x in p.normal_C)
             vis = f"  new area {1e4 * p.visibility:6.1f} cm^2" if p.status == "feasible" else ""
-            lines.append(f"   {mark}{i + 1}  n_C = ({n})  score {p.score:7.3f}  {p.status}{vis}")
+            stable = "" if p.p_stable is None else f"  P(stable) {p.p_stable:.2f}"
+            lines.append(f"   {mark}{i + 1}  n_C = ({n})  score {p.score:7.3f}{stable}  {p.status}{vis}")
         if s.chosen is not None:
             reg = ("" if s.registration_error_deg is None else
                    f"; registration error {s.registration_error_deg:.2f} deg / {s.registration_error_mm:.1f} mm"

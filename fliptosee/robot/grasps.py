@@ -31,6 +31,7 @@ object).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -227,7 +228,8 @@ def hull_centroid(hull: ConvexHull) -> np.ndarray:
 
 def antipodal_grasps(cloud_W: np.ndarray, normals_W: np.ndarray, rng: np.random.Generator,
                  obstacles_W: np.ndarray | None = None, max_grasps: int = 24, n_samples: int = 200,
-                 approach_limit_deg: float = 100.0, hull: ConvexHull | None = None) -> GraspSearch:
+                 approach_limit_deg: float = 100.0, hull: ConvexHull | None = None,
+                 table_clear: Callable[[np.ndarray, float], bool] = gripper_above_table) -> GraspSearch:
     """Scored, table- and object-collision-free antipodal grasps from every reachable side.
 
     Contacts: ``n_samples`` hull-surface samples plus ``n_samples`` observed points.  The
@@ -247,6 +249,10 @@ def antipodal_grasps(cloud_W: np.ndarray, normals_W: np.ndarray, rng: np.random.
         max_grasps: kept after de-duplication.
         approach_limit_deg: keep approaches within this angle of straight down (deg).
         hull: the cloud's convex hull, if the caller has built it (default: built here).
+        table_clear: ``(X_WT, opening) -> bool``, whether the gripper is clear of the table
+            (default: every box above the table top; an edge grasp passes the one of
+            :func:`fliptosee.robot.push.gripper_clear_of_table`, which lets boxes pass below
+            the top beyond the edge).
     Returns:
         Up to ``max_grasps`` grasps sorted by :func:`grasp_quality`, with rejection counts.
     """
@@ -304,7 +310,7 @@ def antipodal_grasps(cloud_W: np.ndarray, normals_W: np.ndarray, rng: np.random.
             clear_of_table = False
             for depth in DEPTHS:
                 X = _frame(u, approach, centre + depth * approach)
-                if not gripper_above_table(X, opening):
+                if not table_clear(X, opening):
                     continue
                 clear_of_table = True
                 if _blocked(X, opening, obstacles_W):
