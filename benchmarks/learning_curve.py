@@ -177,15 +177,18 @@ def parse_recipe(text: str) -> tuple[str, list[str]]:
 
 
 def prepare(config) -> None:
-    """Build one recipe's view caches and indices (as its training would, into its cache_dir)."""
+    """Build one recipe's view caches, indices and (an encoder that takes them) normals, as its
+    training would, into its cache_dir: no run spends its budget building them while others train."""
     from fliptosee.data.table import GroundTruthTable
     from fliptosee.models.checkpoint import build_net, model_args
-    from fliptosee.models.train import cache_indices, val_rows, view_caches
+    from fliptosee.models.train import cache_indices, cache_normals, val_rows, view_caches
 
     caches = view_caches(config, GroundTruthTable.load(config.data), progress=False)
     net = build_net(model_args(config))
-    cache_indices(net, caches["train"].points_C, root=config.cache_dir)
-    cache_indices(net, caches["val"].points_C[val_rows(config, caches["val"])], root=config.cache_dir)
+    val_points = caches["val"].points_C[val_rows(config, caches["val"])]
+    for points in (caches["train"].points_C, val_points):
+        cache_indices(net, points, root=config.cache_dir)
+        cache_normals(net, points, root=config.cache_dir)
 
 
 def train_side_by_side(config_path: str, recipes: list[tuple[str, list[str]]], budget_min: float, threads: int,

@@ -534,6 +534,9 @@ class TrainConfig:
         method: ``vmf`` (the paper's vMF-MDN), ``gmm``, ``mlp`` or ``lsg``.
         width: encoder width multiplier (1.0 = PointNet++ SSG; 0.5 = lite).
         npoint, nsample: FPS centres and ball neighbours of the two sampled encoder layers.
+        normals: feed each point's estimated surface normal as 3 more input channels
+            (:func:`~fliptosee.geometry.clouds.view_normals`, camera-free; prediction computes the
+            same); false: xyz only, the paper's recipe.
         fused_batchnorm: PyTorch's built-in BatchNorm (faster in training) instead of the
             exact two-pass one of ``models/batchnorm.py``; see BUILD-NOTES "Encoder and heads".
         compile: ``torch.compile`` the encoder for training steps (compiled once per run).
@@ -585,6 +588,7 @@ class TrainConfig:
     width: float = 0.5
     npoint: tuple[int, int] = (512, 128)
     nsample: tuple[int, int] = (32, 64)
+    normals: bool = False
     fused_batchnorm: bool = True
     compile: bool = False
     bf16: bool | str = False
@@ -626,6 +630,8 @@ class TrainConfig:
                           "head_epochs", "head_lr", "head_patience", "eps_deg", "top_k", "threads", "workers")
         check_bf16(self.bf16, "TrainConfig.bf16")
         check_device(self.device, "TrainConfig.device")
+        if not isinstance(self.normals, bool):
+            raise ValueError(f"TrainConfig.normals must be true or false, got {self.normals!r}")
         if self.batch_size < 2:
             raise ValueError(f"TrainConfig.batch_size must be >= 2 (BatchNorm needs two samples), got {self.batch_size}")
         if self.method in ("vmf", "gmm") and self.robustness_heads and self.top_k > self.n_components:

@@ -10,8 +10,10 @@ whose +z points against gravity (any origin, any unit).  Non-finite points and
 isolated far outliers are dropped, the rest resampled to the model's point count
 and normalised (zero mean, unit max radius; :func:`fliptosee.geometry.clouds.prepare_cloud`),
 so proposals are unit support normals n in that same frame: rotate the object so
-that n points along gravity [0, 0, -1].  The hull check and the mirror average are
-in :mod:`fliptosee.rescoring`; checkpoints in :mod:`fliptosee.models.checkpoint`.
+that n points along gravity [0, 0, -1].  Weights trained with ``normals`` also read each
+prepared cloud's :func:`~fliptosee.geometry.clouds.view_normals` (no camera needed).  The
+hull check and the mirror average are in :mod:`fliptosee.rescoring`; checkpoints in
+:mod:`fliptosee.models.checkpoint`.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fliptosee.geometry.clouds import prepare_cloud
+from fliptosee.geometry.clouds import prepare_cloud, view_normals
 from fliptosee.memory import retain_freed_memory
 from fliptosee.models.calibration import Calibration, read_calibration
 from fliptosee.models.canonical import canonical_yaw, encode_in_K, to_K
@@ -109,10 +111,11 @@ def _proposals(normals: np.ndarray, density: np.ndarray, q: np.ndarray | None, s
 class PreparedClouds:
     """Clouds as :func:`prepare_cloud` returns them, and what depends on their points alone.
 
-    The encoder's FPS / ball-query indices (per sampling configuration) and the observed
-    hull faces are computed on first use and kept, so encoding the same clouds with
-    several priors (:meth:`PlacementPrior.encode`; the evaluation runs 12 checkpoints on
-    each object's views) computes them once.  Nothing kept depends on the weights, and
+    The encoder's FPS / ball-query indices (per sampling configuration), the observed
+    hull faces and, for a prior that takes them, the points' normals (:meth:`normals`) are
+    computed on first use and kept, so encoding the same clouds with several priors
+    (:meth:`PlacementPrior.encode`; the evaluation runs 12 checkpoints on each object's
+    views) computes them once.  Nothing kept depends on the weights, and
     the indices are those the encoder computes itself, to the last bit: of the clouds in
     their canonical frame K, in float32.
 
@@ -127,12 +130,14 @@ class PreparedClouds:
             raise ValueError("need at least one cloud, got none")
         self._keep(torch.from_numpy(np.stack([prepare_cloud(c, n_points, seed, keep_order) for c in clouds])))
 
-    def _keep(self, batch: torch.Tensor) -> None:
+    def _keep(self, batch: torch.Tensor, mirror_of: PreparedClouds | None = None) -> None:
         self.batch = batch
+        self._mirror_of = mirror_of   # the clouds these are the mirror images of, if they are
         self.n_points = batch.shape[1]
         self.R_CK = canonical_yaw(batch)
         self._indices: dict[tuple, tuple] = {}
         self._hull_faces: list | None = None
+        self._normals: dict[int, torch.Tensor] = {}   # by k
 
     @cached_property
     def mirrored(self) -> PreparedClouds:
@@ -142,8 +147,20 @@ class PreparedClouds:
         frame K into a left-handed one, so the encoder sees other points, not the same ones.
         """
         mirrored = PreparedClouds.__new__(PreparedClouds)
-        mirrored._keep(self.batch * MIRROR)
+        mirrored._keep(self.batch * MIRROR, mirror_of=self)
         return mirrored
+
+    def normals(self, k: int) -> torch.Tensor:
+        """(B, n_points, 3) float32 :func:`~fliptosee.geometry.clouds.view_normals` (k neighbours) of
+        each cloud in C, for a prior that takes them; once per k.  The mirror images' are the
+        clouds' mirrored (x -> -x), as training mirrors them (the convention is mirror-symmetric)."""
+        if k not in self._normals:
+            if self._mirror_of is not None:
+                self._normals[k] = self._mirror_of.normals(k) * MIRROR
+            else:
+                self._normals[k] = torch.from_numpy(np.stack([view_normals(c, k).astype(np.float32)
+                                                              for c in self.batch.numpy()]))
+        return self._normals[k]
 
     def __len__(self) -> int:
         return len(self.batch)
@@ -250,12 +267,13 @@ class PlacementPrior:
         return h.hexdigest()[:16]
 
     def _forward(self, batch: torch.Tensor, indices: tuple | None = None,
-                 R_CK: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-        """The network on prepared clouds (B, n_points, 3); ``indices``, ``R_CK``: theirs, if known.
+                 R_CK: torch.Tensor | None = None, normals_C: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """The network on prepared clouds (B, n_points, 3); ``indices``, ``R_CK``: theirs, if known;
+        ``normals_C``: their :meth:`PreparedClouds.normals`, exactly for a prior that takes them.
 
         The encoder runs on :attr:`device`, the heads on the CPU (moves to the CPU are no-ops)."""
         h, R_CK = encode_in_K(self.net.encoder, batch.to(self.device), to_device(indices, self.device), self.bf16,
-                              to_device(R_CK, self.device))
+                              to_device(R_CK, self.device), to_device(normals_C, self.device))
         return self.net.decode(h.cpu(), R_CK.cpu())
 
     def _check_request(self, k: int, ranking: str, hull: bool, mirror: bool) -> None:
@@ -338,7 +356,8 @@ class PlacementPrior:
     def _forward_prepared(self, clouds: PreparedClouds) -> dict[str, torch.Tensor]:
         # bf16 autocast rounds the K-frame points the encoder samples from: it computes its own.
         indices = None if self.bf16 else clouds.indices(self.net.encoder)
-        return self._forward(clouds.batch, indices, clouds.R_CK)
+        k = self.net.encoder.config.normals_k   # 0: the paper's xyz input
+        return self._forward(clouds.batch, indices, clouds.R_CK, clouds.normals(k) if k else None)
 
     @torch.no_grad()
     def propose_encoded(self, encoded: EncodedClouds, k: int = 5, ranking: str = "joint",

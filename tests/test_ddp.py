@@ -66,6 +66,13 @@ def test_two_cpu_ranks_train_one_model_write_once_and_resume_exactly(tmp_path):
     for name, value in whole["state_dict"].items():
         assert torch.equal(value, resumed["state_dict"][name]), name
     assert [r["val_loss"] for r in _log(tmp_path / "whole" / "tiny_vmf")] == [r["val_loss"] for r in rows]
+    # One process would step twice the samples of theirs: a plain resume is refused, as a new batch_size is.
+    out = subprocess.run([sys.executable, "-m", "fliptosee.cli", "train", "--config", "configs/train_tiny.yaml",
+                          "--set", f"out_dir={tmp_path}/runs", f"cache_dir={cache}", "threads=1", "max_epochs=3",
+                          "--quiet"], cwd=REPO, env=ENV, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and out.stderr.count("\n") == 1
+    assert out.stderr.startswith(f"fliptosee: error: {run_dir / 'last.pt'} was trained by 2 process(es), not 1: ")
+    assert len(_log(run_dir)) == 2
 
 
 def test_ranks_whose_models_differ_stop_the_run(tmp_path):

@@ -1,7 +1,7 @@
 """Point-cloud preparation, the one home for it: clean, resample, normalise, voxel-downsample.
 
-Numpy only (no torch, pydrake, open3d or scipy), so reading and checking a cloud costs
-nothing the prediction does not need.  Every other module calls these:
+Numpy only at import (no torch, pydrake, open3d or scipy), so reading and checking a cloud
+costs nothing the prediction does not need.  Every other module calls these:
 
 - :func:`clean`: drop non-finite rows and isolated far outliers (:func:`far_outliers`), and
   refuse a cloud that is not (N, 3), has too few points left or no extent.
@@ -12,6 +12,8 @@ nothing the prediction does not need.  Every other module calls these:
   open3d 0.20's ``voxel_down_sample`` bit for bit and in its order (below).
 - :func:`check_support_plane`: warn when the cloud does not look like an object resting on a
   table under it, e.g. a cloud with +z pointing down.
+- :func:`view_normals`: PCA normals over k neighbours, oriented without a camera, the optional
+  extra input channels of the prior (``TrainConfig.normals``); it imports scipy when called.
 """
 
 from __future__ import annotations
@@ -192,6 +194,62 @@ def prepare_cloud(points: np.ndarray, n_points: int, seed: int = 0, keep_order: 
         idx = np.concatenate([np.arange(len(kept)), rng.choice(len(kept), n_points - len(kept))])
         idx = idx if keep_order else rng.permutation(idx)
     return normalise(kept[idx])[0].astype(np.float32)
+
+
+NORMALS_K = 16           # neighbours (the point itself included) a view normal is fitted to
+NORMALS_TIE = 1e-9       # |n . d| / radius at or below this leaves the orientation to the next rule
+
+
+def view_normals(points: np.ndarray, k: int = NORMALS_K, viewpoint: np.ndarray | None = None) -> np.ndarray:
+    """Unit surface normals of a cloud: PCA over each point's k nearest points, then oriented.
+
+    The normal n_i is the eigenvector of the smallest eigenvalue of the covariance of the k
+    nearest points (:class:`scipy.spatial.cKDTree`, the point itself included), so points on
+    a plane get its normal exactly and a smooth surface its normal up to O(spacing / radius
+    of curvature).  Its sign:
+
+    - ``viewpoint`` given (a camera position, the cloud's frame): towards it,
+      n_i . (viewpoint - p_i) >= 0, as a single depth view's normals face its camera.
+    - ``viewpoint`` None, the prior's convention (training and prediction alike; a user's
+      cloud carries no camera pose, so the training views' known cameras are not used either):
+      outward from o = centroid - r e_z, r the cloud's max radius about its centroid,
+      n_i . (p_i - o) >= 0.  The cameras look down on an object resting on a table, so a
+      face seen from above points up, and a side wall points away from the centroid
+      horizontally.  Wrong, consistently, for concave parts (the inner walls of an L's notch
+      point inward) and for undersides.  It needs no camera, and turns with the cloud: a
+      yaw about z (or a mirror through a vertical plane) of the cloud maps its normals alike.
+
+    Where |n_i . d_i| <= :data:`NORMALS_TIE` r (d_i the vector above; the point's tangent plane
+    passes through o or the viewpoint, e.g. a vertical plane cloud), the first of n_z, n_x, n_y
+    that is not ~0 is made positive instead.
+
+    Args:
+        points: (N, 3) finite, N >= 3.  k: neighbours, >= 3 (at most N are used).
+        viewpoint: (3,) or None.
+    Returns:
+        (N, 3) float64 unit normals, deterministic; permuting the points permutes them (up
+        to neighbour ties at the k-th distance).
+    Raises:
+        ValueError: not (N >= 3, 3), or k < 3.
+    """
+    from scipy.spatial import cKDTree   # scipy only here: this module loads numpy alone
+
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) < 3:
+        raise ValueError(f"view_normals needs an (N >= 3, 3) cloud, got shape {p.shape}")
+    if isinstance(k, bool) or int(k) != k or k < 3:
+        raise ValueError(f"view_normals: k must be an integer >= 3, got {k!r}")
+    k = min(int(k), len(p))
+    _, near = cKDTree(p).query(p, k)                                   # (N, k)
+    q = p[near] - p[near].mean(axis=1, keepdims=True)                  # (N, k, 3)
+    n = np.linalg.eigh(np.einsum("nki,nkj->nij", q, q))[1][:, :, 0]    # ascending: the smallest's
+    centroid = p.mean(axis=0)
+    r = float(np.linalg.norm(p - centroid, axis=1).max())
+    d = p - (centroid - [0.0, 0.0, r]) if viewpoint is None else np.asarray(viewpoint, dtype=np.float64) - p
+    keys = np.column_stack([np.einsum("ni,ni->n", n, d) / max(r, 1e-300), n[:, 2], n[:, 0], n[:, 1]])
+    first = (np.abs(keys) > NORMALS_TIE).argmax(axis=1)                # the first decisive rule (0: none is)
+    sign = np.where(keys[np.arange(len(p)), first] < 0, -1.0, 1.0)
+    return n * sign[:, None]
 
 
 SUPPORT_POINTS = 1024    # the support-plane check looks at this many points spread through the cloud

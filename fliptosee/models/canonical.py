@@ -57,14 +57,17 @@ def to_C(v_K: Tensor, R_CK: Tensor) -> Tensor:
 
 
 def encode_in_K(encoder, points_C: Tensor, indices=None, bf16: bool = False,
-                R_CK: Tensor | None = None) -> tuple[Tensor, Tensor]:
+                R_CK: Tensor | None = None, normals_C: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """Run ``encoder`` on the cloud in its canonical frame: (h (B, D) float32, R_CK (B, 3, 3)).
 
     ``bf16`` runs the encoder under bfloat16 autocast (training); h is returned in float32.
     ``indices`` (FPS / ball query) are those of ``points_C``: a yaw keeps every distance.
     ``R_CK``: :func:`canonical_yaw` of ``points_C`` if the caller has it, else computed here.
+    ``normals_C``: (B, N, 3) the points' unit normals in C, for an encoder that takes them
+    (``PointNet2Config.normals_k``); directions, so they go to K as the points do (``n_K = R_CK^T n_C``).
     """
     R_CK = canonical_yaw(points_C) if R_CK is None else R_CK
+    inputs = (to_K(points_C, R_CK), indices) + (() if normals_C is None else (to_K(normals_C, R_CK),))
     with torch.autocast(points_C.device.type, dtype=torch.bfloat16, enabled=bf16):
-        h = encoder(to_K(points_C, R_CK), indices)
+        h = encoder(*inputs)
     return h.float(), R_CK

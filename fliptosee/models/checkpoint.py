@@ -18,6 +18,7 @@ import torch
 from torch import nn
 
 from fliptosee.atomic import atomic_open, write_atomic
+from fliptosee.geometry.clouds import NORMALS_K
 from fliptosee.models.pointnet2 import PointNet2Config
 from fliptosee.models.prior import HEADS, PlacementPriorNet, PriorConfig
 from fliptosee.models.regression import REGRESSORS, RegressionNet
@@ -35,9 +36,14 @@ REQUIRED_ALWAYS = ("state_dict", "train_config", "train_config.n_points", "train
 
 
 def model_args(cfg: TrainConfig) -> dict:
-    """Constructor arguments of the network, as stored in checkpoints."""
+    """Constructor arguments of the network, as stored in checkpoints.
+
+    ``cfg.normals`` records the neighbours of its input normals (``encoder.normals_k``:
+    :data:`~fliptosee.geometry.clouds.NORMALS_K`), so prediction computes the same ones; a
+    checkpoint from before the option has no ``normals_k`` and loads as xyz only (0).
+    """
     encoder = PointNet2Config(npoint=tuple(cfg.npoint), nsample=tuple(cfg.nsample), width=cfg.width,
-                              fused_batchnorm=cfg.fused_batchnorm)
+                              fused_batchnorm=cfg.fused_batchnorm, normals_k=NORMALS_K if cfg.normals else 0)
     if cfg.method in REGRESSORS:
         return {"method": cfg.method, "encoder": encoder.to_dict(), "n_hypotheses": cfg.top_k}
     prior = PriorConfig(encoder=encoder, head=cfg.method, n_components=cfg.n_components, kappa_max=cfg.kappa_max)

@@ -38,13 +38,19 @@ What is different from the classic implementation
   x per channel, so the pooled value is the normalised max (or min, for a negative
   scale).  Training steps ~1.15x faster (benchmarks/encoder_throughput.py).
 - Grouping is one ``index_select`` on flattened rows (:func:`gather`).
-- When a layer has input features (SA2), its first Linear is applied per point
+- When a layer has input features (SA2; SA1 with normals), its first Linear is applied per point
   before grouping:  W [p_j - c; f_j] + b = (W_p p_j + W_f f_j + b) - W_p c.  That is
   N rows instead of S*K (512 vs 8192 in SA2); only rounding differs.
 
 Frames.  ``points`` is (B, N, 3), zero mean and unit scale, +z up; the encoder is not
 rotation invariant and encodes whatever frame it is given.  The prior gives it the
 canonical yaw frame K of :mod:`fliptosee.models.canonical`, not C.
+
+Normals (``PointNet2Config.normals_k`` > 0, off by default: the paper's input is xyz): each
+point also carries its unit normal (:func:`~fliptosee.geometry.clouds.view_normals` over
+``normals_k`` neighbours, in the same frame as the points), SA1's input features, so SA1's
+MLP reads ``[p_j - c, n_j]`` (6 channels), the standard PointNet++ option.  The caller
+computes them (training caches them per view); the encoder only reads them.
 """
 
 from __future__ import annotations
@@ -74,6 +80,9 @@ class PointNet2Config:
         feature_dim: width of the global feature h (the last SA3 layer).
         fused_batchnorm: train-mode BatchNorm through ATen's fused kernel (faster on CPU,
         ~1e-4 less accurate batch variance; see :mod:`fliptosee.models.batchnorm`).
+        normals_k: 0 (xyz only, the paper's input), or the neighbours of the
+        :func:`~fliptosee.geometry.clouds.view_normals` each point carries as 3 more input
+        channels (``TrainConfig.normals``; recorded so that prediction computes the same ones).
     """
 
     npoint: tuple[int, ...] = (512, 128)
@@ -82,6 +91,7 @@ class PointNet2Config:
     width: float = 1.0
     feature_dim: int = 512
     fused_batchnorm: bool = False
+    normals_k: int = 0
 
     def __post_init__(self):
         for name in ("npoint", "radius", "nsample"):                       # YAML gives lists
@@ -102,6 +112,9 @@ class PointNet2Config:
             raise ValueError(f"feature_dim must be an integer >= 1, got {self.feature_dim!r}")
         if not isinstance(self.fused_batchnorm, bool):
             raise ValueError(f"fused_batchnorm must be a bool, got {self.fused_batchnorm!r}")
+        k = self.normals_k
+        if isinstance(k, bool) or not isinstance(k, int) or not (k == 0 or k >= 3):
+            raise ValueError(f"normals_k must be 0 (xyz only) or an integer >= 3, got {k!r}")
 
     @classmethod
     def lite(cls) -> PointNet2Config:
@@ -249,7 +262,8 @@ class PointNet2Encoder(nn.Module):
         self.config = config = config or PointNet2Config()
         m1, m2, m3 = config.mlps()
         fused = config.fused_batchnorm
-        self.sa1 = SetAbstraction(0, m1, config.npoint[0], config.radius[0], config.nsample[0], fused)
+        self.sa1 = SetAbstraction(3 if config.normals_k else 0, m1, config.npoint[0], config.radius[0],
+                                  config.nsample[0], fused)
         self.sa2 = SetAbstraction(m1[-1], m2, config.npoint[1], config.radius[1], config.nsample[1], fused)
         self.sa3 = SetAbstraction(m2[-1], m3, fused_batchnorm=fused)
         self.feature_dim = config.feature_dim
@@ -268,17 +282,26 @@ class PointNet2Encoder(nn.Module):
             idx1 = self.sa1.indices(points, centres1)
             return idx1, self.sa2.indices(gather(points, centres1), centres2)
 
-    def forward(self, points: Tensor, indices: Sequence[SAIndices] | None = None) -> Tensor:
+    def forward(self, points: Tensor, indices: Sequence[SAIndices] | None = None,
+                normals: Tensor | None = None) -> Tensor:
         """
         Args:
             points: (B, N, 3) in the observation frame C.
             indices: :meth:`indices` of these points (e.g. cached), or None to compute them.
+            normals: (B, N, 3) their unit normals in the same frame, exactly when
+                ``config.normals_k`` > 0.
         Returns:
             h: (B, feature_dim).
         """
         if points.dim() != 3 or points.shape[-1] != 3:
             raise ValueError(f"points must be (B, N, 3), got shape {tuple(points.shape)}")
+        if (normals is not None) != bool(self.config.normals_k):
+            raise ValueError(f"this encoder takes {'normals' if self.config.normals_k else 'no normals'} "
+                             f"(normals_k = {self.config.normals_k}), got {'none' if normals is None else 'some'}")
+        if normals is not None and normals.shape != points.shape:
+            raise ValueError(f"normals must be shaped like the points {tuple(points.shape)}, "
+                             f"got {tuple(normals.shape)}")
         idx1, idx2 = indices if indices is not None else self.indices(points)
-        xyz1, f1 = self.sa1(points, None, idx1)
+        xyz1, f1 = self.sa1(points, normals, idx1)
         xyz2, f2 = self.sa2(xyz1, f1, idx2)
         return self.sa3(xyz2, f2)

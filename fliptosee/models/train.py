@@ -3,7 +3,10 @@
 1. Render caches (train: ``train_views`` views per placement; val: the 4 eval views),
    then the FPS / ball-query indices of every cached cloud, once.  Both depend on
    distances only, so they stay valid under the yaw and mirror augmentations; the jitter is
-   applied after them (it perturbs the points, not the neighbourhoods).
+   applied after them (it perturbs the points, not the neighbourhoods).  With ``normals``,
+   each cached cloud's :func:`~fliptosee.geometry.clouds.view_normals` too, once (the
+   resampled cloud, as prediction computes them on its prepared cloud); they are directions,
+   turned with the yaw and mirror, and, like the indices, not recomputed after the jitter.
 2. Prior: Adam + linear warm-up + ReduceLROnPlateau (x0.5 on val loss), optionally
    a cosine decay to 0 over the last epochs (``cosine_from_epoch``; warm restarts at
    ``cosine_restarts``), + early stopping; one epoch = one random cached view of every training placement,
@@ -81,6 +84,7 @@ from fliptosee.atomic import atomic_open, remove_stale_temporaries, save_png, wr
 from fliptosee.config import TrainConfig, to_dict
 from fliptosee.data.cache import ViewCache, build_view_cache
 from fliptosee.data.table import GroundTruthTable
+from fliptosee.geometry.clouds import view_normals
 from fliptosee.models.canonical import encode_in_K, to_K
 from fliptosee.models.checkpoint import build_net, load_checkpoint, model_args, save_checkpoint, write_model_card
 from fliptosee.models.pointnet2 import SAIndices
@@ -109,7 +113,7 @@ def _yaw_draws(B: int, N: int, gen: torch.Generator, jitter: float, mirror: bool
 
 
 def yaw_batch(points: Tensor, targets: Tensor, gen: torch.Generator, jitter: float,
-              mirror: bool = False) -> tuple[Tensor, Tensor]:
+              mirror: bool = False, normals: Tensor | None = None) -> tuple[Tensor, ...]:
     """Rotate each sample by a random yaw about +z (points and targets alike) and jitter the points.
 
     With ``mirror``, each sample is first mirrored (x -> -x) on a fair coin, so with the yaw
@@ -118,7 +122,9 @@ def yaw_batch(points: Tensor, targets: Tensor, gen: torch.Generator, jitter: flo
     angles, so ``mirror=False`` draws what it always did.
 
     Args:
-        points: (B, N, 3).  targets: (B, T, 3).
+        points: (B, N, 3).  targets: (B, T, 3).  normals: (B, N, 3) the points' normals, or None.
+    Returns:
+        (points, targets), and with ``normals`` those turned alike (not jittered) as a third.
     """
     B, N = points.shape[:2]
     a, flip, noise = _yaw_draws(B, N, gen, jitter, mirror)
@@ -128,6 +134,8 @@ def yaw_batch(points: Tensor, targets: Tensor, gen: torch.Generator, jitter: flo
     points = points @ R.transpose(1, 2)
     if noise is not None:
         points = points + noise
+    if normals is not None:
+        return points, targets @ R.transpose(1, 2), normals @ R.transpose(1, 2)
     return points, targets @ R.transpose(1, 2)
 
 
@@ -202,16 +210,49 @@ def take_indices(cached: tuple[np.ndarray, ...], rows: np.ndarray) -> tuple[SAIn
     return SAIndices(c1, n1), SAIndices(c2, n2)
 
 
+def cache_normals(net: nn.Module, points: np.ndarray, progress: bool = False, desc: str = "normals",
+                  root: str | Path | None = None) -> np.ndarray | None:
+    """(S, N, 3) float32 :func:`~fliptosee.geometry.clouds.view_normals` of every cloud (S, N, 3),
+    for an encoder that takes normals (``normals_k`` > 0); None for one that takes xyz only.
+
+    With ``root``, they are kept in ``root/normals-<hash>.npz``, keyed by the clouds' bytes and k,
+    as :func:`cache_indices` keeps the indices.
+    """
+    k = net.encoder.config.normals_k
+    if not k:
+        return None
+    path = None
+    if root is not None:
+        key = hashlib.sha256(points.tobytes() + repr(("view_normals", k)).encode()).hexdigest()[:16]
+        path = Path(root) / f"normals-{key}.npz"
+        if path.is_file():
+            with np.load(path) as f:
+                return f["normals"]
+    out = np.stack([view_normals(c, k).astype(np.float32)
+                    for c in tqdm(points, desc=desc, unit="cloud", disable=not progress)])
+    if path is not None:
+        with atomic_open(path) as f:   # runs sharing a cache may race
+            np.savez(f, normals=out)
+    return out
+
+
+def take_normals(cached: np.ndarray | None, rows: np.ndarray) -> Tensor | None:
+    """The cached normals of some clouds (:func:`cache_normals`; None stays None)."""
+    return None if cached is None else torch.from_numpy(cached[rows])
+
+
 def forward(net: nn.Module, encoder, points: Tensor, indices, bf16: bool,
-            device: torch.device = torch.device("cpu")) -> dict[str, Tensor]:
-    """``net(points, indices)`` through ``encoder`` (e.g. compiled), optionally under bf16 autocast.
+            device: torch.device = torch.device("cpu"), normals: Tensor | None = None) -> dict[str, Tensor]:
+    """``net(points, indices)`` through ``encoder`` (e.g. compiled), optionally under bf16 autocast;
+    ``normals``: the points' (B, N, 3), for an encoder that takes them.
 
     Autocast covers the encoder only: the heads and losses run in float32.  The encoder runs
     on ``device`` (where the caller put it); its feature goes to where the heads are: the CPU,
     where the heads and losses run (on the CPU every move is a no-op), or ``device`` too in a
     distributed run (:func:`train_prior`).
     """
-    h, R_CK = encode_in_K(encoder, points.to(device), to_device(indices, device), bf16)
+    h, R_CK = encode_in_K(encoder, points.to(device), to_device(indices, device), bf16,
+                          normals_C=None if normals is None else normals.to(device))
     heads = next(net.head.parameters()).device
     return net.decode(h.to(heads), R_CK.to(heads))
 
@@ -225,13 +266,18 @@ class _TrainStep(nn.Module):
         super().__init__()
         self.net, self.encoder, self.bf16, self.device = net, encoder, bf16, device
 
-    def forward(self, points: Tensor, indices: tuple[SAIndices, SAIndices]) -> dict[str, Tensor]:
-        return forward(self.net, self.encoder, points, indices, self.bf16, self.device)
+    def forward(self, points: Tensor, indices: tuple[SAIndices, SAIndices],
+                normals: Tensor | None = None) -> dict[str, Tensor]:
+        return forward(self.net, self.encoder, points, indices, self.bf16, self.device, normals)
 
 
 def _val_sums(net: nn.Module, cache: ViewCache, eps_rad: float, rows: np.ndarray,
-              indices: tuple[np.ndarray, ...] | None, bf16: bool, batch_size: int) -> tuple[float, Tensor]:
-    """The summed val loss and the (S,) Success@1 hits of the S cache ``rows`` (the caller sets eval mode)."""
+              indices: tuple[np.ndarray, ...] | None, bf16: bool, batch_size: int,
+              normals: np.ndarray | None = None) -> tuple[float, Tensor]:
+    """The summed val loss and the (S,) Success@1 hits of the S cache ``rows`` (the caller sets eval mode;
+    ``normals``: :func:`cache_normals` of exactly those rows, for an encoder that takes them, else computed)."""
+    if normals is None:
+        normals = cache_normals(net, cache.points_C[rows])
     device = next(net.encoder.parameters()).device
     heads = next(net.head.parameters()).device
     losses, hits = [], []
@@ -241,7 +287,8 @@ def _val_sums(net: nn.Module, cache: ViewCache, eps_rad: float, rows: np.ndarray
         e = cache.entry[idx]
         targets = torch.from_numpy(cache.targets_C[e]).to(heads)
         mask = torch.from_numpy(cache.target_mask[e]).to(heads)
-        out = forward(net, net.encoder, points, take_indices(indices, b) if indices else None, bf16, device)
+        out = forward(net, net.encoder, points, take_indices(indices, b) if indices else None, bf16, device,
+                      take_normals(normals, b))
         losses.append(float(net.nll(out, targets, mask)) * len(idx))
         hits.append(success_at_1(net, out, targets, mask, eps_rad))
     return sum(losses), torch.cat(hits) if hits else torch.zeros(0, dtype=torch.bool)
@@ -249,29 +296,32 @@ def _val_sums(net: nn.Module, cache: ViewCache, eps_rad: float, rows: np.ndarray
 
 @torch.no_grad()
 def evaluate(net: nn.Module, cache: ViewCache, eps_rad: float, rows: np.ndarray | None = None,
-             indices: tuple[np.ndarray, ...] | None = None, bf16: bool = False, batch_size: int = 64) -> dict:
+             indices: tuple[np.ndarray, ...] | None = None, bf16: bool = False, batch_size: int = 64,
+             normals: np.ndarray | None = None) -> dict:
     """Mean val loss and Success@1 proxy over cached clouds (eval mode, no augmentation).
 
     Args:
-        rows: the cache rows to evaluate (default all).  indices: :func:`cache_indices`
-            of exactly those rows, in that order (default: computed on the fly).
+        rows: the cache rows to evaluate (default all).  indices, normals: :func:`cache_indices`
+            and :func:`cache_normals` of exactly those rows, in that order (default: computed here).
     The encoder runs where its parameters are (:func:`forward`).
     """
     net.eval()
     rows = np.arange(len(cache)) if rows is None else rows
-    loss, hits = _val_sums(net, cache, eps_rad, rows, indices, bf16, batch_size)
+    loss, hits = _val_sums(net, cache, eps_rad, rows, indices, bf16, batch_size, normals)
     return {"loss": loss / len(rows), "success1": float(hits.float().mean())}
 
 
 @torch.no_grad()
 def evaluate_sharded(net: nn.Module, cache: ViewCache, eps_rad: float, rows: np.ndarray,
-                     indices: tuple[np.ndarray, ...], bf16: bool, ranks: Ranks, batch_size: int = 64) -> dict:
+                     indices: tuple[np.ndarray, ...], bf16: bool, ranks: Ranks, batch_size: int = 64,
+                     normals: np.ndarray | None = None) -> dict:
     """:func:`evaluate` of ``rows`` under torchrun: rank r scores rows r, r + W, ... of the W ranks, and the sums
     are all-reduced, so each rank scores 1/W of the clouds and every rank gets the same metrics of all of them
     (its plateau rule, early stopping and best checkpoint agree with rank 0's)."""
     net.eval()
     mine = slice(ranks.rank, None, ranks.world_size)
-    loss, hits = _val_sums(net, cache, eps_rad, rows[mine], tuple(a[mine] for a in indices), bf16, batch_size)
+    loss, hits = _val_sums(net, cache, eps_rad, rows[mine], tuple(a[mine] for a in indices), bf16, batch_size,
+                           None if normals is None else normals[mine])
     loss, n_hits, n = _all_sum([loss, float(hits.sum()), len(hits)], next(net.parameters()).device)
     return {"loss": loss / n, "success1": n_hits / n}
 
@@ -347,10 +397,10 @@ def _check_resume(ck: dict, cfg: TrainConfig, table_digest: str | None, path: Pa
     resumable = RESUMABLE_CHANGES - {"top_k"} if cfg.method in REGRESSORS else RESUMABLE_CHANGES
     if table_digest and ck.get("table_digest"):   # equal: checked above
         resumable = resumable | {"data"}
-    changed = sorted(k for k in set(now) | set(ck["train_config"])
-                     if k not in resumable and now.get(k) != ck["train_config"].get(k))
+    was = {**to_dict(TrainConfig()), **ck["train_config"]}   # a setting added since it was written: its default ran
+    changed = sorted(k for k in set(now) | set(was) if k not in resumable and now.get(k) != was.get(k))
     if changed:
-        diff = ", ".join(f"{k}: {ck['train_config'].get(k)!r} -> {now.get(k)!r}" for k in changed)
+        diff = ", ".join(f"{k}: {was.get(k)!r} -> {now.get(k)!r}" for k in changed)
         raise ValueError(f"cannot resume {path} with a different {diff}; use another run name "
                          f"(or delete the run) to start afresh")
 
@@ -534,6 +584,9 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
     train_idx, val_idx = _rank0_first(ranks, lambda: (
         cache_indices(net, train.points_C, progress=progress, desc="train indices", root=cfg.cache_dir),
         cache_indices(net, val.points_C[vrows], progress=progress, desc="val indices", root=cfg.cache_dir)))
+    train_normals, val_normals = _rank0_first(ranks, lambda: (   # None, None for an xyz-only encoder
+        cache_normals(net, train.points_C, progress=progress, desc="train normals", root=cfg.cache_dir),
+        cache_normals(net, val.points_C[vrows], progress=progress, desc="val normals", root=cfg.cache_dir)))
     encoder = torch.compile(net.encoder) if cfg.compile else net.encoder   # shares parameters
     model = _TrainStep(net, encoder, cfg.bf16, device)
     if ranks:   # after the resume: DDP starts every replica from rank 0's state
@@ -566,10 +619,12 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
                 for g in opt.param_groups:
                     g["lr"] = cosine_lr(cfg, decay_lr, epoch, i, steps_per_epoch)
             s = pick[idx]
-            points, targets = yaw_batch(torch.from_numpy(train.points_C[s]), torch.from_numpy(train.targets_C[idx]),
-                                        gen, cfg.jitter_sigma, mirror)
+            # normals: [] for an xyz-only encoder, else [their (B, N, 3)], turned with the points
+            points, targets, *normals = yaw_batch(torch.from_numpy(train.points_C[s]),
+                                                  torch.from_numpy(train.targets_C[idx]), gen, cfg.jitter_sigma,
+                                                  mirror, take_normals(train_normals, s))
             mask = torch.from_numpy(train.target_mask[idx])
-            out = model(points, take_indices(train_idx, s))
+            out = model(points, take_indices(train_idx, s), *normals)
             heads = out["h"].device   # the CPU, or the device in a distributed run
             loss = net.nll(out, targets.to(heads), mask.to(heads))
             if not torch.isfinite(loss):
@@ -584,9 +639,9 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
             for b in net.buffers():   # BatchNorm's running statistics: each rank's last batch moved its own
                 dist.broadcast(b, src=0)
             total, count = _all_sum([total, count], device)
-            metrics = evaluate_sharded(net, val, eps, vrows, val_idx, cfg.bf16, ranks)
+            metrics = evaluate_sharded(net, val, eps, vrows, val_idx, cfg.bf16, ranks, normals=val_normals)
         else:
-            metrics = evaluate(net, val, eps, vrows, val_idx, cfg.bf16)
+            metrics = evaluate(net, val, eps, vrows, val_idx, cfg.bf16, normals=val_normals)
         if not cosine:
             plateau.step(metrics["loss"])
         elapsed = elapsed0 + time.perf_counter() - t0
@@ -646,15 +701,17 @@ def prior_features(net: PlacementPriorNet, cache: ViewCache, k: int, batch_size:
     """Features of every cached cloud, float32 and un-augmented, as at inference, on the CPU.
 
     Args:
-        root: where :func:`cache_indices` keeps the clouds' indices (computed if absent).
+        root: where :func:`cache_indices` and :func:`cache_normals` keep the clouds' indices and
+            normals (computed if absent).
     """
     device = next(net.encoder.parameters()).device
     net.eval()
     indices = cache_indices(net, cache.points_C, root=root)
+    normals = cache_normals(net, cache.points_C, root=root)
     hs, cands, frames = [], [], []
     for idx in tqdm(list(_batches(len(cache), batch_size, None)), desc=desc, unit="batch", disable=not progress):
         out = forward(net, net.encoder, torch.from_numpy(cache.points_C[idx]), take_indices(indices, idx), False,
-                      device)
+                      device, take_normals(normals, idx))
         hs.append(out["h"])
         cands.append(net.propose(out, k=k)["normals"])
         frames.append(out["R_CK"])
@@ -772,7 +829,9 @@ def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> 
         net.load_state_dict(ck["state_dict"])
         # The card's val metrics: float32 (as at inference) on every val cloud.
         val_idx = cache_indices(net, caches["val"].points_C, root=cfg.cache_dir)   # reused by prior_features
-        val = {**evaluate(net, caches["val"], math.radians(cfg.eps_deg), indices=val_idx), "epoch": ck["best"]["epoch"]}
+        val_normals = cache_normals(net, caches["val"].points_C, root=cfg.cache_dir)   # so are these
+        val = {**evaluate(net, caches["val"], math.radians(cfg.eps_deg), indices=val_idx, normals=val_normals),
+               "epoch": ck["best"]["epoch"]}
         final = {"model_args": ck["model_args"], "train_config": ck["train_config"], "state_dict": ck["state_dict"],
                  "table_digest": table.header["config_digest"], "val": val, "robustness_heads": {},
                  "command": command}

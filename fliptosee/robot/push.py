@@ -6,11 +6,19 @@ would go into the table), but it can pinch the part that overhangs an edge.  :fu
 plans the straight push that makes the overhang, :func:`plan_push_motion` the arm's motion,
 :func:`execute_push` runs it in the station, and :func:`edge_grasps` finds the pinches.
 
-The edge (:func:`station_edge`) is the table top's -y side, y = -0.35 m in W
-(``station.TABLE_TOP_W``, from ``drake_models/table.sdf``).  The push runs perpendicular to it,
-along its outward normal d, on the line through the estimated centre of mass (the volume
-centroid of the hull of the cloud completed down to the table, as the planner's resting faces
-use), until the hull reaches ``PlannerConfig.push_overhang`` beyond the edge.
+The edge (:func:`station_edge`) is the table top's -y side, y = -0.60 m in W
+(``station.TABLE_TOP_W``, from ``drake_models/table.sdf``): within the arm's reach, but outside
+the camera's view and ``StationConfig.crop_min_W`` (y >= -0.40), so the object cannot yet be
+re-observed there.  The push runs perpendicular to it, along its outward normal d, on the line
+through the estimated centre of mass (the volume centroid of the hull of the cloud completed
+down to the table, as the planner's resting faces use), until the hull reaches
+``PlannerConfig.push_overhang`` beyond the edge.
+
+Known limit of the station, not of the plan: the object touches the table only through spheres
+at its hull vertices (``station.OBJECT_CONTACT_POINTS``), so a face spanning the edge has no
+support between them.  A box whose leading corners pass the edge tips into the table there
+(a 12 x 12 x 2 cm box at 4 cm overhang fell, its COM 2 cm inside the edge); a disc or a scan
+keeps rim vertices on the table and stays.
 
 The pusher is the closed RG6 (opening 0), leaning ``push_tilt_deg`` from vertical with its
 fingertips leading, its fingers' leading bottom edge (32 mm across d) at ``push_height`` above
@@ -46,6 +54,7 @@ from scipy.spatial import ConvexHull
 
 from fliptosee.robot.config import PlannerConfig, StationConfig
 from fliptosee.robot.grasps import (
+    TCP_OFFSET_G,
     Grasp,
     antipodal_grasps,
     box_corners_W,
@@ -276,6 +285,19 @@ def _translated(X: np.ndarray, offset_W: np.ndarray) -> np.ndarray:
     return X
 
 
+def _tcp_ik(pp, X_WT: np.ndarray, q_seed: np.ndarray, rng: np.random.Generator, cfg: PlannerConfig):
+    """``solve_ik`` for the closed gripper, then once more with the target shifted by the TCP's
+    error: its 1 deg orientation tolerance at the flange moves the TCP up to 0.215 sin 1 deg =
+    3.8 mm, enough to push a disc off its line (measured 3 mm, then 4.7 mm of drift)."""
+    q = solve_ik(pp, X_WT, 0.0, q_seed, rng, cfg.ik_starts, cfg.min_distance)
+    if q is None:
+        return None
+    pp.plant.SetPositions(pp.context, pp.full_q(q, 0.0))
+    p_WT = pp.plant.CalcRelativeTransform(pp.context, pp.plant.world_frame(), pp.gripper_base) @ [0, 0, TCP_OFFSET_G]
+    corrected = solve_ik(pp, _translated(X_WT, X_WT[:3, 3] - p_WT), 0.0, q, rng, cfg.ik_starts, cfg.min_distance)
+    return q if corrected is None else corrected
+
+
 def plan_push_motion(scene, plan: PushPlan, q_now: np.ndarray, config: PlannerConfig,
                      rng: np.random.Generator) -> tuple[list, str]:
     """The arm's motion for a feasible ``plan``: (segments, "") or ([], the failed constraint).
@@ -298,8 +320,7 @@ def plan_push_motion(scene, plan: PushPlan, q_now: np.ndarray, config: PlannerCo
     free.set_anchor(np.eye(4))
     X_pre = _backed_off(plan.X_start, cfg.pregrasp_distance)
     q_pre = solve_ik(free, X_pre, 0.0, Q_READY, rng, cfg.ik_starts, cfg.min_distance)
-    q_start = None if q_pre is None else solve_ik(free, plan.X_start, 0.0, q_pre, rng, cfg.ik_starts,
-                                                   cfg.min_distance)
+    q_start = None if q_pre is None else _tcp_ik(free, plan.X_start, q_pre, rng, cfg)
     if q_start is None:
         return [], f"{NO_IK} ({'prepush' if q_pre is None else 'push start'})"
     approach = plan_segment(free, q_now, q_pre, 0.0, cfg)
@@ -313,7 +334,7 @@ def plan_push_motion(scene, plan: PushPlan, q_now: np.ndarray, config: PlannerCo
     qs = [q_start]
     for s_k in s[1:]:
         free.set_anchor(_translated(np.eye(4), max(0.0, s_k - s_contact) * d))
-        q = solve_ik(free, _translated(plan.X_start, s_k * d), 0.0, qs[-1], rng, cfg.ik_starts, cfg.min_distance)
+        q = _tcp_ik(free, _translated(plan.X_start, s_k * d), qs[-1], rng, cfg)
         if q is None or np.abs(q - qs[-1]).max() > MAX_WAYPOINT_JUMP:
             free.set_anchor(np.eye(4))
             return [], f"{NO_IK} (push at {1e3 * s_k:.0f} mm)"

@@ -95,9 +95,10 @@ EMBEDDED_BLOCKS = {
 Q_READY = np.array([0.273, -1.504, -1.919, -1.295, 1.569, -1.282])
 Q_HOME = Q_READY + np.array([-1.57, 0.0, 0.0, 0.0, 0.0, 0.0])
 # The table top (z = 0) as ``drake_models/table.sdf`` and the weld in :func:`_add_fixed_models`
-# place it: ((x_min, y_min), (x_max, y_max)) in W (m), and its Coulomb friction.  Its -y edge is
-# the one pushes go to (``fliptosee.robot.push.station_edge``).
-TABLE_TOP_W = ((-0.35, -0.35), (1.25, 0.60))
+# place it: ((x_min, y_min), (x_max, y_max)) in W (m), and its Coulomb friction (the parser's
+# default: the model states none).  Its -y edge is the one pushes go to
+# (``fliptosee.robot.push.station_edge``).
+TABLE_TOP_W = ((-0.35, -0.60), (1.25, 0.60))
 TABLE_FRICTION = 1.0
 OBJECT_CONTACT_POINTS = 48     # hull-vertex spheres for table contact (drop plant keeps 96 for scans)
 CONTACT_SPHERE_RADIUS = 1e-3   # m, as in fliptosee.sim.plant

@@ -1,0 +1,140 @@
+"""Pre-grasp sliding: a push slides a plate to the table edge without tipping it, a push too high
+on a tall box is refused, and only an overhanging plate gets edge grasps."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pydrake")
+
+from fliptosee.robot.config import PlannerConfig
+from fliptosee.robot.push import (
+    TIP_MARGIN,
+    TIPS_WHEN_PUSHED,
+    edge_grasps,
+    gripper_clear_of_table,
+    plan_push,
+    pusher_pose,
+    station_edge,
+    support_friction,
+    sweep_distance,
+)
+
+
+def _box(size, xy, n=3000, seed=0):
+    """Points and outward normals on the five faces of a box on z = 0 that a camera above sees."""
+    rng = np.random.default_rng(seed)
+    half = np.asarray(size) / 2
+    pts = rng.uniform(-half, half, (n, 3))
+    axis = rng.integers(0, 3, n)
+    sign = np.where(rng.random(n) < 0.5, -1.0, 1.0)
+    sign[axis == 2] = 1.0
+    pts[np.arange(n), axis] = sign * half[axis]
+    normals = np.zeros((n, 3))
+    normals[np.arange(n), axis] = sign
+    return pts + [xy[0], xy[1], half[2]], normals
+
+
+def test_the_pusher_sweep_meets_a_point_ahead_after_its_distance_and_misses_one_beside_it():
+    """The closed fingers' leading edge is 32 mm across the push: a point level with it 5 cm
+    ahead is met after 5 cm, whatever the tilt; one 3 cm to the side never."""
+    d = np.array([0.0, -1.0, 0.0])
+    p_lead = np.array([0.65, -0.20, 0.011])
+    side = np.cross([0.0, 0.0, 1.0], d)
+    for tilt_deg in (0.0, 10.0, 30.0):
+        X = pusher_pose(p_lead, d, np.deg2rad(tilt_deg))
+        np.testing.assert_allclose(X[:3, :3].T @ X[:3, :3], np.eye(3), atol=1e-12)
+        assert np.linalg.det(X[:3, :3]) == pytest.approx(1.0)
+        s = sweep_distance(X, d, np.array([p_lead + 0.05 * d, p_lead + 0.05 * d + 0.03 * side]))
+        assert s[0] == pytest.approx(0.05, abs=1e-9)
+        assert s[1] == np.inf
+
+
+def test_push_config_names_the_bad_field():
+    with pytest.raises(ValueError, match="push_tilt_deg"):
+        PlannerConfig(push_tilt_deg=60.0)
+    with pytest.raises(ValueError, match="push_overhang"):
+        PlannerConfig(push_overhang=0.0)
+
+
+def test_a_push_too_high_on_a_box_is_refused_and_a_low_one_is_not():
+    """A 16 x 16 x 8 cm box 37 cm from the edge, mu 2/3: after a 4 cm overhang its COM is 4 cm
+    inside the edge (the lever a).  Pushed at the fingers' default 11 mm (the patch reaches about
+    16 mm), mu h / a is about 0.27; pushed at 60 mm it is about 1.0 > TIP_MARGIN."""
+    from fliptosee.robot.config import StationConfig
+
+    cloud, _ = _box((0.16, 0.16, 0.08), (0.65, -0.15))
+    mu = support_friction(StationConfig())
+    assert mu == pytest.approx(2.0 / 3.0)   # Drake's 2 ab / (a + b) of the object's 0.5 and the table's 1.0
+    low = plan_push(cloud, PlannerConfig(), mu, np.random.default_rng(0))
+    assert low.refused == ""
+    assert low.lever == pytest.approx(0.04, abs=2e-3)           # 2 mm: hull samples at the faces
+    assert low.tipping_ratio < 0.4
+    np.testing.assert_allclose(low.direction_W, [0.0, -1.0, 0.0])
+    assert low.contact_W[0] == pytest.approx(0.65, abs=0.005)   # on the line through the COM
+    high = plan_push(cloud, replace(PlannerConfig(), push_height=0.06), mu, np.random.default_rng(0))
+    assert high.refused.startswith(TIPS_WHEN_PUSHED), high.refused
+    assert high.tipping_ratio > TIP_MARGIN
+    assert high.contact_height >= 0.06
+
+
+def test_an_overhanging_plate_gets_edge_grasps_and_one_on_the_table_none():
+    """A 20 x 20 x 1.5 cm plate: 5 cm beyond the -y edge it gets pinches of the overhang with the
+    lower finger below the table top; 5 cm inside the edge it gets none (it gets no ordinary grasp
+    either: test_robot_grasps' plate)."""
+    edge = station_edge()
+    cloud, normals = _box((0.20, 0.20, 0.015), (0.65, -edge.offset + 0.10 - 0.05))
+    grasps = edge_grasps(cloud, normals, np.random.default_rng(0), edge)
+    assert grasps
+    for g in grasps:
+        assert np.all(edge.beyond(g.contacts_W) > 0.0)
+        assert abs(g.X_WT[2, 1]) > 0.99                            # closing vertical: top and bottom faces
+        assert g.width == pytest.approx(0.015, abs=1e-3)           # 1 mm: sampled face points
+        assert g.X_WT[2, 3] - g.opening / 2 < 0.0                  # the lower finger's inner face below the top
+        assert gripper_clear_of_table(g.X_WT, g.opening, edge)     # ... and clear of the table: past the edge
+    inside, normals_in = _box((0.20, 0.20, 0.015), (0.65, -edge.offset + 0.10 + 0.05))
+    assert edge_grasps(inside, normals_in, np.random.default_rng(0), edge) == []
+
+
+def test_a_push_slides_a_plate_to_the_edge_without_tipping_it(tmp_path):
+    """A 24-sided disc, 12 cm across and 2 cm thick (a plate), pushed 28 cm in the station from
+    its camera cloud: it ends where planned and overhangs the edge by the planned 4 cm, flat.
+
+    Yawed 7.5 deg, a facet faces the pusher (a line contact).  Pushed at a vertex instead, the
+    disc turned 8 deg and drifted 7.7 mm sideways: a point contact through the COM is unstable."""
+    import trimesh
+    from pydrake.systems.analysis import Simulator
+
+    from fliptosee.robot.config import StationConfig
+    from fliptosee.robot.planning import PlanningScene
+    from fliptosee.robot.push import execute_push, plan_push_motion
+    from fliptosee.robot.station import StationParts, make_station
+
+    mesh_path = tmp_path / "plate.stl"
+    trimesh.creation.cylinder(radius=0.06, height=0.02, sections=24).export(mesh_path)
+    station = StationConfig(object=str(mesh_path), object_xy=(0.65, -0.30), start_yaw_deg=7.5)
+    config = PlannerConfig()
+    diagram = make_station(station)
+    parts = StationParts.of(diagram)
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    cloud = diagram.GetOutputPort("object_cloud").Eval(context).xyzs().T.astype(float)
+    rng = np.random.default_rng(0)
+    plan = plan_push(cloud, config, support_friction(station), rng)
+    assert plan.refused == "", plan.refused
+    segments, reason = plan_push_motion(PlanningScene.build(cloud, config), plan, parts.arm_q(context), config, rng)
+    assert reason == "", reason
+    X_WO0 = parts.object_pose(context).GetAsMatrix4()
+    execute_push(simulator, parts, segments)
+    X_WO = parts.object_pose(context).GetAsMatrix4()
+    planned = plan.X_rel @ X_WO0
+    # 5 mm: the one-view hull's COM and extent, the contact's compliance, sideways slip on the
+    # pusher (measured 2.4 mm: 1.9 across, 1.4 along the push).
+    assert np.linalg.norm(X_WO[:2, 3] - planned[:2, 3]) < 0.005
+    up = (X_WO[:3, :3] @ X_WO0[:3, :3].T)[:, 2]
+    assert np.rad2deg(np.arccos(np.clip(up[2], -1.0, 1.0))) < 2.0   # flat (tipping 2 deg lifts an edge 2 mm)
+    vertices_W = np.asarray(parts.obj.mesh_O.vertices) @ X_WO[:3, :3].T + X_WO[:3, 3]
+    # 5 mm, as the position: the overhang is planned on the hull of the camera's cloud.
+    assert station_edge().beyond(vertices_W).max() == pytest.approx(config.push_overhang, abs=0.005)
+    assert X_WO[2, 3] > 0.0                                        # still on the table
