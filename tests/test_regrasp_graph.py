@@ -228,3 +228,30 @@ def test_an_unlikely_face_with_a_large_view_loses_to_a_likely_one_with_a_smaller
     assert max([unlikely, likely], key=expected_gain) is likely
     assert expected_gain(unknown) == 0.030              # a baseline without a calibration: the gain alone
     assert expected_gain(SimpleNamespace(proposal=object(), plan=SimpleNamespace(visibility=0.01))) == 0.01
+    assert expected_gain(unlikely, weighted=False) == 0.030  # PlannerConfig.weight_by_p_stable off: the gain
+
+
+def test_a_diverged_simulation_ends_the_run_with_its_reason_and_later_steps_are_not_run():
+    pytest.importorskip("pydrake")
+    from fliptosee.robot.regrasp import Explorer
+
+    explorer = Explorer.__new__(Explorer)          # no station: the step's bookkeeping only
+    explorer.coverage_now, explorer.cloud_M, explorer.diverged = 0.5, np.zeros((7, 3)), ""
+
+    def diverge(report):
+        raise RuntimeError("The SAP solver failed to converge at simulation time = 31.052. Reasons for "
+                           "divergence and possible solutions include:\n  1. ...")
+
+    explorer._step = diverge
+    first = explorer.step(1)
+    assert first.executed == "the simulation diverged (The SAP solver failed to converge at simulation time = 31.052)"
+    assert (first.coverage, first.n_points, first.chosen) == (0.5, 7, None)
+    explorer._step = lambda report: pytest.fail("a step ran on a diverged simulation")
+    assert explorer.step(2).executed == f"not run: {first.executed}"
+
+    def other(report):
+        raise RuntimeError("something else")
+
+    explorer.diverged, explorer._step = "", other
+    with pytest.raises(RuntimeError, match="something else"):    # only divergence is a reported outcome
+        explorer.step(3)

@@ -170,6 +170,10 @@ class PlannerConfig:
             :mod:`fliptosee.robot.regrasp_graph`).  Their cost is a planner per reached
             intermediate and a feasibility check per edge tested.
         max_intermediate_nodes: candidate intermediate placements per search.
+        weight_by_p_stable: choose among feasible proposals by visibility gain times the prior's
+            calibrated P(stable face) (``Proposal.p_stable``) instead of the gain alone.  Off:
+            with the blocks-trained prior it cost the station sweep 5.9 points of executed steps
+            (58.8 -> 52.9 %) and 2.5 of settled ones (BUILD-NOTES, robot/).
         push_overhang: a push (:mod:`fliptosee.robot.push`) slides the object across the table,
             perpendicular to the table's -y edge (``station.TABLE_TOP_W``), until its hull
             reaches this far beyond the edge (m).
@@ -195,6 +199,7 @@ class PlannerConfig:
     place_gap: float = 0.003
     max_intermediate: int = 2
     max_intermediate_nodes: int = 4
+    weight_by_p_stable: bool = False
     push_overhang: float = 0.04
     push_height: float = 0.011
     push_tilt_deg: float = 10.0

@@ -16,8 +16,8 @@ One step (:meth:`Explorer.step`):
      objective (:class:`VisibilityObjective`); an infeasible one names the failed
      constraint (:data:`fliptosee.robot.planning.CONSTRAINTS`);
   4. the feasible proposal with the largest expected newly observed area (the visibility
-     gain times the prior's calibrated probability that it is a stable face,
-     :func:`expected_gain`) is executed
+     gain; with ``PlannerConfig.weight_by_p_stable``, times the prior's calibrated
+     probability that it is a stable face, :func:`expected_gain`) is executed
      in the station simulator: the object is carried physically by friction between
      the finger pads and the object with its predicted resting face parallel to the
      table, lowered until that face is ``place_gap`` above it (placed by contact, not
@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from functools import partial
 
 import numpy as np
 from scipy.spatial import ConvexHull, cKDTree
@@ -143,11 +144,11 @@ def make_planner(cloud_W: np.ndarray, outward_W: np.ndarray, views_W: list[Depth
     return planner, VisibilityObjective(cloud_W, views_W, camera_W, rng, hull=hull)
 
 
-def expected_gain(f: Feasibility) -> float:
-    """A feasible proposal's expected new surface: its plan's visibility gain times the
-    calibrated probability that the proposal is a stable face (``RankedNormal.p_stable``);
+def expected_gain(f: Feasibility, weighted: bool = True) -> float:
+    """A feasible proposal's expected new surface: its plan's visibility gain, ``weighted`` by
+    the calibrated probability that the proposal is a stable face (``RankedNormal.p_stable``);
     where the method has none (the geometric baselines), the gain alone."""
-    p = getattr(f.proposal, "p_stable", None)   # an intermediate placement is no proposal
+    p = getattr(f.proposal, "p_stable", None) if weighted else None   # an intermediate is no proposal
     return f.plan.visibility * (1.0 if p is None else p)
 
 
@@ -245,6 +246,7 @@ class Explorer:
         self.latest_W = np.zeros((0, 3))
         self.proposals: list = []       # the prior's ranked proposals on latest_W
         self.coverage_now = 0.0
+        self.diverged = ""              # why the simulation stopped (SAP did not converge), if it did
 
     # ---------------------------------------------------------------- perception
     def capture(self) -> tuple[np.ndarray, np.ndarray]:
@@ -319,9 +321,27 @@ class Explorer:
 
         With no feasible proposal, the first pick-and-place of the shortest regrasp sequence
         (:meth:`_plan_sequence`) is executed as an intermediate (not a try), the object is
-        observed again, and the loop plans afresh with the sequence's target carried."""
+        observed again, and the loop plans afresh with the sequence's target carried.
+
+        A simulation whose contact solver stops converging (a thin, light object pinched
+        between the pads, say) ends the run: this step reports it, and later steps report
+        that they were not run, rather than the run raising."""
         report = StepReport(index)
         report.coverage, report.n_points = self.coverage_now, len(self.cloud_M)   # until a new view
+        if self.diverged:
+            self._log(report, f"not run: {self.diverged}")
+            return report
+        try:
+            return self._step(report)
+        except RuntimeError as exc:
+            if "failed to converge" not in str(exc):
+                raise
+            self.diverged = f"the simulation diverged ({str(exc).split('. Reasons')[0]})"
+            self._log(report, self.diverged)
+            return report
+
+    def _step(self, report: StepReport) -> StepReport:
+        """:meth:`step` on a live simulation."""
         failed_M: list[np.ndarray] = []
         pending: list = []   # [(proposal, n_M)]: the target of the sequence under way
         tries = 0
@@ -329,7 +349,7 @@ class Explorer:
             plan = self._plan(report, failed_M, pending)
             verdicts = plan.verdicts
             order = sorted((i for i, f in enumerate(verdicts) if f is not None and f.feasible),
-                           key=lambda i: -expected_gain(verdicts[i]))
+                           key=lambda i: -expected_gain(verdicts[i], self.config.weight_by_p_stable))
             if not order:
                 found = self._plan_sequence(report, plan, failed_M)
                 if found is None:
@@ -455,7 +475,7 @@ class Explorer:
                               self._planner_at, {(0, 1 + k): plan.verdicts[i] for k, i in enumerate(targets)})
         first_mid = 1 + len(targets)
         sequence = shortest_sequence(edges, range(1, first_mid), range(first_mid, first_mid + len(mids_W)),
-                                     expected_gain, budget)
+                                     partial(expected_gain, weighted=self.config.weight_by_p_stable), budget)
         report.plan_seconds += time.perf_counter() - t0
         if sequence is None:
             return None
