@@ -8,6 +8,8 @@ import pytest
 
 pytest.importorskip("pydrake")
 
+from box_clouds import box_view
+
 from fliptosee.robot.config import PlannerConfig
 from fliptosee.robot.push import (
     TIP_MARGIN,
@@ -20,20 +22,6 @@ from fliptosee.robot.push import (
     support_friction,
     sweep_distance,
 )
-
-
-def _box(size, xy, n=3000, seed=0):
-    """Points and outward normals on the five faces of a box on z = 0 that a camera above sees."""
-    rng = np.random.default_rng(seed)
-    half = np.asarray(size) / 2
-    pts = rng.uniform(-half, half, (n, 3))
-    axis = rng.integers(0, 3, n)
-    sign = np.where(rng.random(n) < 0.5, -1.0, 1.0)
-    sign[axis == 2] = 1.0
-    pts[np.arange(n), axis] = sign * half[axis]
-    normals = np.zeros((n, 3))
-    normals[np.arange(n), axis] = sign
-    return pts + [xy[0], xy[1], half[2]], normals
 
 
 def test_the_pusher_sweep_meets_a_point_ahead_after_its_distance_and_misses_one_beside_it():
@@ -64,7 +52,7 @@ def test_a_push_too_high_on_a_box_is_refused_and_a_low_one_is_not():
     16 mm), mu h / a is about 0.27; pushed at 60 mm it is about 1.0 > TIP_MARGIN."""
     from fliptosee.robot.config import StationConfig
 
-    cloud, _ = _box((0.16, 0.16, 0.08), (0.65, -0.15))
+    cloud, _ = box_view((0.16, 0.16, 0.08), (0.65, -0.15))
     mu = support_friction(StationConfig())
     assert mu == pytest.approx(2.0 / 3.0)   # Drake's 2 ab / (a + b) of the object's 0.5 and the table's 1.0
     low = plan_push(cloud, PlannerConfig(), mu, np.random.default_rng(0))
@@ -84,7 +72,7 @@ def test_an_overhanging_plate_gets_edge_grasps_and_one_on_the_table_none():
     lower finger below the table top; 5 cm inside the edge it gets none (it gets no ordinary grasp
     either: test_robot_grasps' plate)."""
     edge = station_edge()
-    cloud, normals = _box((0.20, 0.20, 0.015), (0.65, -edge.offset + 0.10 - 0.05))
+    cloud, normals = box_view((0.20, 0.20, 0.015), (0.65, -edge.offset + 0.10 - 0.05))
     grasps = edge_grasps(cloud, normals, np.random.default_rng(0), edge)
     assert grasps
     for g in grasps:
@@ -93,7 +81,7 @@ def test_an_overhanging_plate_gets_edge_grasps_and_one_on_the_table_none():
         assert g.width == pytest.approx(0.015, abs=1e-3)           # 1 mm: sampled face points
         assert g.X_WT[2, 3] - g.opening / 2 < 0.0                  # the lower finger's inner face below the top
         assert gripper_clear_of_table(g.X_WT, g.opening, edge)     # ... and clear of the table: past the edge
-    inside, normals_in = _box((0.20, 0.20, 0.015), (0.65, -edge.offset + 0.10 + 0.05))
+    inside, normals_in = box_view((0.20, 0.20, 0.015), (0.65, -edge.offset + 0.10 + 0.05))
     assert edge_grasps(inside, normals_in, np.random.default_rng(0), edge) == []
 
 

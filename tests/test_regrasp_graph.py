@@ -6,6 +6,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from box_clouds import box_view
+
 from fliptosee.robot.regrasp_graph import (
     PlanningEdges,
     intermediate_candidates,
@@ -104,21 +106,6 @@ def test_planning_edges_check_each_edge_once_on_the_planner_at_the_predicted_pos
     assert checks[1] == ("at 1", 1, [0.0, -1.0, 0.0], "vis")
 
 
-def _flat_box(size=(0.14, 0.10, 0.05), n=1500, seed=0):
-    """Points and outward normals on the five faces of a box lying flat at (0.65, 0) that a
-    camera above sees (the bottom is never seen)."""
-    rng = np.random.default_rng(seed)
-    half = np.asarray(size) / 2
-    pts = rng.uniform(-half, half, (n, 3))
-    axis = rng.integers(0, 3, n)
-    sign = np.where(rng.random(n) < 0.5, -1.0, 1.0)
-    sign[axis == 2] = 1.0
-    pts[np.arange(n), axis] = sign * half[axis]
-    normals = np.zeros((n, 3))
-    normals[np.arange(n), axis] = sign
-    return pts + [0.65, 0.0, half[2]], normals
-
-
 def test_a_flat_box_turns_upside_down_in_two_quarter_turns_but_not_in_one():
     """Drake: a 5 cm flat box cannot be turned over in one pick-and-place (a side grasp of a
     box that low would put the gripper into the table), but a quarter turn onto a side face,
@@ -129,7 +116,7 @@ def test_a_flat_box_turns_upside_down_in_two_quarter_turns_but_not_in_one():
     from fliptosee.robot.regrasp import make_planner, transform
     from fliptosee.robot.regrasp_graph import Support
 
-    cloud, normals = _flat_box()
+    cloud, normals = box_view((0.14, 0.10, 0.05), n=1500)
     config, rng = PlannerConfig(), np.random.default_rng(0)
     camera = np.asarray(CameraConfig().position_W, float)
     planner, visibility = make_planner(cloud, normals, [], camera, config, rng)

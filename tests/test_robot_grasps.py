@@ -7,6 +7,8 @@ import pytest
 
 pytest.importorskip("pydrake")
 
+from box_clouds import box_view
+
 from fliptosee.robot.config import PlannerConfig
 from fliptosee.robot.grasps import (
     NO_ANTIPODAL_PAIR,
@@ -22,20 +24,6 @@ from fliptosee.robot.planning import NO_IK, NO_PATH, TABLE_AT_PLACE, failure_rea
 BOX = (0.16, 0.12, 0.09)   # m, lying flat on its 16 x 12 face: 9 cm tall, so a side grasp clears the table
 
 
-def _box(size, n=3000, seed=0):
-    """Points and outward normals on the five faces of a box on z = 0 that a camera above sees."""
-    rng = np.random.default_rng(seed)
-    half = np.asarray(size) / 2
-    pts = rng.uniform(-half, half, (n, 3))
-    axis = rng.integers(0, 3, n)
-    sign = np.where(rng.random(n) < 0.5, -1.0, 1.0)
-    sign[axis == 2] = 1.0
-    pts[np.arange(n), axis] = sign * half[axis]
-    normals = np.zeros((n, 3))
-    normals[np.arange(n), axis] = sign
-    return pts + [0.65, 0.0, half[2]], normals
-
-
 def _turns_upside_down(g, cloud, limit_deg):
     """Some yaw of the upside-down placement keeps g's approach within the limit and the gripper
     above the table at the place (what RegraspPlanner.check asks of a grasp)."""
@@ -48,7 +36,7 @@ def _turns_upside_down(g, cloud, limit_deg):
 
 
 def test_the_sampler_returns_side_grasps_on_a_box_lying_flat_and_one_turns_it_upside_down():
-    cloud, normals = _box(BOX)
+    cloud, normals = box_view(BOX)
     search = antipodal_grasps(cloud, normals, np.random.default_rng(0), max_grasps=48, approach_limit_deg=100.0)
     assert search.grasps and search.failure == ""
     approaches = np.array([g.approach_W for g in search.grasps])
@@ -72,11 +60,11 @@ def test_the_sampler_returns_side_grasps_on_a_box_lying_flat_and_one_turns_it_up
 
 def test_antipodal_grasps_names_the_constraint_that_left_no_grasp():
     # A 30 cm cube: every opposite face pair is wider than the 160 mm stroke.
-    cloud, normals = _box((0.30, 0.30, 0.30))
+    cloud, normals = box_view((0.30, 0.30, 0.30))
     assert antipodal_grasps(cloud, normals, np.random.default_rng(0)).failure == NO_ANTIPODAL_PAIR
     # A 30 x 30 x 1.5 cm plate: only its thickness fits, closing vertically, so the approach is
     # horizontal and the RG6 housing (71 mm across) would need the TCP 4 cm up: into the table.
-    cloud, normals = _box((0.30, 0.30, 0.015))
+    cloud, normals = box_view((0.30, 0.30, 0.015))
     search = antipodal_grasps(cloud, normals, np.random.default_rng(0))
     assert search.pairs > 0 and search.failure == TABLE_AT_PICK
 
@@ -86,7 +74,7 @@ def test_grasp_quality_terms_and_the_hull_centroid():
     assert grasp_quality(1.0, 0.0, 0.1, 1.0) == pytest.approx(3.0)
     # On the friction cone's edge (mu = 0.3), axis one radius off the COM, no pad contact: 0.
     assert grasp_quality(np.cos(np.arctan(0.3)), 0.1, 0.1, 0.0) == pytest.approx(0.0)
-    cloud, _ = _box(BOX)
+    cloud, _ = box_view(BOX)
     np.testing.assert_allclose(hull_centroid(cloud_hull(cloud, "test")), [0.65, 0.0, BOX[2] / 2], atol=1e-3)
 
 
