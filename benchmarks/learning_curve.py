@@ -12,6 +12,10 @@ at common CPU-hour marks (``--marks``; default five, from where every run has fi
 to where the shortest run ends): at each mark, the last epoch a run had finished by then.  A run logged before the column
 existed gets ``time_s / 3600 x threads`` of its ``last.pt`` config.
 
+``--axis process_hours`` puts the training process's own CPU time on the x axis (the log's
+``process_hours``) instead: wall-clock hours x threads grow when other work shares the cores,
+a process's CPU time does not, so curves of runs beside other work compare on it.
+
 ``--config`` with ``--recipe NAME=key=value,key=value ...``: trains ``base`` (the config as it
 is) and each recipe (the config with those overrides; a comma inside brackets belongs to a
 list value) side by side, as separate ``fliptosee train`` processes started together, each
@@ -33,6 +37,8 @@ from pathlib import Path
 
 from json_report import emit          # benchmarks/, the script's folder
 
+AXES = {"cpu_hours": "CPU-hours (wall-clock hours x threads)",
+        "process_hours": "process CPU-hours (the training process's own CPU time)"}
 FIXED = ("name", "out_dir", "threads", "time_budget_min")   # the benchmark's, the same for every recipe
 _NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
 
@@ -41,9 +47,11 @@ def _number(value: str):
     return float(value) if value not in ("", None) else None
 
 
-def read_curve(run_dir: str | Path) -> dict:
+def read_curve(run_dir: str | Path, axis: str = "cpu_hours") -> dict:
     """One run's curve: {"name", "run_dir", "cpu_kind", "epoch", "cpu_hours", "val_success1", "val_loss"} (lists
-    per epoch; ``cpu_kind``: the kinds its epochs ran on, joined by ``+``).
+    per epoch; ``cpu_kind``: the kinds its epochs ran on, joined by ``+``).  With ``axis``
+    ``process_hours``, the ``cpu_hours`` list holds the log's ``process_hours`` (the CPU time the
+    training process used; a row without it raises).
 
     Raises:
         FileNotFoundError: neither ``last.pt`` nor ``log.csv`` in ``run_dir``.  ValueError: a log
@@ -67,7 +75,10 @@ def read_curve(run_dir: str | Path) -> dict:
     curve = {"name": run_dir.name, "run_dir": str(run_dir), "epoch": [], "cpu_hours": [], "val_success1": [],
              "val_loss": [], "kinds": []}
     for r in rows:
-        hours = _number(r.get("cpu_hours"))
+        hours = _number(r.get(axis))
+        if hours is None and axis == "process_hours":
+            raise ValueError(f"{run_dir}: epoch {r['epoch']} has no process_hours (logged before the column): "
+                             f"use --axis cpu_hours")
         if hours is None:   # a row from before the column: its leg's threads are unknown, the run's are taken
             if threads is None:
                 raise ValueError(f"{log}: no cpu_hours column and no last.pt to give the run's threads")
@@ -102,7 +113,7 @@ def default_marks(curves: list[dict], n: int = 5) -> list[float]:
     return [round(start + (end - start) * i / (n - 1), 6) for i in range(n)]
 
 
-def plot(curves: list[dict], path: Path) -> None:
+def plot(curves: list[dict], path: Path, axis: str = "cpu_hours") -> None:
     """Two panels against CPU-hours: the val Success@1 proxy (%) and the val NLL; CPU kinds in the legend."""
     from matplotlib.figure import Figure
 
@@ -117,7 +128,7 @@ def plot(curves: list[dict], path: Path) -> None:
     ax[0].set_ylabel("val Success@1 proxy (%)")
     ax[1].set_ylabel("val NLL")
     for a in ax:
-        a.set_xlabel("CPU-hours (wall-clock hours x threads)")
+        a.set_xlabel(AXES[axis])
         a.grid(alpha=0.3)
     ax[1].legend(fontsize=8)
     kinds = sorted({k for c in curves for k in c["cpu_kind"].split("+")})
@@ -131,9 +142,9 @@ def table(curves: list[dict], marks: list[float]) -> list[dict]:
     return [{"cpu_hours": m, "runs": {c["name"]: at_mark(c, m) for c in curves}} for m in marks]
 
 
-def markdown(curves: list[dict], rows: list[dict]) -> str:
+def markdown(curves: list[dict], rows: list[dict], axis: str = "cpu_hours") -> str:
     """The table as Markdown: per run, the proxy (%) / NLL (epoch) at each mark."""
-    head = "| CPU-hours | " + " | ".join(f"{c['name']} ({c['cpu_kind']}) S@1 % / NLL (epoch)" for c in curves) + " |"
+    head = f"| {AXES[axis].split(' (')[0]} | " + " | ".join(f"{c['name']} ({c['cpu_kind']}) S@1 % / NLL (epoch)" for c in curves) + " |"
     lines = [head, "|---" * (len(curves) + 1) + "|"]
     for row in rows:
         cells = [f"{row['cpu_hours']:.4g}"]
@@ -242,6 +253,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--budget-min", type=float, default=None, help="each recipe's time_budget_min")
     parser.add_argument("--threads", type=int, default=1, help="each recipe's torch threads (default 1)")
     parser.add_argument("--out-dir", default="runs/learning_curve", help="scratch folder of the runs and the PNG")
+    parser.add_argument("--axis", choices=list(AXES), default="cpu_hours",
+                        help="the x axis: cpu_hours (wall x threads; compare on an idle box) or process_hours "
+                             "(the process's own CPU time; fair while other work shares the cores)")
     parser.add_argument("--marks", type=float, nargs="+", default=None,
                         help="CPU-hours of the table (default: 5 where all runs have epochs)")
     parser.add_argument("--png", default=None, help="the plot (default OUT_DIR/learning_curve.png)")
@@ -263,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.recipe or args.budget_min is not None:
                 raise ValueError("--recipe and --budget-min go with --config, not --logs")
             run_dirs = [Path(d) for d in args.logs]
-        curves = [read_curve(d) for d in run_dirs]
+        curves = [read_curve(d, args.axis) for d in run_dirs]
         names = [c["name"] for c in curves]
         if len(set(names)) != len(names):
             raise ValueError(f"runs of the same name {names}: give folders of different names")
@@ -271,16 +285,16 @@ def main(argv: list[str] | None = None) -> int:
         rows = table(curves, marks)
         png = Path(args.png) if args.png else out_dir / "learning_curve.png"
         png.parent.mkdir(parents=True, exist_ok=True)
-        plot(curves, png)
+        plot(curves, png, args.axis)
     except (OSError, ValueError) as e:
         print(f"learning_curve: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
-    print(markdown(curves, rows))
+    print(markdown(curves, rows, args.axis))
     print(png)
     emit({"runs": [{k: c[k] for k in ("name", "run_dir", "cpu_kind")}
                    | {"epochs": len(c["epoch"]), "cpu_hours": c["cpu_hours"][-1],
                       "val_success1": c["val_success1"][-1], "val_loss": c["val_loss"][-1]} for c in curves],
-          "marks": marks, "table": rows, "png": str(png)}, args.json)
+          "axis": args.axis, "marks": marks, "table": rows, "png": str(png)}, args.json)
     return 0
 
 

@@ -547,6 +547,10 @@ class TrainConfig:
         n_points: points per cloud.
         n_components: mixture components M.  kappa_max: vMF concentration cap.
         train_views: cached views per training placement (of the 32-camera lattice).
+        view_patterns: how each cached training view is sampled, one pattern per view drawn
+            from its seed (:mod:`fliptosee.geometry.patterns`: ``fps``, ``pixels``, ``voxel``, or
+            ``<noise|holes|grazing>+<sampler>``): the clouds users have.  ``[fps]``: the
+            renderer's farthest points, the paper's.  The val views stay ``fps``.
         batch_size, lr, weight_decay: Adam settings.  warmup_steps: linear lr warm-up.
         plateau_patience: epochs without val improvement before the lr halves.
         cosine_from_epoch: from this epoch on, the lr follows a cosine from its value then
@@ -596,6 +600,7 @@ class TrainConfig:
     n_components: int = 14
     kappa_max: float = 150.0
     train_views: int = 8
+    view_patterns: tuple[str, ...] = ("fps",)
     batch_size: int = 16
     lr: float = 2e-4
     weight_decay: float = 0.0
@@ -632,6 +637,15 @@ class TrainConfig:
         check_device(self.device, "TrainConfig.device")
         if not isinstance(self.normals, bool):
             raise ValueError(f"TrainConfig.normals must be true or false, got {self.normals!r}")
+        if not self.view_patterns:
+            raise ValueError("TrainConfig.view_patterns must name at least one pattern, e.g. [fps]")
+        from fliptosee.geometry.patterns import check_pattern   # numpy only
+
+        for pattern in self.view_patterns:
+            try:
+                check_pattern(pattern)
+            except ValueError as e:
+                raise ValueError(f"TrainConfig.view_patterns: {e}") from None
         if self.batch_size < 2:
             raise ValueError(f"TrainConfig.batch_size must be >= 2 (BatchNorm needs two samples), got {self.batch_size}")
         if self.method in ("vmf", "gmm") and self.robustness_heads and self.top_k > self.n_components:

@@ -188,5 +188,13 @@ def test_view_cache_name_changes_with_every_setting_and_render_constant(table, m
         monkeypatch.setitem(cache.RENDER_SETTINGS, key, "changed")
         others.append(cache.cache_path(table, ["train"], 4, 1024, 0))
         monkeypatch.undo()
+    mixed = ("fps", "holes+pixels")
+    others += [cache.cache_path(table, ["train"], 4, 1024, 0, patterns=mixed),
+               cache.cache_path(table, ["train"], 4, 1024, 0, patterns=("pixels",))]
+    for key in cache.PATTERN_SETTINGS:
+        monkeypatch.setitem(cache.PATTERN_SETTINGS, key, "changed")
+        others.append(cache.cache_path(table, ["train"], 4, 1024, 0, patterns=mixed))
+        monkeypatch.undo()
+    assert cache.cache_path(table, ["train"], 4, 1024, 0, patterns=("fps",)) == base   # the renderer's own
     assert cache.cache_path(table, ["train"], 4, 1024, 0) == base      # the name is a pure function of the settings
     assert len({base, *others}) == len(others) + 1

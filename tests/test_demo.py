@@ -63,6 +63,7 @@ def test_tiny_demo_runs_on_a_vmf_checkpoint_through_the_station_port(tmp_path, v
 def test_one_regrasp_on_a_small_block_reveals_new_surface(tmp_path, monkeypatch):
     from fliptosee.robot import regrasp
     from fliptosee.robot.planning import RegraspPlanner
+    from fliptosee.robot.station import Q_HOME
 
     # Record what the loop planned on and executed, to recompute the visibility of each plan.
     plans, checks, executed = [], [], []
@@ -79,6 +80,8 @@ def test_one_regrasp_on_a_small_block_reveals_new_surface(tmp_path, monkeypatch)
 
     def execute(self, planner, plan):
         executed.append(plan)
+        # The path home -> pre-grasp was checked with the plan and is the one followed from home.
+        assert plan.from_home is not None and planner.approach_from(Q_HOME, plan) is plan.from_home
         return real_execute(self, planner, plan)
 
     real_make_planner, real_check, real_execute = regrasp.make_planner, RegraspPlanner.check, regrasp.Explorer.execute
@@ -92,10 +95,14 @@ def test_one_regrasp_on_a_small_block_reveals_new_surface(tmp_path, monkeypatch)
     assert step.chosen is not None, step.executed
     chosen = step.proposals[step.chosen]
     assert chosen.status == "feasible"
-    # The visibility objective picked the feasible proposal with the most expected new area.  Recomputed
+    # The visibility objective picked the feasible proposal with the most expected new area among those
+    # placed on a hull face of at least min_support_area (all of them, if none is).  Recomputed
     # independently: a fresh objective on the same estimate (other hull samples, 4x as many) scores each
     # feasible plan's motion; the executed plan must be the chosen proposal's and the best of them.
     feasible = [f for f in checks if f.feasible]
+    assert {round(p.support_area, 9) for p in step.proposals if p.status == "feasible"} == \
+        {round(f.plan.support_area, 9) for f in feasible}
+    big = [f for f in feasible if f.plan.support_area >= config.planner.min_support_area]
     assert [np.asarray(f.proposal.normal_C).tolist() for f in feasible] == \
         [p.normal_C.tolist() for p in step.proposals if p.status == "feasible"]
     assert executed[-1] is next(f.plan for f in feasible if np.array_equal(f.proposal.normal_C, chosen.normal_C))
@@ -105,7 +112,8 @@ def test_one_regrasp_on_a_small_block_reveals_new_surface(tmp_path, monkeypatch)
         # 5 % + 1 cm^2: the sampling error of 3000 hull samples (1.3 % measured at 67 cm^2).
         assert value == pytest.approx(f.plan.visibility, rel=0.05, abs=1e-4), (value, f.plan.visibility)
     chosen_value = next(v for f, v in zip(feasible, recomputed) if f.plan is executed[-1])
-    assert chosen_value >= max(recomputed) - 1e-4, (chosen_value, recomputed)   # 1 cm^2: as above
+    pool = [v for f, v in zip(feasible, recomputed) if not big or any(f is b for b in big)]
+    assert chosen_value >= max(pool) - 1e-4, (chosen_value, recomputed)   # 1 cm^2: as above
     assert step.settled_as_predicted is True and step.settle_error_deg <= 10.0
     # One view covers about half of the block; flipping it must reveal a good deal more.
     assert step.coverage > first.coverage + 0.15

@@ -65,6 +65,29 @@ def test_cpu_hours_accumulate_over_a_leg_resumed_from_another_folder(resumed_run
     assert h1 - h0 == pytest.approx((t1 - t0) / 3600 * 2, abs=_tolerance(2))  # leg 2 continues it, on two
     ck = load_checkpoint(resumed_run / "runs/tiny_vmf/last.pt")
     assert ck["cpu_hours"] == pytest.approx(h1, abs=1e-6) and ck["elapsed_s"] == pytest.approx(t1, abs=0.05)
+    p0, p1 = float(rows[0]["process_hours"]), float(rows[1]["process_hours"])
+    assert p1 > p0 > 0 and ck["process_hours"] == pytest.approx(p1, abs=1e-6)   # the second leg adds its own
+
+
+def test_learning_curve_reads_process_hours_and_refuses_a_log_without_them(resumed_run, tmp_path):
+    rows = _rows(resumed_run / "runs/tiny_vmf/log.csv")
+    p0, p1 = float(rows[0]["process_hours"]), float(rows[1]["process_hours"])
+    out = _bench("--logs", str(resumed_run / "runs/tiny_vmf"), "--axis", "process_hours", "--marks", repr(p0), repr(p1),
+                 "--png", str(tmp_path / "p.png"), "--json", str(tmp_path / "p.json"))
+    assert out.returncode == 0, out.stderr
+    report = json.loads((tmp_path / "p.json").read_text())
+    assert report["axis"] == "process_hours"
+    assert [m["runs"]["tiny_vmf"]["epoch"] for m in report["table"]] == [0, 1]
+    assert [m["runs"]["tiny_vmf"]["cpu_hours"] for m in report["table"]] == [p0, p1]   # the x axis's values
+    old = tmp_path / "old"
+    old.mkdir()
+    with (old / "log.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=[k for k in rows[0] if k != "process_hours"], extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    out = _bench("--logs", str(old), "--axis", "process_hours", "--png", str(tmp_path / "o.png"))
+    assert out.returncode == 2 and "old: epoch 0 has no process_hours" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
 
 
 def test_resume_compares_the_tables_not_the_paths_they_were_read_by():

@@ -183,7 +183,7 @@ def test_a_step_executes_the_intermediate_then_the_target_and_reports_both(monke
             ok = ((self.index == 0 and isinstance(p, Support) and np.allclose(n, side))
                   or (self.index == 1 and isinstance(p, Support) and np.allclose(n, target))
                   or (self.index == 2 and np.allclose(n, target)))
-            plan = SimpleNamespace(X_rel=np.eye(4), visibility=1.0, n_rest_C=n)
+            plan = SimpleNamespace(X_rel=np.eye(4), visibility=1.0, n_rest_C=n, support_area=0.0)
             return Feasibility(p, ok, "ok" if ok else "no", plan if ok else None)
 
     monkeypatch.setattr(regrasp, "make_planner", lambda *args, **kwargs: (Planner(), None))
@@ -216,6 +216,21 @@ def test_an_unlikely_face_with_a_large_view_loses_to_a_likely_one_with_a_smaller
     assert expected_gain(unknown) == 0.030              # a baseline without a calibration: the gain alone
     assert expected_gain(SimpleNamespace(proposal=object(), plan=SimpleNamespace(visibility=0.01))) == 0.01
     assert expected_gain(unlikely, weighted=False) == 0.030  # PlannerConfig.weight_by_p_stable off: the gain
+
+
+def test_a_plan_on_a_large_hull_face_goes_before_a_larger_view_on_a_small_one():
+    from fliptosee.robot.config import PlannerConfig
+    from fliptosee.robot.regrasp import choice_key
+
+    def verdict(visibility, support_area):
+        return SimpleNamespace(proposal=SimpleNamespace(p_stable=None),
+                               plan=SimpleNamespace(visibility=visibility, support_area=support_area))
+
+    narrow, broad, broader_view = verdict(0.030, 1e-4), verdict(0.010, 5e-4), verdict(0.020, 4e-4)
+    config = PlannerConfig()                                    # min_support_area 4 cm^2
+    assert sorted([narrow, broad, broader_view], key=lambda f: choice_key(f, config)) == [broader_view, broad, narrow]
+    gain_only = PlannerConfig(min_support_area=0.0)
+    assert sorted([narrow, broad, broader_view], key=lambda f: choice_key(f, gain_only)) == [narrow, broader_view, broad]
 
 
 def test_a_diverged_simulation_ends_the_run_with_its_reason_and_later_steps_are_not_run():

@@ -194,10 +194,12 @@ def test_a_proposal_is_placed_on_the_hull_face_nearest_it():
     some_grasp = Grasp(_down([0.65, 0.0, 0.0075]), 0.08, 1.0, np.zeros((2, 3)))
     planner = RegraspPlanner(SimpleNamespace(config=PlannerConfig()), cloud, [some_grasp], np.random.default_rng(0))
     tilted = np.array([0.05, 0.0, -1.0]) / np.linalg.norm([0.05, 0.0, -1.0])
-    n, on_face = planner.resting_normal(tilted)
+    n, on_face, area = planner.resting_normal(tilted)
     assert on_face and n @ [0.0, 0.0, -1.0] > np.cos(np.deg2rad(1.0))   # snapped onto the bottom face
-    n, on_face = planner.resting_normal(np.array([1.0, 0.0, 0.0]))
+    assert area == pytest.approx(0.11 * 0.08, rel=0.05)
+    n, on_face, area = planner.resting_normal(np.array([1.0, 0.0, 0.0]))
     assert on_face and n @ [1.0, 0.0, 0.0] > np.cos(np.deg2rad(1.0))
+    assert area == pytest.approx(0.08 * 0.015, rel=0.1)
     edge = np.array([1.0, 0.0, 1.0]) / np.sqrt(2)                        # 45 deg from every face
-    n, on_face = planner.resting_normal(edge)
-    assert not on_face and np.array_equal(n, edge)
+    n, on_face, area = planner.resting_normal(edge)
+    assert not on_face and np.array_equal(n, edge) and area == 0.0

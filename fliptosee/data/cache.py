@@ -27,7 +27,9 @@ from tqdm import tqdm
 from fliptosee.atomic import atomic_open
 from fliptosee.data.dataset import PlacementDataset
 from fliptosee.data.table import GroundTruthTable, build_object
-from fliptosee.data.views import EVAL_VIEWS, N_VIEWS, RENDER_SETTINGS, observe
+from fliptosee.data.views import EVAL_VIEWS, N_VIEWS, RENDER_SETTINGS, lattice_view, observe
+from fliptosee.geometry.clouds import normalise
+from fliptosee.geometry.patterns import PATTERN_SETTINGS, check_pattern, sample_view
 
 
 @dataclass(frozen=True)
@@ -63,19 +65,26 @@ def _views_for(seed: int, object_index: int, placement: int, n_views: int | None
 
 
 def _render_object(raw: dict, config: dict, ycb_dir, jobs: list[tuple[int, int, np.ndarray, list[int]]],
-                   n_points: int, seed: int) -> list[np.ndarray]:
+                   n_points: int, seed: int, patterns: tuple[str, ...] = ("fps",)) -> list[np.ndarray]:
     obj = build_object(raw, config, ycb_dir)
     clouds = []
     for object_index, placement, R_WO, views in jobs:
         for view in views:
             rng = np.random.default_rng(np.random.SeedSequence([seed, object_index, placement, view]))
-            clouds.append(observe(obj, R_WO, view, n_points, rng).points_C.astype(np.float32))
+            if tuple(patterns) == ("fps",):   # the renderer's own sampling, as every cache before patterns
+                clouds.append(observe(obj, R_WO, view, n_points, rng).points_C.astype(np.float32))
+                continue
+            pattern = patterns[int(rng.integers(len(patterns)))]
+            points_W = sample_view(lattice_view(obj, R_WO, view), pattern, n_points, rng)
+            clouds.append(normalise(points_W)[0].astype(np.float32))
     return clouds
 
 
 def cache_path(table: GroundTruthTable, splits, n_views: int | None, n_points: int, seed: int,
-               root: str | Path = "cache") -> Path:
+               root: str | Path = "cache", patterns: tuple[str, ...] = ("fps",)) -> Path:
     key = f"{table.header['config_digest']}|{sorted(splits)}|{n_views}|{n_points}|{seed}|{sorted(RENDER_SETTINGS.items())}"
+    if tuple(patterns) != ("fps",):
+        key += f"|{list(patterns)}|{PATTERN_SETTINGS}"
     name = f"{table.header['dataset']}-{'-'.join(sorted(splits))}-{n_views or 'eval'}v-" \
            f"{hashlib.sha256(key.encode()).hexdigest()[:10]}.npz"
     return Path(root) / name
@@ -84,16 +93,21 @@ def cache_path(table: GroundTruthTable, splits, n_views: int | None, n_points: i
 def build_view_cache(table: GroundTruthTable, splits, n_views: int | None, n_points: int = 1024,
                      seed: int = 0, root: str | Path = "cache", workers: int = 2,
                      ycb_dir: str | Path | None = None, max_targets: int = 14,
-                     progress: bool = True) -> ViewCache:
+                     progress: bool = True, patterns: tuple[str, ...] = ("fps",)) -> ViewCache:
     """Load the cache for these settings, rendering it first if it does not exist.
 
     Args:
         n_views: views per placement drawn from the 32-camera lattice; ``None``
             renders the four fixed evaluation views.
+        patterns: how each view's cloud is sampled (:mod:`fliptosee.geometry.patterns`): one of
+            them per view, drawn from the view's own seed; ``("fps",)`` is the renderer's
+            farthest-point sampling (:func:`~fliptosee.data.views.observe`).
     """
     if n_views is not None and not 1 <= n_views <= N_VIEWS:
         raise ValueError(f"n_views must be in [1, {N_VIEWS}] or None, got {n_views}")
-    path = cache_path(table, splits, n_views, n_points, seed, root)
+    for pattern in patterns:
+        check_pattern(pattern)
+    path = cache_path(table, splits, n_views, n_points, seed, root, patterns)
     ds = PlacementDataset(table, splits, "eval", n_points, seed, ycb_dir=ycb_dir, max_targets=max_targets)
     if not path.is_file():
         by_object: dict[int, list] = {}
@@ -106,7 +120,7 @@ def build_view_cache(table: GroundTruthTable, splits, n_views: int | None, n_poi
         results: dict[int, list] = {}
         with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
             futures = {pool.submit(_render_object, table.objects[k].raw, config, ycb_dir, by_object[k],
-                                   n_points, seed): k for k in order}
+                                   n_points, seed, tuple(patterns)): k for k in order}
             for f in cf.as_completed(futures):
                 results[futures[f]] = f.result()
                 bar.update()

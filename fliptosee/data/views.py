@@ -31,6 +31,7 @@ import open3d as o3d
 
 from fliptosee.geometry.clouds import normalise
 from fliptosee.geometry.objects import RigidObject
+from fliptosee.geometry.patterns import DenseView
 from fliptosee.geometry.rotations import fibonacci_sphere, rot_z
 
 N_VIEWS = 32
@@ -164,6 +165,20 @@ def render_points_W(obj: RigidObject, R_WO: np.ndarray, p_WK: np.ndarray,
     front = np.einsum("ij,ij->i", d_W[ok], n_W) < 0.0
     idx = np.flatnonzero(ok)[front]
     return p_WK + t[idx, None] * d_W[idx], face_ids[idx]
+
+
+def render_dense(obj: RigidObject, R_WO: np.ndarray, p_WK: np.ndarray, resolution: int = RESOLUTION) -> DenseView:
+    """Every hit of :func:`render_points_W` with its triangle's outward normal, for the sampling
+    patterns of :mod:`fliptosee.geometry.patterns`."""
+    R_WO = _check_rotation(R_WO)
+    points_W, face_ids = render_points_W(obj, R_WO, p_WK, resolution)
+    normals_W = np.asarray(obj.mesh_O.face_normals)[face_ids] @ R_WO.T
+    return DenseView(points_W, normals_W, np.asarray(p_WK, float), float(obj.scale))
+
+
+def lattice_view(obj: RigidObject, R_WO: np.ndarray, view_index: int) -> DenseView:
+    """:func:`render_dense` from lattice camera ``view_index``, aimed as :func:`observe` aims it."""
+    return render_dense(obj, R_WO, resting_position_W(obj, R_WO) + camera_positions()[int(view_index)])
 
 
 def farthest_point_sample_naive(points: np.ndarray, n: int, start: int) -> np.ndarray:

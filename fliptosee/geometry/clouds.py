@@ -7,7 +7,8 @@ costs nothing the prediction does not need.  Every other module calls these:
   refuse a cloud that is not (N, 3), has too few points left or no extent.
 - :func:`normalise`: zero mean, unit max radius.
 - :func:`prepare_cloud`: the prior's input, cleaned, resampled to its point count in a
-  seeded random order and normalised.
+  seeded random order and normalised; a denser cloud is thinned by farthest points
+  (:func:`farthest_points`), as the training views were made.
 - :func:`voxel_down`, :func:`voxel_down_oriented`: one centroid per occupied voxel, equal to
   open3d 0.20's ``voxel_down_sample`` bit for bit and in its order (below).
 - :func:`check_support_plane`: warn when the cloud does not look like an object resting on a
@@ -27,6 +28,7 @@ MAX_COORDINATE = 1e100   # beyond this, float64 sums and squares of coordinates 
 OUTLIER_K = 4            # a far outlier has fewer than this many other points near it ...
 OUTLIER_REACH = 32.0     # ... within this many times the cloud's median distance to the k-th neighbour
 SPACING_PROBES = 32      # points the median k-th-neighbour distance is measured on
+FPS_POOL = 8             # a dense cloud is first cut to this many times the points wanted, at random
 
 
 def kth_neighbour_spacing(points: np.ndarray, k: int = OUTLIER_K, probes: int = SPACING_PROBES) -> float:
@@ -165,8 +167,43 @@ def normalise(points_W: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     return (points_W - centroid_W) / scale, centroid_W, scale
 
 
+def farthest_points(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n,) indices of farthest-point sampling from an ``rng``-chosen start, in the order taken.
+
+    Each next point is the one farthest (squared Euclidean distance) from those taken; ties go
+    to the lowest index.  ``points``: (N, 3) with N >= n.
+    """
+    x, y, z = np.ascontiguousarray(np.asarray(points, dtype=np.float64).T)
+    idx = np.empty(int(n), dtype=np.int64)
+    idx[0] = rng.integers(len(x))
+    d2 = np.full(len(x), np.inf)
+    t, u = np.empty_like(x), np.empty_like(x)
+    for i in range(int(n)):
+        if i:
+            idx[i] = int(np.argmax(d2))
+        j = idx[i]
+        np.subtract(x, x[j], out=t)
+        np.multiply(t, t, out=t)
+        np.subtract(y, y[j], out=u)
+        np.multiply(u, u, out=u)
+        np.add(t, u, out=t)
+        np.subtract(z, z[j], out=u)
+        np.multiply(u, u, out=u)
+        np.add(t, u, out=t)
+        np.minimum(d2, t, out=d2)
+    return idx
+
+
 def prepare_cloud(points: np.ndarray, n_points: int, seed: int = 0, keep_order: bool = False) -> np.ndarray:
     """Validate, :func:`clean`, resample and :func:`normalise` one cloud, in a seeded random order.
+
+    A cloud with more than ``n_points`` points is thinned as the training views were: by
+    farthest points (:func:`farthest_points`, after a random cut to ``FPS_POOL`` x
+    ``n_points`` where it is denser still), which evens out a depth camera's density (dense
+    where the surface faces the camera, sparse where it is foreshortened) into the training
+    views' density.  On 9 Block ID objects' 2 656 rendered views the committed prior scored
+    97.1 % Success@1 so, against 96.8 % on uniform subsamples (``benchmarks/view_robustness.py``,
+    ``results/view_robustness_blocks.json``): within the noise there, but what it was trained on.
 
     The order matters: the encoder's ball query takes the *first* neighbours by index
     and its FPS starts at index 0, and the training clouds come in random order.  A
@@ -187,9 +224,15 @@ def prepare_cloud(points: np.ndarray, n_points: int, seed: int = 0, keep_order: 
     """
     kept = clean(points)
     rng = np.random.default_rng(seed)
-    if len(kept) >= n_points:
-        idx = rng.choice(len(kept), n_points, replace=False)          # in random order
+    if len(kept) == n_points:
+        idx = rng.choice(n_points, n_points, replace=False)       # a random order
         idx = np.sort(idx) if keep_order else idx
+    elif len(kept) > n_points:
+        pool = np.arange(len(kept))
+        if len(kept) > FPS_POOL * n_points:
+            pool = np.sort(rng.choice(len(kept), FPS_POOL * n_points, replace=False))
+        idx = pool[farthest_points(kept[pool], n_points, rng)]
+        idx = np.sort(idx) if keep_order else rng.permutation(idx)
     else:  # keep every point once, then repeat random ones
         idx = np.concatenate([np.arange(len(kept)), rng.choice(len(kept), n_points - len(kept))])
         idx = idx if keep_order else rng.permutation(idx)

@@ -23,7 +23,9 @@ config, the RNG states and the table digest.  ``log.csv`` and ``curve.png`` reco
 per epoch, ``time_s`` is the wall-clock seconds of training so far and ``cpu_hours`` the
 CPU-hours so far, defined as core-hours: each leg's wall-clock hours times its torch
 intra-op threads (``torch.get_num_threads()``), summed over the resumed legs (both continue
-from ``last.pt``); ``cpu_kind`` names the machine of the epoch
+from ``last.pt``); ``process_hours`` the CPU time the training process itself used
+(``time.process_time()``: every thread's user and system time, summed over ranks and legs),
+which, unlike ``cpu_hours``, does not grow when other work shares the cores; ``cpu_kind`` names the machine of the epoch
 (:func:`~fliptosee.models.precision.device_kind`: ``AMX``, ``AVX512-BF16``, ``AVX2``, or
 ``CUDA <GPU>``).  Both clocks count the epochs (training, validation, checkpoints), not the
 one-off render caches and indices that runs share.  ``benchmarks/learning_curve.py`` plots
@@ -553,6 +555,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
     start_epoch, step, best, since_best, rows = 0, 0, {"loss": math.inf, "success1": 0.0, "epoch": -1}, 0, []
     elapsed0 = 0.0   # training seconds of the earlier legs (the time budget spans them)
     cpu_hours0 = 0.0   # and their CPU-hours (wall-clock hours x threads, leg by leg)
+    process_hours0 = 0.0   # and the CPU time their processes used
     decay_lr = None   # the lr the cosine starts from (set when it starts)
     last = run_dir / "last.pt"
     if lead:
@@ -573,6 +576,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
         decay_lr = ck.get("decay_lr")
         elapsed0 = ck.get("elapsed_s", rows[-1]["time_s"] if rows else 0.0)   # the log's time_s is rounded
         cpu_hours0 = ck.get("cpu_hours", elapsed0 / 3600 * ck["train_config"]["threads"])   # a run from before
+        process_hours0 = ck.get("process_hours", cpu_hours0)   # a run from before the column: its best estimate
     n_entries = len(train.targets_C)
     n_batches = sum(1 for _ in _train_batches(n_entries, cfg.batch_size, None))
     if n_batches < world:
@@ -593,7 +597,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
         model = DistributedDataParallel(model, device_ids=[device] if device.type == "cuda" else None)
     # CPU-hours count every rank's threads; the kind says how many ranks shared the work.
     threads, kind = torch.get_num_threads() * world, device_kind(device) + (f" x{world}" if world > 1 else "")
-    t0 = time.perf_counter()
+    t0, p0 = time.perf_counter(), time.process_time()
     bar = tqdm(range(start_epoch, cfg.max_epochs), desc=f"train {cfg.name}", unit="ep", disable=not progress)
     for epoch in bar:
         elapsed = elapsed0 + time.perf_counter() - t0
@@ -646,9 +650,11 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
             plateau.step(metrics["loss"])
         elapsed = elapsed0 + time.perf_counter() - t0
         cpu_hours = cpu_hours0 + (elapsed - elapsed0) / 3600 * threads
+        process_s = time.process_time() - p0
+        process_hours = process_hours0 + (_all_sum([process_s], device)[0] if ranks else process_s) / 3600
         rows.append({"epoch": epoch, "step": step, "lr": opt.param_groups[0]["lr"], "train_loss": total / max(count, 1),
                      "val_loss": metrics["loss"], "val_success1": metrics["success1"], "time_s": round(elapsed, 1),
-                     "cpu_hours": round(cpu_hours, 6), "cpu_kind": kind})
+                     "cpu_hours": round(cpu_hours, 6), "process_hours": round(process_hours, 6), "cpu_kind": kind})
         improved = metrics["loss"] < best["loss"]
         if improved:
             best, since_best = {**metrics, "epoch": epoch}, 0
@@ -662,7 +668,8 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
                        "optimizer": to_device(opt.state_dict(), "cpu"), "plateau": plateau.state_dict(),
                        "rng": _rng_state(np_rng, gen), "epoch": epoch, "step": step, "best": best,
                        "since_best": since_best, "log": rows, "decay_lr": decay_lr, "table_digest": table_digest,
-                       "elapsed_s": elapsed, "cpu_hours": cpu_hours, "world_size": world}
+                       "elapsed_s": elapsed, "cpu_hours": cpu_hours, "process_hours": process_hours,
+                       "world_size": world}
             save_checkpoint(last, payload)
             if improved:
                 save_checkpoint(run_dir / "best.pt", payload)
@@ -721,8 +728,8 @@ def prior_features(net: PlacementPriorNet, cache: ViewCache, k: int, batch_size:
 def view_caches(cfg: TrainConfig, table: GroundTruthTable, progress: bool = True) -> dict[str, ViewCache]:
     """A run's ``train`` (``cfg.train_views`` per placement) and ``val`` (the eval views) caches."""
     return {split: build_view_cache(table, [split], views, cfg.n_points, cfg.seed, cfg.cache_dir, cfg.workers,
-                                    progress=progress)
-            for split, views in (("train", cfg.train_views), ("val", None))}
+                                    progress=progress, patterns=patterns)
+            for split, views, patterns in (("train", cfg.train_views, tuple(cfg.view_patterns)), ("val", None, ("fps",)))}
 
 
 def head_features(cfg: TrainConfig, net: PlacementPriorNet, caches: dict[str, ViewCache],

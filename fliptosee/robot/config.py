@@ -174,6 +174,11 @@ class PlannerConfig:
             calibrated P(stable face) (``Proposal.p_stable``) instead of the gain alone.  Off:
             with the blocks-trained prior it cost the station sweep 5.9 points of executed steps
             (58.8 -> 52.9 %) and 2.5 of settled ones (BUILD-NOTES, robot/).
+        min_support_area: among feasible proposals, those whose plan rests the object on a
+            stable face of the cumulative hull at least this large (m^2) go first, by visibility
+            gain; the others follow, by gain (0: the gain alone).  Of a 17-object probe's
+            executed steps, all 14 placed on a hull face under 4 cm^2 (sponge end, padlock,
+            cups, duplo sides) tipped over after release, and none of the 15 on a larger one.
         push_overhang: a push (:mod:`fliptosee.robot.push`) slides the object across the table,
             perpendicular to the table's -y edge (``station.TABLE_TOP_W``), until its hull
             reaches this far beyond the edge (m).
@@ -200,6 +205,7 @@ class PlannerConfig:
     max_intermediate: int = 2
     max_intermediate_nodes: int = 4
     weight_by_p_stable: bool = False
+    min_support_area: float = 4e-4
     push_overhang: float = 0.04
     push_height: float = 0.011
     push_tilt_deg: float = 10.0
@@ -219,6 +225,8 @@ class PlannerConfig:
                              f"from under the object), got {self.approach_limit_deg!r}")
         if self.ik_starts < 0:
             raise ValueError(f"PlannerConfig.ik_starts must be >= 0, got {self.ik_starts}")
+        if not self.min_support_area >= 0:
+            raise ValueError(f"PlannerConfig.min_support_area must be >= 0 (m^2), got {self.min_support_area!r}")
         if self.max_intermediate < 0:
             raise ValueError(f"PlannerConfig.max_intermediate must be >= 0, got {self.max_intermediate}")
         if self.max_intermediate_nodes < 1:

@@ -207,7 +207,8 @@ def step_table(steps: list) -> str:
         for i, p in enumerate(s.proposals):
             mark = "*" if s.chosen == i else " "
             n = ", ".join(f"{x:+.2f}" for x in p.normal_C)
-            vis = f"  new area {1e4 * p.visibility:6.1f} cm^2" if p.status == "feasible" else ""
+            face = f"a {1e4 * p.support_area:.1f} cm^2 hull face" if p.support_area > 0 else "no hull face"
+            vis = f"  new area {1e4 * p.visibility:6.1f} cm^2, placed on {face}" if p.status == "feasible" else ""
             stable = "" if p.p_stable is None else f"  P(stable) {p.p_stable:.2f}"
             lines.append(f"   {mark}{i + 1}  n_C = ({n})  score {p.score:7.3f}{stable}  {p.status}{vis}")
         if s.chosen is not None:

@@ -335,6 +335,9 @@ class RegraspPlan:
         q: arm angles (6,) per stage.  segments: (name, PiecewisePolynomial, opening (m)).
         n_rest_C: (3,) the normal it is predicted to rest on (a hull face's, or the proposal's).
         on_hull_face: whether ``n_rest_C`` is a stable face of the cumulative hull.
+        support_area: that face's area (m^2; 0 when it is none).
+        from_home: the path from ``Q_HOME`` to the pre-grasp, found by the check (a plan
+            executed from home follows it rather than planning that leg again).
     """
 
     grasp: Grasp
@@ -346,6 +349,8 @@ class RegraspPlan:
     segments: list = field(default_factory=list)
     n_rest_C: np.ndarray | None = None
     on_hull_face: bool = False
+    support_area: float = 0.0
+    from_home: object | None = None
 
 
 @dataclass
@@ -365,9 +370,10 @@ class Feasibility:
     constraint: str = ""
 
 
-def resting_faces(points_W: np.ndarray) -> np.ndarray:
-    """(F, 3) outward normals (W) of the stable faces of the hull of ``points_W`` (N, 3), its COM at
-    the hull's centroid (none when the centroid is on the hull's boundary).
+def resting_faces(points_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(F, 3) outward normals (W) and (F,) areas (m^2) of the stable faces of the hull of
+    ``points_W`` (N, 3), its COM at the hull's centroid (none when the centroid is on the hull's
+    boundary).
 
     Raises:
         ValueError: a flat or degenerate point set (no convex hull).
@@ -377,7 +383,8 @@ def resting_faces(points_W: np.ndarray) -> np.ndarray:
         faces = stable_faces(hull.points[hull.vertices] - hull_centroid(hull), coplanar_tol_deg=REST_FACE_COPLANAR_DEG)
     except ValueError:   # the COM estimate on the hull's boundary: no face is known stable
         faces = []
-    return np.array([f.normal_O for f in faces if f.stable]).reshape(-1, 3)
+    stable = [f for f in faces if f.stable]
+    return np.array([f.normal_O for f in stable]).reshape(-1, 3), np.array([f.area for f in stable])
 
 
 class RegraspPlanner:
@@ -390,21 +397,26 @@ class RegraspPlanner:
         self.config = scene.config
         self.no_grasp_reason = no_grasp_reason
         self._pick: dict[int, tuple | None] = {}
-        self.rest_normals = resting_faces(self.cloud_W)
+        self.rest_normals, self.rest_areas = resting_faces(self.cloud_W)
 
-    def resting_normal(self, n_C: np.ndarray) -> tuple[np.ndarray, bool]:
-        """The normal the object rests on when ``n_C`` (3,) is turned down, and whether it is a
-        hull face: the cumulative hull's stable face nearest ``n_C`` within eps, else ``n_C`` itself."""
+    def resting_normal(self, n_C: np.ndarray) -> tuple[np.ndarray, bool, float]:
+        """The normal the object rests on when ``n_C`` (3,) is turned down, whether it is a hull
+        face, and that face's area (m^2; 0 for none): the cumulative hull's stable face nearest
+        ``n_C`` within eps, else ``n_C`` itself."""
         n_C = np.asarray(n_C, float)
         if len(self.rest_normals):
             angles = np.array([angle_between(n_C, n) for n in self.rest_normals])
             k = int(np.argmin(angles))
             if angles[k] <= EPS_RAD:
-                return self.rest_normals[k], True
-        return n_C, False
+                return self.rest_normals[k], True, float(self.rest_areas[k])
+        return n_C, False, 0.0
 
     def _pick_side(self, gi: int):
-        """(q per pick stage, segments) for grasp ``gi``, or (constraint, stage); cached."""
+        """(q per pick stage, segments, path from home) for grasp ``gi``, or (constraint, stage); cached.
+
+        The path from ``Q_HOME`` (where every step starts) to the pre-grasp is part of the
+        check: without it, 7 of the sweep's 68 steps spent a try on a plan whose pre-grasp
+        the arm could not reach from home."""
         if gi in self._pick:
             return self._pick[gi]
         cfg, g = self.config, self.grasps[gi]
@@ -418,8 +430,11 @@ class RegraspPlanner:
         open_half, closed_half = g.opening / 2, max(g.width / 2 - 0.002, 0.0)
         out = None
         q_pre = solve_ik(free, X_pre, open_half, Q_READY, self.rng, cfg.ik_starts, cfg.min_distance)
+        from_home = plan_segment(free, Q_HOME, q_pre, open_half, cfg) if q_pre is not None else None
         if q_pre is None:
             out = (NO_IK, "pregrasp")
+        elif from_home is None:
+            out = (NO_PATH, "home->pregrasp")
         else:
             q_grasp = solve_ik(free, X_grasp, open_half, q_pre, self.rng, cfg.ik_starts, cfg.min_distance)
             if q_grasp is None:
@@ -439,7 +454,7 @@ class RegraspPlanner:
                         out = (NO_PATH, "grasp->lift")
                     else:
                         out = ({"pregrasp": q_pre, "grasp": q_grasp, "lift": q_lift},
-                               [("approach", s1, g.opening), ("lift", s2, g.width)])
+                               [("approach", s1, g.opening), ("lift", s2, g.width)], from_home)
         self._pick[gi] = out
         return out
 
@@ -449,7 +464,7 @@ class RegraspPlanner:
         cfg = self.config
         if not self.grasps:
             return Feasibility(proposal, False, self.no_grasp_reason, constraint=self.no_grasp_reason)
-        n_rest, on_face = self.resting_normal(proposal.normal_C)
+        n_rest, on_face, support_area = self.resting_normal(proposal.normal_C)
         cos_limit = np.cos(np.deg2rad(cfg.approach_limit_deg))
         lo, hi = np.asarray(cfg.place_region_min), np.asarray(cfg.place_region_max)
         placements = []
@@ -481,7 +496,7 @@ class RegraspPlanner:
                 if isinstance(pick[0], str):
                     failures.append(pick)
                     continue
-                q_pick, segs = pick
+                q_pick, segs, from_home = pick
                 carry.set_anchor(np.linalg.inv(X_WG_for(g.X_WT).GetAsMatrix4()))
                 closed_half = max(g.width / 2 - 0.002, 0.0)
                 X_pre = _up(X_place, cfg.lift_height)
@@ -503,7 +518,8 @@ class RegraspPlanner:
                     continue
                 plan = RegraspPlan(g, X_rel, yaw, np.asarray(xy), vis,
                                    {**q_pick, "preplace": q_pre, "place": q_place},
-                                   segs + [("carry", s3, g.width), ("lower", s4, g.width)], n_rest, on_face)
+                                   segs + [("carry", s3, g.width), ("lower", s4, g.width)], n_rest, on_face,
+                                   support_area, from_home)
                 return Feasibility(proposal, True, "ok", plan, time.perf_counter() - t0, attempts)
             if attempts >= cfg.max_attempts:
                 break
@@ -547,7 +563,9 @@ class RegraspPlanner:
         return segments
 
     def approach_from(self, q_now: np.ndarray, plan: RegraspPlan):
-        """Segment from the current arm pose to the plan's pre-grasp, or None."""
+        """Segment from the current arm pose to the plan's pre-grasp (the checked one from home), or None."""
+        if plan.from_home is not None and np.abs(np.asarray(q_now) - Q_HOME).max() < 1e-2:
+            return plan.from_home
         free = self.scene.free
         free.set_anchor(np.eye(4))
         return plan_segment(free, q_now, plan.q["pregrasp"], plan.grasp.opening / 2, self.config)

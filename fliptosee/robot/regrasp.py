@@ -17,7 +17,9 @@ One step (:meth:`Explorer.step`):
      constraint (:data:`fliptosee.robot.planning.CONSTRAINTS`);
   4. the feasible proposal with the largest expected newly observed area (the visibility
      gain; with ``PlannerConfig.weight_by_p_stable``, times the prior's calibrated
-     probability that it is a stable face, :func:`expected_gain`) is executed
+     probability that it is a stable face, :func:`expected_gain`), among those placed on a
+     hull face of at least ``PlannerConfig.min_support_area`` where there are any
+     (:func:`choice_key`), is executed
      in the station simulator: the object is carried physically by friction between
      the finger pads and the object with its predicted resting face parallel to the
      table, lowered until that face is ``place_gap`` above it (placed by contact, not
@@ -152,6 +154,13 @@ def expected_gain(f: Feasibility, weighted: bool = True) -> float:
     return f.plan.visibility * (1.0 if p is None else p)
 
 
+def choice_key(f: Feasibility, config) -> tuple[bool, float]:
+    """Sort key of a feasible proposal (smallest first): plans that rest the object on a hull face
+    of at least ``config.min_support_area`` before those that do not, then the larger
+    :func:`expected_gain`."""
+    return f.plan.support_area < config.min_support_area, -expected_gain(f, config.weight_by_p_stable)
+
+
 @dataclass
 class ProposalReport:
     normal_C: np.ndarray
@@ -161,6 +170,7 @@ class ProposalReport:
     method: str = ""     # who proposed it (RankedNormal.method)
     constraint: str = ""  # infeasible: the failed one of planning.CONSTRAINTS
     p_stable: float | None = None   # the prior's calibrated P(stable face), None where unknown
+    support_area: float = 0.0   # feasible: the hull face it is placed on (m^2; 0 for none)
 
 
 @dataclass
@@ -349,7 +359,7 @@ class Explorer:
             plan = self._plan(report, failed_M, pending)
             verdicts = plan.verdicts
             order = sorted((i for i, f in enumerate(verdicts) if f is not None and f.feasible),
-                           key=lambda i: -expected_gain(verdicts[i], self.config.weight_by_p_stable))
+                           key=lambda i: choice_key(verdicts[i], self.config))
             if not order:
                 found = self._plan_sequence(report, plan, failed_M)
                 if found is None:
@@ -445,7 +455,8 @@ class Explorer:
             verdicts.append(f)
             report.proposals.append(ProposalReport(
                 p.normal_C, p.score, "feasible" if f.feasible else f"infeasible: {f.reason}",
-                f.plan.visibility if f.feasible else 0.0, p.method, f.constraint, p.p_stable))
+                f.plan.visibility if f.feasible else 0.0, p.method, f.constraint, p.p_stable,
+                f.plan.support_area if f.feasible else 0.0))
         report.plan_seconds += time.perf_counter() - t0
         return StepPlan(planner, visibility, proposals, verdicts)
 
