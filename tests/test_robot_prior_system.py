@@ -172,7 +172,7 @@ def test_a_failed_execution_replans_on_the_new_view_and_never_retries_that_norma
 
         def check(self, p, visibility):
             rank = [q.normal_C.tolist() for q in explorer.proposals].index(p.normal_C.tolist())
-            return Feasibility(p, True, "", SimpleNamespace(visibility=-rank))
+            return Feasibility(p, True, "", SimpleNamespace(visibility=-rank, support_area=0.0))
 
     def make_planner(cloud_W, *args, **kwargs):
         planned_on.append(len(explorer.views))
