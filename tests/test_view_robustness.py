@@ -37,6 +37,7 @@ def test_view_robustness_scores_every_lattice_view_per_pattern_and_band(tiny_che
     again = _bench("--weights", str(tiny_checkpoint), "--table", "data/tiny", "--split", "test", "--objects", "1",
                    "--patterns", "fps", "dense+holes", "--cache-dir", str(tmp_path / "verify"),
                    "--json", str(tmp_path / "r2.json"))
+    assert again.returncode == 0, again.stderr
     assert json.loads((tmp_path / "r2.json").read_text())["success1"] == report["success1"]   # seeded, cached
 
 
