@@ -14,8 +14,8 @@ grasp ``X_WT`` becomes ``X_rel X_WT`` at the place.
 A regrasp is feasible iff some grasp has collision-free IK (pydrake
 ``InverseKinematics`` with a ``MinimumDistanceLowerBoundConstraint``, a seeded start
 and ``ik_starts`` random restarts) at every stage -- pre-grasp, grasp, lift, pre-place,
-place -- and ``KinematicTrajectoryOptimization`` finds collision-free paths between
-consecutive stages.  Collision geometry comes from what the robot has seen: the object
+place -- and ``KinematicTrajectoryOptimization`` finds collision-free paths from home to
+the pre-grasp and between consecutive stages.  Collision geometry comes from what the robot has seen: the object
 is the convex hull of the cumulative cloud, in one of two planning plants (built once
 per step): ``free`` (object welded to W at a settable anchor) and ``carry`` (object
 welded to the TCP at the grasp).  Frame poses are Context parameters, so moving the
