@@ -120,7 +120,7 @@ def tabulate(rows: list[dict], patterns: list[str]) -> dict:
         mine = [r for r in rows if r["pattern"] == pattern]
         cells = {}
         for name, (lo, hi) in [("all", (0.0, 90.0)), *((f"{lo:.0f}-{hi:.0f}", (lo, hi)) for lo, hi in BANDS)]:
-            sel = [r for r in mine if lo <= r["elevation"] < hi or (hi == 90.0 and r["elevation"] == 90.0)]
+            sel = [r for r in mine if lo <= r["elevation"] < hi]   # lattice cameras sit below 90 deg
             cells[name] = round(100 * hierarchical_mean(np.array([r["success"] for r in sel]),
                                                         [r["object"] for r in sel],
                                                         [r["placement"] for r in sel]), 1) if sel else None

@@ -31,6 +31,8 @@ from fliptosee.data.views import EVAL_VIEWS, N_VIEWS, RENDER_SETTINGS, lattice_v
 from fliptosee.geometry.clouds import normalise
 from fliptosee.geometry.patterns import PATTERN_SETTINGS, check_pattern, sample_view
 
+RENDERER_OWN = ("fps",)   # the patterns of observe()'s own sampling: the caches from before patterns
+
 
 @dataclass(frozen=True)
 class ViewCache:
@@ -65,13 +67,13 @@ def _views_for(seed: int, object_index: int, placement: int, n_views: int | None
 
 
 def _render_object(raw: dict, config: dict, ycb_dir, jobs: list[tuple[int, int, np.ndarray, list[int]]],
-                   n_points: int, seed: int, patterns: tuple[str, ...] = ("fps",)) -> list[np.ndarray]:
+                   n_points: int, seed: int, patterns: tuple[str, ...] = RENDERER_OWN) -> list[np.ndarray]:
     obj = build_object(raw, config, ycb_dir)
     clouds = []
     for object_index, placement, R_WO, views in jobs:
         for view in views:
             rng = np.random.default_rng(np.random.SeedSequence([seed, object_index, placement, view]))
-            if tuple(patterns) == ("fps",):   # the renderer's own sampling, as every cache before patterns
+            if tuple(patterns) == RENDERER_OWN:
                 clouds.append(observe(obj, R_WO, view, n_points, rng).points_C.astype(np.float32))
                 continue
             pattern = patterns[int(rng.integers(len(patterns)))]
@@ -81,9 +83,9 @@ def _render_object(raw: dict, config: dict, ycb_dir, jobs: list[tuple[int, int, 
 
 
 def cache_path(table: GroundTruthTable, splits, n_views: int | None, n_points: int, seed: int,
-               root: str | Path = "cache", patterns: tuple[str, ...] = ("fps",)) -> Path:
+               root: str | Path = "cache", patterns: tuple[str, ...] = RENDERER_OWN) -> Path:
     key = f"{table.header['config_digest']}|{sorted(splits)}|{n_views}|{n_points}|{seed}|{sorted(RENDER_SETTINGS.items())}"
-    if tuple(patterns) != ("fps",):
+    if tuple(patterns) != RENDERER_OWN:
         key += f"|{list(patterns)}|{PATTERN_SETTINGS}"
     name = f"{table.header['dataset']}-{'-'.join(sorted(splits))}-{n_views or 'eval'}v-" \
            f"{hashlib.sha256(key.encode()).hexdigest()[:10]}.npz"
@@ -93,7 +95,7 @@ def cache_path(table: GroundTruthTable, splits, n_views: int | None, n_points: i
 def build_view_cache(table: GroundTruthTable, splits, n_views: int | None, n_points: int = 1024,
                      seed: int = 0, root: str | Path = "cache", workers: int = 2,
                      ycb_dir: str | Path | None = None, max_targets: int = 14,
-                     progress: bool = True, patterns: tuple[str, ...] = ("fps",)) -> ViewCache:
+                     progress: bool = True, patterns: tuple[str, ...] = RENDERER_OWN) -> ViewCache:
     """Load the cache for these settings, rendering it first if it does not exist.
 
     Args:
