@@ -15,7 +15,8 @@ that raises is recorded with its error and the others go on.  It prints, per
 method, the share of steps that executed, of executed steps that settled as
 predicted, and the median coverage after the first view and after the last step.
 A step's ``tries`` counts its executions of a proposal (a failed one re-observes and
-re-plans), and ``intermediate`` its intermediate pick-and-places (a regrasp sequence).
+re-plans), ``intermediate`` its intermediate pick-and-places (a regrasp sequence), and
+``slide`` how its slide to the table edge went (None: none was planned).
 
 Every infeasible proposal names the constraint that failed
 (:data:`fliptosee.robot.planning.CONSTRAINTS`); a run counts them in ``reasons`` and
@@ -68,6 +69,7 @@ def one_run(unit: tuple[str, str], regrasps: int, ycb_dir: str | None) -> dict:
     steps = [{"executed": s.executed, "ok": s.chosen is not None,
               "tries": sum(part.startswith("#") for part in s.executed.split("; ")),
               "intermediate": len(s.intermediate),
+              "slide": None if s.slide is None else s.slide["outcome"],
               "settled_as_predicted": s.settled_as_predicted, "coverage": round(s.coverage, 4),
               "settle_error_deg": _round(s.settle_error_deg, 2), "rest_error_deg": _round(s.rest_error_deg, 2),
               "release_gap_mm": _round(s.release_gap_mm, 1),
@@ -103,6 +105,7 @@ def summarise(runs: list[dict], methods: list[str]) -> dict:
             "runs": len(done), "errors": sum(r["method"] == method and "error" in r for r in runs),
             "steps": len(steps), "executed_share": round(len(ok) / max(len(steps), 1), 4),
             "first_try_share": round(sum(s["ok"] and s["tries"] == 1 for s in steps) / max(len(steps), 1), 4),
+            "slid_steps": sum(s["ok"] and s.get("slide") == "ok" for s in steps),
             "settled_as_predicted_share": round(sum(bool(s["settled_as_predicted"]) for s in ok) / max(len(ok), 1), 4),
             "median_first_coverage": round(statistics.median(r["first_coverage"] for r in done), 4) if done else None,
             "median_final_coverage": round(statistics.median(
@@ -186,7 +189,8 @@ def main() -> None:
     for method, s in summary.items():
         print(f"{method:9s} runs {s['runs']:3d} (errors {s['errors']}), steps executed {100 * s['executed_share']:.1f} % "
               f"({100 * s['first_try_share']:.1f} % at the first try), "
-              f"settled as predicted {100 * s['settled_as_predicted_share']:.1f} % of those, coverage "
+              f"settled as predicted {100 * s['settled_as_predicted_share']:.1f} % of those "
+              f"({s['slid_steps']} after a slide to the edge), coverage "
               f"{s['median_first_coverage']} -> {s['median_final_coverage']} (medians); "
               f"{len(s['objects_without_step'])} objects without an executed step")
         for obj, why in s["objects_without_step"].items():

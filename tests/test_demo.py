@@ -68,10 +68,10 @@ def test_one_regrasp_on_a_small_block_reveals_new_surface(tmp_path, monkeypatch)
     # Record what the loop planned on and executed, to recompute the visibility of each plan.
     plans, checks, executed = [], [], []
 
-    def make_planner(cloud_W, outward_W, views_W, camera_W, config, rng):
+    def make_planner(cloud_W, outward_W, views_W, camera_W, config, rng, edge=None):
         plans.append((cloud_W, views_W, camera_W))
         checks.clear()                              # the report lists the last plan's proposals
-        return real_make_planner(cloud_W, outward_W, views_W, camera_W, config, rng)
+        return real_make_planner(cloud_W, outward_W, views_W, camera_W, config, rng, edge)
 
     def check(self, proposal, visibility=None):
         verdict = real_check(self, proposal, visibility)

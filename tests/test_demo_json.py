@@ -111,7 +111,7 @@ def test_step_record_serialises_every_field_counts_tries_and_names_why_nothing_w
     assert record["proposals"][0] == {"normal_C": [0.0, 0.0, 1.0], "score": 0.5,
                                       "status": "infeasible: IK finds no solution", "visibility": 0.0,
                                       "method": "", "constraint": "IK finds no solution", "p_stable": None,
-                                      "support_area": 0.0}
+                                      "support_area": 0.0, "after_slide": False}
     assert record["settle_error_deg"] is None and record["coverage"] == 0.75 and record["n_points"] == 12
     assert record["intermediate"] == [{"normal_C": [0.0, 1.0, 0.0], "outcome": "ok", "settle_error_deg": 1.5}]
     assert record["tries"] == 1                                # the intermediate is not a try

@@ -2,6 +2,7 @@
 on a tall box is refused, and only an overhanging plate gets edge grasps."""
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,10 +13,10 @@ from box_clouds import box_view
 
 from fliptosee.robot.config import PlannerConfig
 from fliptosee.robot.push import (
+    COM_MARGIN,
     TIP_MARGIN,
     TIPS_WHEN_PUSHED,
     edge_grasps,
-    gripper_clear_of_table,
     plan_push,
     pusher_pose,
     station_edge,
@@ -47,21 +48,24 @@ def test_push_config_names_the_bad_field():
 
 
 def test_a_push_too_high_on_a_box_is_refused_and_a_low_one_is_not():
-    """A 16 x 16 x 8 cm box 37 cm from the edge, mu 2/3: after a 4 cm overhang its COM is 4 cm
+    """A 16 x 16 x 8 cm box 22 cm from the edge, mu 2/3: after a 4 cm overhang its COM is 4 cm
     inside the edge (the lever a).  Pushed at the fingers' default 11 mm (the patch reaches about
     16 mm), mu h / a is about 0.27; pushed at 60 mm it is about 1.0 > TIP_MARGIN."""
     from fliptosee.robot.config import StationConfig
 
-    cloud, _ = box_view((0.16, 0.16, 0.08), (0.65, -0.15))
+    cloud, _ = box_view((0.16, 0.16, 0.08), (0.65, 0.0))
     mu = support_friction(StationConfig())
     assert mu == pytest.approx(2.0 / 3.0)   # Drake's 2 ab / (a + b) of the object's 0.5 and the table's 1.0
-    low = plan_push(cloud, PlannerConfig(), mu, np.random.default_rng(0))
+    config = PlannerConfig(push_overhang=0.04)
+    low = plan_push(cloud, config, mu, np.random.default_rng(0))
     assert low.refused == ""
     assert low.lever == pytest.approx(0.04, abs=2e-3)           # 2 mm: hull samples at the faces
     assert low.tipping_ratio < 0.4
     np.testing.assert_allclose(low.direction_W, [0.0, -1.0, 0.0])
     assert low.contact_W[0] == pytest.approx(0.65, abs=0.005)   # on the line through the COM
-    high = plan_push(cloud, replace(PlannerConfig(), push_height=0.06), mu, np.random.default_rng(0))
+    # 30 cm to the edge less the 8 cm half width, plus the 4 cm overhang
+    assert low.overhang == pytest.approx(0.04, abs=1e-4) and low.object_travel == pytest.approx(0.26, abs=2e-3)
+    high = plan_push(cloud, replace(config, push_height=0.06), mu, np.random.default_rng(0))
     assert high.refused.startswith(TIPS_WHEN_PUSHED), high.refused
     assert high.tipping_ratio > TIP_MARGIN
     assert high.contact_height >= 0.06
@@ -80,13 +84,13 @@ def test_an_overhanging_plate_gets_edge_grasps_and_one_on_the_table_none():
         assert abs(g.X_WT[2, 1]) > 0.99                            # closing vertical: top and bottom faces
         assert g.width == pytest.approx(0.015, abs=1e-3)           # 1 mm: sampled face points
         assert g.X_WT[2, 3] - g.opening / 2 < 0.0                  # the lower finger's inner face below the top
-        assert gripper_clear_of_table(g.X_WT, g.opening, edge)     # ... and clear of the table: past the edge
+        assert edge.clears(g.X_WT, g.opening)                      # ... and clear of the table: past the edge
     inside, normals_in = box_view((0.20, 0.20, 0.015), (0.65, -edge.offset + 0.10 + 0.05))
     assert edge_grasps(inside, normals_in, np.random.default_rng(0), edge) == []
 
 
 def test_a_push_slides_a_plate_to_the_edge_without_tipping_it(tmp_path):
-    """A 24-sided disc, 12 cm across and 2 cm thick (a plate), pushed 28 cm in the station from
+    """A 24-sided disc, 16 cm across and 2 cm thick (a plate), pushed 26 cm in the station from
     its camera cloud: it ends where planned and overhangs the edge by the planned 4 cm, flat.
 
     Yawed 7.5 deg, a facet faces the pusher (a line contact).  Pushed at a vertex instead, the
@@ -100,8 +104,8 @@ def test_a_push_slides_a_plate_to_the_edge_without_tipping_it(tmp_path):
     from fliptosee.robot.station import StationParts, make_station
 
     mesh_path = tmp_path / "plate.stl"
-    trimesh.creation.cylinder(radius=0.06, height=0.02, sections=24).export(mesh_path)
-    station = StationConfig(object=str(mesh_path), object_xy=(0.65, -0.30), start_yaw_deg=7.5)
+    trimesh.creation.cylinder(radius=0.08, height=0.02, sections=24).export(mesh_path)
+    station = StationConfig(object=str(mesh_path), object_xy=(0.65, 0.0), start_yaw_deg=7.5)
     config = PlannerConfig()
     diagram = make_station(station)
     parts = StationParts.of(diagram)
@@ -111,6 +115,9 @@ def test_a_push_slides_a_plate_to_the_edge_without_tipping_it(tmp_path):
     rng = np.random.default_rng(0)
     plan = plan_push(cloud, config, support_friction(station), rng)
     assert plan.refused == "", plan.refused
+    # The default 7 cm overhang would leave the disc's COM 1 cm inside the edge: COM_MARGIN keeps 4 cm.
+    assert plan.overhang == pytest.approx(0.08 - COM_MARGIN, abs=2e-3)
+    assert plan.object_travel == pytest.approx(0.30 - 0.08 + plan.overhang, abs=2e-3)
     segments, reason = plan_push_motion(PlanningScene.build(cloud, config), plan, parts.arm_q(context), config, rng)
     assert reason == "", reason
     X_WO0 = parts.object_pose(context).GetAsMatrix4()
@@ -124,5 +131,31 @@ def test_a_push_slides_a_plate_to_the_edge_without_tipping_it(tmp_path):
     assert np.rad2deg(np.arccos(np.clip(up[2], -1.0, 1.0))) < 2.0   # flat (tipping 2 deg lifts an edge 2 mm)
     vertices_W = np.asarray(parts.obj.mesh_O.vertices) @ X_WO[:3, :3].T + X_WO[:3, 3]
     # 5 mm, as the position: the overhang is planned on the hull of the camera's cloud.
-    assert station_edge().beyond(vertices_W).max() == pytest.approx(config.push_overhang, abs=0.005)
+    assert station_edge().beyond(vertices_W).max() == pytest.approx(plan.overhang, abs=0.005)
     assert X_WO[2, 3] > 0.0                                        # still on the table
+
+
+def test_the_demo_turns_a_plate_over_by_sliding_it_to_the_edge(tmp_path):
+    """The example plate (a 32-sided disc, 18 cm across and 2 cm thick) at the table's middle: no grasp from any
+    side keeps the lower finger out of the table, and no regrasp sequence exists, so the step
+    slides it to the edge (a 5 cm overhang keeps its COM 4 cm inside), observes it there, pinches
+    the overhang, turns it over and puts it down at the edge on its top face.  Its underside,
+    unseen before, is then in view."""
+    from fliptosee.config import load_config
+    from fliptosee.examples import EXAMPLE_PLATE, write_plate
+    from fliptosee.robot.config import DemoConfig
+    from fliptosee.robot.demo import run, step_table
+
+    assert write_plate(tmp_path / "plate.stl").read_bytes() == EXAMPLE_PLATE.read_bytes()   # the committed one
+    config = load_config(DemoConfig, Path(__file__).parents[1] / "configs" / "demo_tiny.yaml",
+                         [f"station.object={EXAMPLE_PLATE}", "method=vmf", f"out_dir={tmp_path / 'out'}"])
+    first, step = run(config, progress=False).steps
+    assert all(p.status.startswith("infeasible") for p in step.proposals if not p.after_slide)
+    assert step.executed.startswith("slid 2")                          # 30 cm - 9 + 5: 26 cm
+    assert step.slide["overhang_mm"] == pytest.approx(50.0, abs=1.0)
+    assert step.slide["outcome"] == "ok"
+    assert step.proposals[step.chosen].after_slide
+    np.testing.assert_allclose(step.proposals[step.chosen].normal_C, [0.0, 0.0, 1.0], atol=0.05)   # turned over
+    assert step.settled_as_predicted and step.settle_error_deg < 2.0
+    assert first.coverage < 0.6 < 0.9 < step.coverage                  # the top, then the underside too
+    assert "slide to the table edge: pushed 2" in step_table([step])

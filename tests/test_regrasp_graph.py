@@ -188,6 +188,7 @@ def test_a_step_executes_the_intermediate_then_the_target_and_reports_both(monke
 
     monkeypatch.setattr(regrasp, "make_planner", lambda *args, **kwargs: (Planner(), None))
     monkeypatch.setattr(Explorer, "execute", lambda self, planner, plan: executed.append(plan.n_rest_C) or "ok")
+    monkeypatch.setattr(Explorer, "_plan_slide", lambda *args: pytest.fail("a slide planned where a sequence exists"))
     report = explorer.step(1)
     # Planners: now, at the side (the search), and after the intermediate's new view.
     assert len(built) == 3
@@ -254,6 +255,13 @@ def test_a_diverged_simulation_ends_the_run_with_its_reason_and_later_steps_are_
     def other(report):
         raise RuntimeError("something else")
 
+    def nan(report):
+        raise RuntimeError("SceneGraph encountered a non-finite value (e.g., NaN or infinity) on a pose input port. "
+                           "It came from the input associated with source id 126851 and name 'plant'.")
+
+    explorer.diverged, explorer._step = "", nan
+    assert explorer.step(3).executed == ("the simulation diverged (SceneGraph encountered a non-finite value "
+                                         "(e.g., NaN or infinity) on a pose input port)")
     explorer.diverged, explorer._step = "", other
     with pytest.raises(RuntimeError, match="something else"):    # only divergence is a reported outcome
-        explorer.step(3)
+        explorer.step(4)

@@ -123,7 +123,8 @@ def test_regrasp_loop_takes_its_proposals_from_the_station_port(monkeypatch):
              for (dst, i), (src, o) in diagram.connection_map().items()}
     assert wires[("placement_prior", "point_cloud")] == ("segmenter", "object_cloud")
     simulator = Simulator(diagram)   # t = 0: the object rests 1 mm above the table, in view
-    explorer = Explorer(diagram, simulator, PlannerConfig(), np.random.default_rng(0))
+    # No slide: its checks from the table edge would be reported after the port's proposals.
+    explorer = Explorer(diagram, simulator, PlannerConfig(slide=False), np.random.default_rng(0))
     explorer.observe(StepReport(0), np.eye(4))
     port = diagram.GetOutputPort("proposals").Eval(explorer.context)
     # The captured cloud is world-aligned (+z up), as the prior expects; calling CHSA on it directly
@@ -138,7 +139,7 @@ def test_regrasp_loop_takes_its_proposals_from_the_station_port(monkeypatch):
     # each naming the constraint the grasp search failed on.
     search = GraspSearch()   # what antipodal_grasps returns when no contact pair is antipodal
 
-    def make_planner(cloud_W, outward_W, views_W, camera_W, config, rng):
+    def make_planner(cloud_W, outward_W, views_W, camera_W, config, rng, edge=None):
         return RegraspPlanner(SimpleNamespace(config=config), cloud_W, search.grasps, rng, search.failure), None
 
     monkeypatch.setattr(regrasp, "make_planner", make_planner)

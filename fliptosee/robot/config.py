@@ -181,12 +181,20 @@ class PlannerConfig:
             cups, duplo sides) tipped over after release, and none of the 15 on a larger one.
         push_overhang: a push (:mod:`fliptosee.robot.push`) slides the object across the table,
             perpendicular to the table's -y edge (``station.TABLE_TOP_W``), until its hull
-            reaches this far beyond the edge (m).
+            reaches this far beyond the edge (m), or less where that would leave the centre of
+            mass within ``push.COM_MARGIN`` of it.  Pinched 9 mm from its rim (a 4 cm overhang)
+            the YCB plate slipped out when turned; over 7 cm, it turned over.
         push_height: height above the table of the pusher's contact, the leading bottom edge of
             the closed fingers (m): low, so the object slides without tipping.
         push_tilt_deg: the pusher leans this far from vertical with its fingertips leading (deg),
             so only that edge touches an upright side (0: the fingers' whole front face).
         push_speed: the pusher's peak speed (m/s), on a smooth-step profile.
+        slide: when neither one pick-and-place nor a regrasp sequence reaches an unvisited
+            proposal, push the object to the table's -y edge (y = -0.30 m,
+            ``station.TABLE_TOP_W``, in the camera's view), observe it there, pinch the overhang,
+            turn it and put it down at the edge again (:meth:`fliptosee.robot.regrasp.Explorer.step`).
+        edge_yaw_samples: placements checked per proposal for a pinch of the overhang: the object
+            stays where it is, at evenly spaced yaws (its gripper must stay beyond the edge).
     """
 
     place_region_min: tuple[float, float] = (0.55, -0.12)
@@ -206,10 +214,12 @@ class PlannerConfig:
     max_intermediate_nodes: int = 4
     weight_by_p_stable: bool = False
     min_support_area: float = 4e-4
-    push_overhang: float = 0.04
+    push_overhang: float = 0.07
     push_height: float = 0.011
     push_tilt_deg: float = 10.0
     push_speed: float = 0.08
+    slide: bool = True
+    edge_yaw_samples: int = 12
 
     def __post_init__(self):
         _vector(self, "place_region_min", 2)
@@ -219,7 +229,7 @@ class PlannerConfig:
                              f"place_region_max {self.place_region_max}")
         _positive(self, "placement_samples", "max_attempts", "min_distance",
                   "pregrasp_distance", "lift_height", "kto_control_points",
-                  "kto_collision_samples", "max_grasps", "approach_limit_deg", "place_gap")
+                  "kto_collision_samples", "max_grasps", "approach_limit_deg", "place_gap", "edge_yaw_samples")
         if self.approach_limit_deg > 120.0:
             raise ValueError(f"PlannerConfig.approach_limit_deg must be <= 120 (beyond it the gripper comes "
                              f"from under the object), got {self.approach_limit_deg!r}")

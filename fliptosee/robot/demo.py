@@ -210,7 +210,13 @@ def step_table(steps: list) -> str:
             face = f"a {1e4 * p.support_area:.1f} cm^2 hull face" if p.support_area > 0 else "no hull face"
             vis = f"  new area {1e4 * p.visibility:6.1f} cm^2, placed on {face}" if p.status == "feasible" else ""
             stable = "" if p.p_stable is None else f"  P(stable) {p.p_stable:.2f}"
-            lines.append(f"   {mark}{i + 1}  n_C = ({n})  score {p.score:7.3f}{stable}  {p.status}{vis}")
+            edge = "  (pinched over the table edge)" if p.after_slide else ""
+            lines.append(f"   {mark}{i + 1}  n_C = ({n})  score {p.score:7.3f}{stable}  {p.status}{vis}{edge}")
+        if s.slide is not None:
+            push = ("" if "travel_mm" not in s.slide else
+                    f"pushed {s.slide['object_travel_mm']:.0f} mm to a {s.slide['overhang_mm']:.0f} mm overhang "
+                    f"(tipping ratio {s.slide['tipping_ratio']:.2f}); ")
+            lines.append(f"    slide to the table edge: {push}{s.slide['outcome'] or 'not executed'}")
         if s.chosen is not None:
             reg = ("" if s.registration_error_deg is None else
                    f"; registration error {s.registration_error_deg:.2f} deg / {s.registration_error_mm:.1f} mm"

@@ -250,9 +250,9 @@ def antipodal_grasps(cloud_W: np.ndarray, normals_W: np.ndarray, rng: np.random.
         approach_limit_deg: keep approaches within this angle of straight down (deg).
         hull: the cloud's convex hull, if the caller has built it (default: built here).
         table_clear: ``(X_WT, opening) -> bool``, whether the gripper is clear of the table
-            (default: every box above the table top; an edge grasp passes the one of
-            :func:`fliptosee.robot.push.gripper_clear_of_table`, which lets boxes pass below
-            the top beyond the edge).
+            (default: every box above the table top; an edge grasp passes
+            :meth:`fliptosee.robot.push.TableEdge.clears`, which lets boxes pass below the
+            top beyond the edge).
     Returns:
         Up to ``max_grasps`` grasps sorted by :func:`grasp_quality`, with rejection counts.
     """

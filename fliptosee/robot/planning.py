@@ -7,7 +7,9 @@ sampled (:func:`placement_motion`).  The resting normal is the hull face nearest
 within eps that holds (:meth:`RegraspPlanner.resting_normal`): of the cumulative hull, or of
 it completed down to the table; a proposal with none is infeasible.  Placing is by contact, not by drop: the object is
 carried with that face parallel to the table and lowered until the face is
-``place_gap`` (3 mm) above it, then released.  The motion is X_rel: the rigid transform that maps
+``place_gap`` (3 mm) above it, then released.  A planner on pinches of the part that
+overhangs the table edge (``RegraspPlanner(edge=...)``) puts the object down at the edge again,
+where it is, at evenly spaced yaws.  The motion is X_rel: the rigid transform that maps
 the object's current pose to its placed pose, ``X_WO_placed = X_rel X_WO_now``, so a
 grasp ``X_WT`` becomes ``X_rel X_WT`` at the place.
 
@@ -67,7 +69,7 @@ from fliptosee.robot.grasps import (
     hull_centroid,
 )
 from fliptosee.robot.models import ARM_JOINTS, FINGER_JOINTS, TABLE_URL
-from fliptosee.robot.station import Q_HOME, Q_READY, add_robot, convex_from_points
+from fliptosee.robot.station import Q_HOME, Q_READY, TABLE_LINK_W, add_robot, convex_from_points
 
 STAGES = ("pregrasp", "grasp", "lift", "preplace", "place")
 ARM_VELOCITY_LIMIT = 1.0   # rad/s, planned speed (UR10e allows 2.1-3.1; slower is gentler on the grasp)
@@ -77,8 +79,11 @@ NO_REACH_AFTER_TURN = "no grasp keeps a reachable approach after the turn"
 TABLE_AT_PLACE = "every grasp collides with the table at the place"
 NO_IK = "IK finds no solution"
 NO_PATH = "the trajectory optimiser finds no collision-free path"
+NO_EDGE_GRASP = "no antipodal pair on the part beyond the table edge"
+COM_OFF_EDGE = "every placement at the edge leaves the centre of mass beyond it"
 CONSTRAINTS = (NO_ANTIPODAL_PAIR, TABLE_AT_PICK, OBJECT_AT_PICK, NO_REACH_AFTER_TURN,
-               TABLE_AT_PLACE, NO_IK, NO_PATH)
+               TABLE_AT_PLACE, NO_IK, NO_PATH, NO_EDGE_GRASP, COM_OFF_EDGE)
+EDGE_COM_MARGIN = 0.01     # m, a placement at the edge keeps the hull's centroid this far inside it
 # Hull faces of a scanned object merge at 3 deg, as the YCB dataset's stable faces do.
 REST_FACE_COPLANAR_DEG = 3.0
 # The placed face is the cumulative hull's stable face nearest the proposal (COM at the hull's
@@ -122,7 +127,7 @@ def _build_planning_plant(hull_points_W: np.ndarray, carry: bool, min_distance: 
     parser = Parser(plant)
     arm, gripper = add_robot(plant, parser)
     table = parser.AddModels(url=TABLE_URL)[0]
-    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("table_top", table), RigidTransform([0.45, 0, -0.025]))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("table_top", table), RigidTransform(TABLE_LINK_W))
     # Object frame P = W at the current placement: the hull is given in W coordinates.
     obj_instance = plant.AddModelInstance("object")
     body = plant.AddRigidBody("object", obj_instance, SpatialInertia(0.1, np.zeros(3), UnitInertia(1e-3, 1e-3, 1e-3)))
@@ -391,13 +396,33 @@ class RegraspPlanner:
     """Checks ranked proposals against one step's planning scene; caches pick-side work per grasp."""
 
     def __init__(self, scene: PlanningScene, cloud_W: np.ndarray, grasps: list[Grasp], rng: np.random.Generator,
-                 no_grasp_reason: str = NO_ANTIPODAL_PAIR):
-        """``no_grasp_reason``: the constraint that left ``grasps`` empty (``GraspSearch.failure``)."""
+                 no_grasp_reason: str = NO_ANTIPODAL_PAIR, edge=None):
+        """``no_grasp_reason``: the constraint that left ``grasps`` empty (``GraspSearch.failure``).
+
+        ``edge``: a :class:`fliptosee.robot.push.TableEdge` the grasps pinch the overhang of
+        (:func:`fliptosee.robot.push.edge_grasps`).  One finger is below the object there, so
+        it can only be put down at the edge again: every placement keeps the object's centroid
+        where it is, at ``config.edge_yaw_samples`` evenly spaced yaws, with the gripper clear
+        of the table (``edge.clears``) and the centre of mass inside the edge.  None: placements
+        anywhere in the place region, the gripper above the table."""
         self.scene, self.cloud_W, self.grasps, self.rng = scene, np.asarray(cloud_W, float), grasps, rng
         self.config = scene.config
         self.no_grasp_reason = no_grasp_reason
+        self.edge = edge
         self._pick: dict[int, tuple | None] = {}
         self.rest_normals, self.rest_areas = resting_faces(self.cloud_W)
+        self._com = hull_centroid(cloud_hull(self.cloud_W, "RegraspPlanner"))
+
+    def lift_height(self, g: Grasp) -> float:
+        """How high (m) grasp ``g`` lifts the object before the turn, and holds it above the place.
+
+        The carry plant does not check the object against the table (it is placed by contact),
+        so the turn must happen clear of it: ``config.lift_height`` above a grasp near the
+        middle, and above an edge grasp (which holds the object at one end) as much again as
+        the object reaches from the grasp, or a plate swung over would strike the table."""
+        if self.edge is None:
+            return self.config.lift_height
+        return self.config.lift_height + float(np.linalg.norm(self.cloud_W - g.X_WT[:3, 3], axis=1).max())
 
     def resting_normal(self, n_C: np.ndarray) -> tuple[np.ndarray, bool, float]:
         """The normal the object rests on when ``n_C`` (3,) is turned down, whether it is a hull
@@ -424,7 +449,7 @@ class RegraspPlanner:
         free.set_anchor(np.eye(4))
         X_grasp = g.X_WT
         X_pre = _back(X_grasp, cfg.pregrasp_distance)
-        X_lift = _up(X_grasp, cfg.lift_height)
+        X_lift = _up(X_grasp, self.lift_height(g))
         X_WG = X_WG_for(X_grasp).GetAsMatrix4()
         carry.set_anchor(np.linalg.inv(X_WG))   # X_GP with P = W at the current placement
         open_half, closed_half = g.opening / 2, max(g.width / 2 - 0.002, 0.0)
@@ -467,12 +492,22 @@ class RegraspPlanner:
         n_rest, on_face, support_area = self.resting_normal(proposal.normal_C)
         cos_limit = np.cos(np.deg2rad(cfg.approach_limit_deg))
         lo, hi = np.asarray(cfg.place_region_min), np.asarray(cfg.place_region_max)
+        if self.edge is None:
+            poses = [(float(self.rng.uniform(-np.pi, np.pi)), self.rng.uniform(lo, hi))
+                     for _ in range(cfg.placement_samples)]
+            clear = gripper_above_table
+        else:
+            here = self.cloud_W.mean(axis=0)[:2]
+            poses = [(float(yaw), here) for yaw in np.linspace(-np.pi, np.pi, cfg.edge_yaw_samples, endpoint=False)]
+            clear = self.edge.clears
         placements = []
-        for _ in range(cfg.placement_samples):
-            yaw = float(self.rng.uniform(-np.pi, np.pi))
-            xy = self.rng.uniform(lo, hi)
+        for yaw, xy in poses:
             X_rel = placement_motion(self.cloud_W, n_rest, yaw, xy, cfg.place_gap)
+            if self.edge is not None and self.edge.beyond(X_rel[:3, :3] @ self._com + X_rel[:3, 3]) > -EDGE_COM_MARGIN:
+                continue
             placements.append((visibility(X_rel) if visibility else 0.0, yaw, xy, X_rel))
+        if not placements:
+            return Feasibility(proposal, False, COM_OFF_EDGE, seconds=time.perf_counter() - t0, constraint=COM_OFF_EDGE)
         placements.sort(key=lambda p: -p[0])
         # Grasps whose approach is still within the limit after the turn (yaw keeps the angle).
         R = placements[0][3][:3, :3]
@@ -487,7 +522,7 @@ class RegraspPlanner:
             for gi in usable:
                 g = self.grasps[gi]
                 X_place = X_rel @ g.X_WT
-                if not gripper_above_table(X_place, g.opening):
+                if not clear(X_place, g.opening):
                     continue
                 if attempts >= cfg.max_attempts:
                     break
@@ -499,7 +534,7 @@ class RegraspPlanner:
                 q_pick, segs, from_home = pick
                 carry.set_anchor(np.linalg.inv(X_WG_for(g.X_WT).GetAsMatrix4()))
                 closed_half = max(g.width / 2 - 0.002, 0.0)
-                X_pre = _up(X_place, cfg.lift_height)
+                X_pre = _up(X_place, self.lift_height(g))
                 q_pre = solve_ik(carry, X_pre, closed_half, q_pick["lift"], self.rng, cfg.ik_starts, cfg.min_distance)
                 if q_pre is None:
                     failures.append((NO_IK, "preplace"))

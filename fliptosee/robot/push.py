@@ -6,13 +6,19 @@ would go into the table), but it can pinch the part that overhangs an edge.  :fu
 plans the straight push that makes the overhang, :func:`plan_push_motion` the arm's motion,
 :func:`execute_push` runs it in the station, and :func:`edge_grasps` finds the pinches.
 
-The edge (:func:`station_edge`) is the table top's -y side, y = -0.60 m in W
-(``station.TABLE_TOP_W``, from ``drake_models/table.sdf``): within the arm's reach, but outside
-the camera's view and ``StationConfig.crop_min_W`` (y >= -0.40), so the object cannot yet be
-re-observed there.  The push runs perpendicular to it, along its outward normal d, on the line
-through the estimated centre of mass (the volume centroid of the hull of the cloud completed
-down to the table, as the planner's resting faces use), until the hull reaches
-``PlannerConfig.push_overhang`` beyond the edge.
+The edge (:func:`station_edge`) is the table top's -y side, y = -0.30 m in W
+(``station.TABLE_TOP_W``, from ``drake_models/table.sdf``): within the arm's reach, and within
+the camera's view and ``StationConfig.crop_min_W`` (y >= -0.40), so the object is observed
+there again, and a part overhanging by up to 10 cm is still segmented.  The push runs
+perpendicular to it, along its outward normal d, on the line through the estimated centre of
+mass (the volume centroid of the hull of the cloud completed down to the table, as the
+planner's resting faces use), until the hull reaches ``PlannerConfig.push_overhang`` beyond the
+edge, or less where that would leave the centre of mass under :data:`COM_MARGIN` inside it.
+An object so small that no overhang keeps that margin is not pushed (:data:`FALLS_OFF_EDGE`).
+The overhang must be deep and the margin wide: pinched 9 mm from its rim (a 4 cm overhang),
+the YCB plate slipped out of the pads when turned, and pinched over 7 cm it turned over; with a
+2 cm margin, an 18 cm disc tipped over the edge at the end of its push (it stands on the spheres
+at its hull vertices, the station's limit below), with 4 cm it did not.
 
 Known limit of the station, not of the plan: the object touches the table only through spheres
 at its hull vertices (``station.OBJECT_CONTACT_POINTS``), so a face spanning the edge has no
@@ -40,20 +46,18 @@ hull's footprint, or the table edge once the object overhangs it, whichever is n
 push profile's peak acceleration (the inertial term, m A at the COM height h_com) and
 ``TIP_MARGIN`` < 1 absorbs the errors of the COM and footprint estimates.  The pusher moves
 horizontally, so its friction on the object has no vertical component.  A push that breaks the
-condition is refused (:data:`TIPS_WHEN_PUSHED`), as is one that would leave the COM beyond the
-edge (:data:`FALLS_OFF_EDGE`).
+condition is refused (:data:`TIPS_WHEN_PUSHED`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import partial
-
 import numpy as np
 from scipy.spatial import ConvexHull
 
 from fliptosee.robot.config import PlannerConfig, StationConfig
 from fliptosee.robot.grasps import (
+    TABLE_CLEARANCE,
     TCP_OFFSET_G,
     Grasp,
     antipodal_grasps,
@@ -74,9 +78,11 @@ CONTACT_BAND = 0.001       # m, hull samples hit within this of the first contac
 TIP_MARGIN = 0.8           # the tipping moment may use this share of the restoring one
 HULL_SAMPLES = 3000        # completed-hull surface samples for the contact sweep
 MAX_WAYPOINT_JUMP = 0.3    # rad, largest joint change between push waypoints (no branch flips)
+COM_MARGIN = 0.04          # m, the overhang keeps the centre of mass this far inside the edge
+OVERHANG_TOL = 0.005       # m, an object within this of its planned overhang is not pushed again
 
 ALREADY_OVERHANGS = "the object already overhangs the edge by the planned amount"
-FALLS_OFF_EDGE = "the planned overhang leaves the centre of mass beyond the edge"
+FALLS_OFF_EDGE = "no overhang keeps the centre of mass inside the edge"
 TIPS_WHEN_PUSHED = "the push would tip the object"
 PUSHER_MISSES = "the object is lower than the pusher's contact (push_height)"
 PUSHER_AT_TABLE = "the pusher would touch the table (push_height too low for push_tilt_deg)"
@@ -97,6 +103,16 @@ class TableEdge:
     def beyond(self, points_W: np.ndarray) -> np.ndarray:
         """(N,) how far each point (N, 3) lies beyond the edge (m; negative: over the table)."""
         return np.asarray(points_W, float) @ self.normal_W - self.offset
+
+    def clears(self, X_WT: np.ndarray, opening: float, clearance: float = TABLE_CLEARANCE) -> bool:
+        """Whether every RG6 box (``grasps.gripper_boxes_T``) at TCP pose ``X_WT`` (4, 4) and
+        ``opening`` (m) is ``clearance`` (m) above the table top or beyond the edge: either
+        plane separates the box from the table slab (conservative: a box clear of the slab
+        otherwise, below it or past another edge, counts as touching)."""
+        corners = box_corners_W(X_WT, opening).reshape(-1, 8, 3)
+        above = corners[:, :, 2].min(axis=1) >= clearance
+        past = self.beyond(corners.reshape(-1, 3)).reshape(-1, 8).min(axis=1) >= clearance
+        return bool(np.all(above | past))
 
 
 def station_edge() -> TableEdge:
@@ -208,7 +224,8 @@ def _ray_exit_2d(points_xy: np.ndarray, origin: np.ndarray, u: np.ndarray) -> fl
 def plan_push(cloud_W: np.ndarray, config: PlannerConfig, mu: float, rng: np.random.Generator,
               edge: TableEdge | None = None) -> PushPlan:
     """The push that slides the object resting on the table until it overhangs ``edge`` by
-    ``config.push_overhang``, or its refusal (the module docstring states the condition).
+    ``config.push_overhang`` (or less, keeping :data:`COM_MARGIN`), or its refusal (the module
+    docstring states the condition).
 
     Args:
         cloud_W: (N, 3) the (cumulative) object cloud at its current pose in W (m).
@@ -230,9 +247,15 @@ def plan_push(cloud_W: np.ndarray, config: PlannerConfig, mu: float, rng: np.ran
     if samples[:, 2].max() < h + 0.002:
         plan.refused = f"{PUSHER_MISSES}: it stands {1e3 * samples[:, 2].max():.1f} mm, the contact {1e3 * h:.1f} mm"
         return plan
-    object_travel = config.push_overhang - plan.overhang_before
-    if object_travel <= 0.0:
-        plan.refused = f"{ALREADY_OVERHANGS} ({1e3 * plan.overhang_before:.1f} mm >= {1e3 * config.push_overhang:.1f})"
+    reach = plan.overhang_before - float(edge.beyond(com[None])[0])   # COM to the leading boundary, along d
+    overhang = min(config.push_overhang, reach - COM_MARGIN)
+    if overhang <= 0.0:
+        plan.refused = (f"{FALLS_OFF_EDGE}: the object reaches {1e3 * reach:.1f} mm ahead of it, "
+                        f"under the {1e3 * COM_MARGIN:.0f} mm margin")
+        return plan
+    object_travel = overhang - plan.overhang_before
+    if object_travel <= OVERHANG_TOL:
+        plan.refused = f"{ALREADY_OVERHANGS} ({1e3 * plan.overhang_before:.1f} mm, planned {1e3 * overhang:.1f})"
         return plan
     trailing = float(((samples - com) @ d).min())
     p_lead = np.array([com[0], com[1], h]) + (trailing - PUSH_GAP) * d
@@ -254,14 +277,11 @@ def plan_push(cloud_W: np.ndarray, config: PlannerConfig, mu: float, rng: np.ran
         return plan
     patch = samples[s <= s_hit + CONTACT_BAND]
     plan.contact_W, plan.contact_height = patch.mean(axis=0), float(patch[:, 2].max())
-    plan.X_start, plan.object_travel, plan.overhang = X_start, float(object_travel), config.push_overhang
+    plan.X_start, plan.object_travel, plan.overhang = X_start, float(object_travel), float(overhang)
     plan.travel = s_hit + plan.object_travel
     plan.duration = 1.5 * plan.travel / config.push_speed   # smooth step: peak speed 1.5 travel / T
     peak_acceleration = 6.0 * plan.travel / plan.duration ** 2
-    com_inside = -(float(edge.beyond(com[None])[0]) + plan.object_travel)   # final COM, inside the edge
-    if com_inside <= 0.0:
-        plan.refused = f"{FALLS_OFF_EDGE} (by {-1e3 * com_inside:.1f} mm)"
-        return plan
+    com_inside = reach - overhang   # the final COM's distance inside the edge (>= COM_MARGIN)
     footprint = samples[samples[:, 2] <= 1e-9, :2]
     plan.lever = min(_ray_exit_2d(footprint, com[:2], d[:2]), com_inside)
     moment = mu * plan.contact_height + peak_acceleration / GRAVITY * abs(com[2] - plan.contact_height)
@@ -372,23 +392,12 @@ def execute_push(simulator, parts, segments: list, settle_time: float = 0.5) -> 
     simulator.AdvanceTo(context.get_time() + settle_time)
 
 
-def gripper_clear_of_table(X_WT: np.ndarray, opening: float, edge: TableEdge,
-                           clearance: float = 0.004) -> bool:
-    """Whether every RG6 box (``grasps.gripper_boxes_T``) is ``clearance`` (m) above the table top
-    or beyond ``edge``: either plane separates the box from the table slab (conservative: a box
-    clear of the slab otherwise, below it or past another edge, counts as touching)."""
-    corners = box_corners_W(X_WT, opening).reshape(-1, 8, 3)
-    above = corners[:, :, 2].min(axis=1) >= clearance
-    past = edge.beyond(corners.reshape(-1, 3)).reshape(-1, 8).min(axis=1) >= clearance
-    return bool(np.all(above | past))
-
-
 def edge_grasps(cloud_W: np.ndarray, normals_W: np.ndarray, rng: np.random.Generator,
                 edge: TableEdge | None = None, max_grasps: int = 24,
                 approach_limit_deg: float = 100.0) -> list[Grasp]:
     """Antipodal grasps that pinch only the part of the object beyond ``edge``: both contacts
     beyond it, every gripper box above the table top or beyond the edge, so the lower finger
-    may pass below the top (:func:`gripper_clear_of_table`); none when nothing overhangs.
+    may pass below the top (:meth:`TableEdge.clears`); none when nothing overhangs.
 
     Sampled by :func:`fliptosee.robot.grasps.antipodal_grasps` on the overhanging points, with
     the hull of the whole cloud completed down to the table (the overhang's unseen underside
@@ -409,5 +418,5 @@ def edge_grasps(cloud_W: np.ndarray, normals_W: np.ndarray, rng: np.random.Gener
     obstacles = np.concatenate([cloud_W, sample_hull_surface(hull, 2000, rng)[0]])
     search = antipodal_grasps(cloud_W[over], normals_W[over], rng, obstacles, max_grasps=max_grasps,
                               approach_limit_deg=approach_limit_deg, hull=hull,
-                              table_clear=partial(gripper_clear_of_table, edge=edge))
+                              table_clear=edge.clears)
     return [g for g in search.grasps if np.all(edge.beyond(g.contacts_W) > 0.0)]

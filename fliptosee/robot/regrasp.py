@@ -33,6 +33,10 @@ seen before and the cumulative hull's stable faces), executes its first pick-and
 re-observes as after any placement, and plans again from there with the sequence's target
 carried among the proposals; at most ``PlannerConfig.max_intermediate``
 intermediate placements per step, reported in ``StepReport.intermediate``.
+When no sequence exists either (a plate, whose lower finger would go into the table from
+any side), the object is slid to the table edge and the part that overhangs it is pinched,
+turned and put down at the edge again (:mod:`fliptosee.robot.push`, ``PlannerConfig.slide``),
+reported in ``StepReport.slide``.
 Ground truth (simulator poses) is used only for reporting: settled-where-predicted
 and coverage of the true surface.
 """
@@ -61,6 +65,7 @@ from fliptosee.robot.perception import (
     surface_samples,
 )
 from fliptosee.robot.planning import (
+    NO_EDGE_GRASP,
     Feasibility,
     PlanningScene,
     RegraspPlanner,
@@ -74,6 +79,17 @@ from fliptosee.robot.regrasp_graph import (
     intermediate_candidates,
     shortest_sequence,
 )
+from fliptosee.robot.push import (
+    ALREADY_OVERHANGS,
+    PushPlan,
+    TableEdge,
+    edge_grasps,
+    execute_push,
+    plan_push,
+    plan_push_motion,
+    station_edge,
+    support_friction,
+)
 from fliptosee.robot.station import Q_HOME, StationParts, camera_pose_W
 
 COVERAGE_TOL = 0.005         # m, a true-surface point is covered if a cloud point is this close
@@ -82,6 +98,10 @@ MERGE_VOXEL = 0.0025         # m, cumulative cloud resolution
 # is at most this.  At the true pose it measured -0.42 to -0.03 (L block, seeds 0 and 1);
 # alignments from a plan whose object fell onto another face scored 0.5-0.9.
 MAX_REGISTRATION_COST = 0.0
+# How Drake reports a simulation that blew up: SAP stopped converging, or a pose became NaN
+# (the YCB wrench, dropped from the gripper at the table's edge, fell past it).
+DIVERGED = ("failed to converge", "encountered a non-finite value")
+AT_THE_EDGE = "slid to the table edge: only a pinch of the overhang is planned"
 
 
 def transform(X: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -123,7 +143,8 @@ class VisibilityObjective:
 
 
 def make_planner(cloud_W: np.ndarray, outward_W: np.ndarray, views_W: list[DepthView], camera_W: np.ndarray,
-                 config, rng: np.random.Generator) -> tuple[RegraspPlanner, VisibilityObjective]:
+                 config, rng: np.random.Generator, edge: TableEdge | None = None
+                 ) -> tuple[RegraspPlanner, VisibilityObjective]:
     """Everything one step plans with: grasps on the cumulative cloud, the two planning
     plants, the planner and the visibility objective.
 
@@ -133,16 +154,24 @@ def make_planner(cloud_W: np.ndarray, outward_W: np.ndarray, views_W: list[Depth
             at the current pose: they orient the normals estimated on the merged cloud.
         views_W: past depth views expressed at the current pose (for free-space carving).
         camera_W: (3,) camera position.  config: PlannerConfig.
+        edge: plan only pinches of the part beyond this table edge
+            (:func:`fliptosee.robot.push.edge_grasps`), put down at the edge again
+            (:class:`RegraspPlanner`); None: grasps from every side.
     Raises:
         ValueError: a flat or degenerate cloud (no convex hull to grasp or plan on).
     """
     hull = cloud_hull(cloud_W, "make_planner")
     normals_W = oriented_normals(cloud_W, outward_W)
-    hull_points, _, _ = sample_hull_surface(hull, 2000, rng)
-    obstacles = np.concatenate([cloud_W, hull_points[~carved(hull_points, views_W)]])
-    search = antipodal_grasps(cloud_W, normals_W, rng, obstacles, max_grasps=config.max_grasps,
-                              approach_limit_deg=config.approach_limit_deg, hull=hull)
-    planner = RegraspPlanner(PlanningScene.build(cloud_W, config), cloud_W, search.grasps, rng, search.failure)
+    scene = PlanningScene.build(cloud_W, config)
+    if edge is not None:
+        grasps = edge_grasps(cloud_W, normals_W, rng, edge, config.max_grasps, config.approach_limit_deg)
+        planner = RegraspPlanner(scene, cloud_W, grasps, rng, NO_EDGE_GRASP, edge)
+    else:
+        hull_points, _, _ = sample_hull_surface(hull, 2000, rng)
+        obstacles = np.concatenate([cloud_W, hull_points[~carved(hull_points, views_W)]])
+        search = antipodal_grasps(cloud_W, normals_W, rng, obstacles, max_grasps=config.max_grasps,
+                                  approach_limit_deg=config.approach_limit_deg, hull=hull)
+        planner = RegraspPlanner(scene, cloud_W, search.grasps, rng, search.failure)
     return planner, VisibilityObjective(cloud_W, views_W, camera_W, rng, hull=hull)
 
 
@@ -171,6 +200,7 @@ class ProposalReport:
     constraint: str = ""  # infeasible: the failed one of planning.CONSTRAINTS
     p_stable: float | None = None   # the prior's calibrated P(stable face), None where unknown
     support_area: float = 0.0   # feasible: the hull face it is placed on (m^2; 0 for none)
+    after_slide: bool = False   # checked from the table edge, after a planned push (StepReport.slide)
 
 
 @dataclass
@@ -184,7 +214,11 @@ class StepReport:
     ``intermediate``: the intermediate pick-and-places executed on the way (a regrasp
     sequence), in order, each ``{"normal_C": [x, y, z] (at the pose it was planned from),
     "outcome": "ok" or what went wrong, "settle_error_deg": float or None}``.
-    ``plan_seconds`` includes the search for a sequence.
+    ``slide``: the push to the table edge a step planned when no prehensile sequence existed
+    (``{"travel_mm", "object_travel_mm", "overhang_mm", "tipping_ratio", "outcome"}``;
+    ``outcome`` "ok", what went wrong, or why no slide was planned), None if none was needed;
+    the proposals checked from the edge are reported with ``after_slide``.
+    ``plan_seconds`` includes the search for a sequence and for a slide.
     """
 
     step: int
@@ -205,6 +239,26 @@ class StepReport:
     n_points: int = 0
     plan_seconds: float = 0.0
     intermediate: list = field(default_factory=list)
+    slide: dict | None = None
+
+
+@dataclass
+class SlidePlan:
+    """A slide to the table edge and the pick-and-place of the overhang it leads to.
+
+    Attributes:
+        push: the push, None when the object already overhangs (then it is picked).
+        segments: the arm's motion for the push (:func:`plan_push_motion`).
+        planner: the edge-grasp planner on the object at its pushed pose (predicted before the push).
+        verdict: the chosen proposal's feasible pick-and-place from there.
+        index: its report's index in ``StepReport.proposals``.
+    """
+
+    push: PushPlan | None
+    segments: list
+    planner: RegraspPlanner
+    verdict: Feasibility
+    index: int
 
 
 @dataclass
@@ -333,9 +387,14 @@ class Explorer:
         (:meth:`_plan_sequence`) is executed as an intermediate (not a try), the object is
         observed again, and the loop plans afresh with the sequence's target carried.
 
+        With no sequence either, the object is slid to the table edge (:meth:`_plan_slide`:
+        only when a pinch of the overhang is feasible at the pose the push predicts), observed
+        there, and the pinch is planned afresh on what is seen and executed as a try.
+
         A simulation whose contact solver stops converging (a thin, light object pinched
-        between the pads, say) ends the run: this step reports it, and later steps report
-        that they were not run, rather than the run raising."""
+        between the pads, say), or whose poses become NaN (:data:`DIVERGED`), ends the run:
+        this step reports it, and later steps report that they were not run, rather than the
+        run raising."""
         report = StepReport(index)
         report.coverage, report.n_points = self.coverage_now, len(self.cloud_M)   # until a new view
         if self.diverged:
@@ -344,9 +403,9 @@ class Explorer:
         try:
             return self._step(report)
         except RuntimeError as exc:
-            if "failed to converge" not in str(exc):
+            if not any(sign in str(exc) for sign in DIVERGED):
                 raise
-            self.diverged = f"the simulation diverged ({str(exc).split('. Reasons')[0]})"
+            self.diverged = f"the simulation diverged ({str(exc).split('. Reasons')[0].split('. It came')[0]})"
             self._log(report, self.diverged)
             return report
 
@@ -354,26 +413,37 @@ class Explorer:
         """:meth:`step` on a live simulation."""
         failed_M: list[np.ndarray] = []
         pending: list = []   # [(proposal, n_M)]: the target of the sequence under way
-        tries = 0
+        tries, pushed = 0, False
         while tries < self.max_tries:
-            plan = self._plan(report, failed_M, pending)
+            plan = self._plan(report, failed_M, pending, prehensile=not pushed)
             verdicts = plan.verdicts
             order = sorted((i for i, f in enumerate(verdicts) if f is not None and f.feasible),
                            key=lambda i: choice_key(verdicts[i], self.config))
+            slide = None
             if not order:
-                found = self._plan_sequence(report, plan, failed_M)
-                if found is None:
+                found = None if pushed else self._plan_sequence(report, plan, failed_M)
+                if found is not None:
+                    sequence, target = found
+                    pending = [(target, self.X_MW[:3, :3] @ np.asarray(target.normal_C))]
+                    self._execute_intermediate(report, plan.planner, sequence.hops[0], failed_M)
+                    continue
+                slide = self._plan_slide(report, plan, pushed)
+                if slide is None:
                     self._log(report, "no feasible proposal")
                     return report
-                sequence, target = found
-                pending = [(target, self.X_MW[:3, :3] @ np.asarray(target.normal_C))]
-                self._execute_intermediate(report, plan.planner, sequence.hops[0], failed_M)
-                continue
+                if slide.push is not None:   # push, observe at the edge, plan the pinch afresh
+                    pushed = True
+                    execute_push(self.simulator, self.parts, slide.segments)
+                    self._log(report, f"slid {1e3 * slide.push.object_travel:.0f} mm to the table edge")
+                    self.observe(report, self.X_MW @ np.linalg.inv(slide.push.X_rel))
+                    continue
             tries += 1
-            i = order[0]
-            f = verdicts[i]
+            f = verdicts[order[0]] if slide is None else slide.verdict
+            i = order[0] if slide is None else slide.index
             X_WO_before = self.parts.object_pose(self.context).GetAsMatrix4()
-            outcome = self.execute(plan.planner, f.plan)
+            outcome = self.execute(plan.planner if slide is None else slide.planner, f.plan)
+            if slide is not None:
+                report.slide["outcome"] = outcome
             n = np.asarray(f.proposal.normal_C)   # named too: a re-plan numbers its proposals afresh
             self._log(report, f"#{i + 1} ({n[0]:+.2f}, {n[1]:+.2f}, {n[2]:+.2f}): {outcome}")
             if outcome == "ok":
@@ -419,18 +489,24 @@ class Explorer:
         self.go_home(planner)
         self.observe(report, self.X_MW)
 
-    def _planner_at(self, X_a: np.ndarray) -> tuple[RegraspPlanner, VisibilityObjective]:
+    def _planner_at(self, X_a: np.ndarray, edge: TableEdge | None = None
+                    ) -> tuple[RegraspPlanner, VisibilityObjective]:
         """:func:`make_planner` on the cumulative cloud (its normals, its views) with the object
-        moved by ``X_a`` (4, 4) from the current estimate (identity: where it is now)."""
+        moved by ``X_a`` (4, 4) from the current estimate (identity: where it is now);
+        ``edge``: pinches of the part beyond it only."""
         X_WM = X_a @ np.linalg.inv(self.X_MW)
         return make_planner(transform(X_WM, self.cloud_M), self.normals_M @ X_WM[:3, :3].T, self.views_W(X_WM),
-                            self.X_WK[:3, 3], self.config, self.rng)
+                            self.X_WK[:3, 3], self.config, self.rng, edge=edge)
 
-    def _plan(self, report: StepReport, failed_M: list[np.ndarray], pending: list = ()) -> StepPlan:
+    def _plan(self, report: StepReport, failed_M: list[np.ndarray], pending: list = (),
+              prehensile: bool = True) -> StepPlan:
         """Planner on the current estimate and a verdict per current proposal (None: skipped).
 
         ``pending``: [(proposal, n_M)] targets carried from a sequence under way, checked after
-        the prior's proposals unless one of those is within eps of it.  Fills
+        the prior's proposals unless one of those is within eps of it.  ``prehensile`` False
+        (the object was slid to the edge for a pinch): no proposal is checked, each unvisited
+        one is infeasible with :data:`AT_THE_EDGE`; a grasp from the middle of the table
+        there pressed the overhang and tipped a disc off the edge.  Fills
         ``report.proposals`` afresh (the last plan's are the ones reported) and adds to
         ``report.plan_seconds``."""
         t0 = time.perf_counter()
@@ -451,7 +527,7 @@ class Explorer:
                                                        p_stable=p.p_stable))
                 verdicts.append(None)
                 continue
-            f = planner.check(p, visibility)
+            f = planner.check(p, visibility) if prehensile else Feasibility(p, False, AT_THE_EDGE)
             verdicts.append(f)
             report.proposals.append(ProposalReport(
                 p.normal_C, p.score, "feasible" if f.feasible else f"infeasible: {f.reason}",
@@ -491,6 +567,63 @@ class Explorer:
         if sequence is None:
             return None
         return sequence, plan.proposals[targets[sequence.nodes[-1] - 1]]
+
+    def _plan_slide(self, report: StepReport, plan: StepPlan, pushed: bool) -> SlidePlan | None:
+        """The slide to the table edge (:func:`plan_push`) and the pick-and-place of the
+        overhang from there that reaches an unvisited proposal of ``plan`` (the most new area
+        first, :func:`choice_key`), or None (``PlannerConfig.slide`` off, or why not in
+        ``report.slide["outcome"]``).
+
+        Before the push (``pushed`` False, and the object not yet over the edge) the pick is
+        checked at the pose the push predicts, and ``SlidePlan.segments`` is the push's motion;
+        after it, at the observed pose, with no push (``segments`` empty).  Each proposal checked
+        from the edge is reported again, with ``after_slide``.  Adds to ``report.plan_seconds``."""
+        targets = [i for i, f in enumerate(plan.verdicts) if f is not None]   # unvisited, all infeasible
+        if not self.config.slide or not targets:
+            return None
+        t0 = time.perf_counter()
+        try:
+            return self._slide_for(report, plan, targets, pushed)
+        finally:
+            report.plan_seconds += time.perf_counter() - t0
+
+    def _slide_for(self, report: StepReport, plan: StepPlan, targets: list[int], pushed: bool) -> SlidePlan | None:
+        push = None
+        if not pushed:
+            cloud_W = transform(np.linalg.inv(self.X_MW), self.cloud_M)
+            push = plan_push(cloud_W, self.config, support_friction(self.diagram.station_config), self.rng)
+            if push.refused.startswith(ALREADY_OVERHANGS):
+                push = None
+            elif push.refused:
+                report.slide = {"outcome": f"no slide: {push.refused}"}
+                return None
+            else:
+                report.slide = {"travel_mm": 1e3 * push.travel, "object_travel_mm": 1e3 * push.object_travel,
+                                "overhang_mm": 1e3 * push.overhang, "tipping_ratio": push.tipping_ratio,
+                                "outcome": ""}
+        report.slide = report.slide or {"outcome": ""}
+        planner, visibility = self._planner_at(np.eye(4) if push is None else push.X_rel, edge=station_edge())
+        first = len(report.proposals)   # the edge's verdicts are reported after the step's own
+        checked = [(first + k, planner.check(plan.proposals[i], visibility)) for k, i in enumerate(targets)]
+        for _, f in checked:
+            p = f.proposal
+            report.proposals.append(ProposalReport(
+                p.normal_C, p.score, "feasible" if f.feasible else f"infeasible: {f.reason}",
+                f.plan.visibility if f.feasible else 0.0, p.method, f.constraint, p.p_stable,
+                f.plan.support_area if f.feasible else 0.0, after_slide=True))
+        feasible = sorted((c for c in checked if c[1].feasible), key=lambda c: choice_key(c[1], self.config))
+        if not feasible:
+            report.slide["outcome"] = "no slide: no proposal is feasible from the edge"
+            return None
+        segments = []
+        if push is not None:
+            segments, reason = plan_push_motion(plan.planner.scene, push, self.parts.arm_q(self.context),
+                                                self.config, self.rng)
+            if reason:
+                report.slide["outcome"] = f"no slide: the push's motion: {reason}"
+                return None
+        i, f = feasible[0]
+        return SlidePlan(push, segments, planner, f, i)
 
     # ---------------------------------------------------------------- execution
     def follow(self, trajectory) -> None:

@@ -98,7 +98,8 @@ Q_HOME = Q_READY + np.array([-1.57, 0.0, 0.0, 0.0, 0.0, 0.0])
 # place it: ((x_min, y_min), (x_max, y_max)) in W (m), and its Coulomb friction (the parser's
 # default: the model states none).  Its -y edge is the one pushes go to
 # (``fliptosee.robot.push.station_edge``).
-TABLE_TOP_W = ((-0.35, -0.60), (1.25, 0.60))
+TABLE_TOP_W = ((-0.35, -0.30), (1.25, 0.60))
+TABLE_LINK_W = (0.45, 0.15, -0.025)   # the slab's centre (its link frame), welded there
 TABLE_FRICTION = 1.0
 OBJECT_CONTACT_POINTS = 48     # hull-vertex spheres for table contact (drop plant keeps 96 for scans)
 CONTACT_SPHERE_RADIUS = 1e-3   # m, as in fliptosee.sim.plant
@@ -431,7 +432,7 @@ def _add_fixed_models(plant, X_WK: RigidTransform) -> tuple[object, object, obje
     table = parser.AddModels(url=TABLE_URL)[0]
     camera = parser.AddModels(url=CAMERA_URL)[0]
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("table_top", table),
-                     RigidTransform([0.45, 0.0, -0.025]))
+                     RigidTransform(TABLE_LINK_W))
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("optical_frame", camera), X_WK)
     return arm, gripper, table, camera
 
