@@ -12,8 +12,8 @@ pytest.importorskip("pydrake")
 from box_clouds import box_view
 
 from fliptosee.robot.config import PlannerConfig
+from fliptosee.robot.planning import EDGE_COM_MARGIN
 from fliptosee.robot.push import (
-    COM_MARGIN,
     TIP_MARGIN,
     TIPS_WHEN_PUSHED,
     edge_grasps,
@@ -115,8 +115,8 @@ def test_a_push_slides_a_plate_to_the_edge_without_tipping_it(tmp_path):
     rng = np.random.default_rng(0)
     plan = plan_push(cloud, config, support_friction(station), rng)
     assert plan.refused == "", plan.refused
-    # The default 7 cm overhang would leave the disc's COM 1 cm inside the edge: COM_MARGIN keeps 4 cm.
-    assert plan.overhang == pytest.approx(0.08 - COM_MARGIN, abs=2e-3)
+    # The default 7 cm overhang would leave the disc's COM 1 cm inside the edge: EDGE_COM_MARGIN keeps 4 cm.
+    assert plan.overhang == pytest.approx(0.08 - EDGE_COM_MARGIN, abs=2e-3)
     assert plan.object_travel == pytest.approx(0.30 - 0.08 + plan.overhang, abs=2e-3)
     segments, reason = plan_push_motion(PlanningScene.build(cloud, config), plan, parts.arm_q(context), config, rng)
     assert reason == "", reason

@@ -182,7 +182,7 @@ class PlannerConfig:
         push_overhang: a push (:mod:`fliptosee.robot.push`) slides the object across the table,
             perpendicular to the table's -y edge (``station.TABLE_TOP_W``), until its hull
             reaches this far beyond the edge (m), or less where that would leave the centre of
-            mass within ``push.COM_MARGIN`` of it.  Pinched 9 mm from its rim (a 4 cm overhang)
+            mass within ``planning.EDGE_COM_MARGIN`` of it.  Pinched 9 mm from its rim (a 4 cm overhang)
             the YCB plate slipped out when turned; over 7 cm, it turned over.
         push_height: height above the table of the pusher's contact, the leading bottom edge of
             the closed fingers (m): low, so the object slides without tipping.

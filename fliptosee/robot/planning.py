@@ -83,7 +83,12 @@ NO_EDGE_GRASP = "no antipodal pair on the part beyond the table edge"
 COM_OFF_EDGE = "every placement at the edge leaves the centre of mass beyond it"
 CONSTRAINTS = (NO_ANTIPODAL_PAIR, TABLE_AT_PICK, OBJECT_AT_PICK, NO_REACH_AFTER_TURN,
                TABLE_AT_PLACE, NO_IK, NO_PATH, NO_EDGE_GRASP, COM_OFF_EDGE)
-EDGE_COM_MARGIN = 0.01     # m, a placement at the edge keeps the hull's centroid this far inside it
+# m, a push to the table edge leaves the hull's centroid this far inside it: with 2 cm, an 18 cm
+# disc tipped off the edge at the end of its push (fliptosee.robot.push).  A placement at the
+# edge, which keeps the object where the push left it, turned about its cloud's mean, must keep
+# the centroid PLACE_COM_MARGIN inside.
+EDGE_COM_MARGIN = 0.04
+PLACE_COM_MARGIN = 0.01
 # Hull faces of a scanned object merge at 3 deg, as the YCB dataset's stable faces do.
 REST_FACE_COPLANAR_DEG = 3.0
 # The placed face is the cumulative hull's stable face nearest the proposal (COM at the hull's
@@ -503,7 +508,7 @@ class RegraspPlanner:
         placements = []
         for yaw, xy in poses:
             X_rel = placement_motion(self.cloud_W, n_rest, yaw, xy, cfg.place_gap)
-            if self.edge is not None and self.edge.beyond(X_rel[:3, :3] @ self._com + X_rel[:3, 3]) > -EDGE_COM_MARGIN:
+            if self.edge is not None and self.edge.beyond(X_rel[:3, :3] @ self._com + X_rel[:3, 3]) > -PLACE_COM_MARGIN:
                 continue
             placements.append((visibility(X_rel) if visibility else 0.0, yaw, xy, X_rel))
         if not placements:

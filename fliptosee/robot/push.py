@@ -13,7 +13,8 @@ there again, and a part overhanging by up to 10 cm is still segmented.  The push
 perpendicular to it, along its outward normal d, on the line through the estimated centre of
 mass (the volume centroid of the hull of the cloud completed down to the table, as the
 planner's resting faces use), until the hull reaches ``PlannerConfig.push_overhang`` beyond the
-edge, or less where that would leave the centre of mass under :data:`COM_MARGIN` inside it.
+edge, or less where that would leave the centre of mass under
+:data:`~fliptosee.robot.planning.EDGE_COM_MARGIN` inside it.
 An object so small that no overhang keeps that margin is not pushed (:data:`FALLS_OFF_EDGE`).
 The overhang must be deep and the margin wide: pinched 9 mm from its rim (a 4 cm overhang),
 the YCB plate slipped out of the pads when turned, and pinched over 7 cm it turned over; with a
@@ -68,7 +69,7 @@ from fliptosee.robot.grasps import (
     hull_centroid,
     sample_hull_surface,
 )
-from fliptosee.robot.planning import NO_IK, NO_PATH, arm_trajectory, plan_segment, solve_ik
+from fliptosee.robot.planning import EDGE_COM_MARGIN, NO_IK, NO_PATH, arm_trajectory, plan_segment, solve_ik
 from fliptosee.robot.station import Q_HOME, Q_READY, TABLE_FRICTION, TABLE_TOP_W
 
 GRAVITY = 9.81             # m/s^2
@@ -78,7 +79,6 @@ CONTACT_BAND = 0.001       # m, hull samples hit within this of the first contac
 TIP_MARGIN = 0.8           # the tipping moment may use this share of the restoring one
 HULL_SAMPLES = 3000        # completed-hull surface samples for the contact sweep
 MAX_WAYPOINT_JUMP = 0.3    # rad, largest joint change between push waypoints (no branch flips)
-COM_MARGIN = 0.04          # m, the overhang keeps the centre of mass this far inside the edge
 OVERHANG_TOL = 0.005       # m, an object within this of its planned overhang is not pushed again
 
 ALREADY_OVERHANGS = "the object already overhangs the edge by the planned amount"
@@ -224,8 +224,8 @@ def _ray_exit_2d(points_xy: np.ndarray, origin: np.ndarray, u: np.ndarray) -> fl
 def plan_push(cloud_W: np.ndarray, config: PlannerConfig, mu: float, rng: np.random.Generator,
               edge: TableEdge | None = None) -> PushPlan:
     """The push that slides the object resting on the table until it overhangs ``edge`` by
-    ``config.push_overhang`` (or less, keeping :data:`COM_MARGIN`), or its refusal (the module
-    docstring states the condition).
+    ``config.push_overhang`` (or less, keeping :data:`~fliptosee.robot.planning.EDGE_COM_MARGIN`),
+    or its refusal (the module docstring states the condition).
 
     Args:
         cloud_W: (N, 3) the (cumulative) object cloud at its current pose in W (m).
@@ -248,10 +248,10 @@ def plan_push(cloud_W: np.ndarray, config: PlannerConfig, mu: float, rng: np.ran
         plan.refused = f"{PUSHER_MISSES}: it stands {1e3 * samples[:, 2].max():.1f} mm, the contact {1e3 * h:.1f} mm"
         return plan
     reach = plan.overhang_before - float(edge.beyond(com[None])[0])   # COM to the leading boundary, along d
-    overhang = min(config.push_overhang, reach - COM_MARGIN)
+    overhang = min(config.push_overhang, reach - EDGE_COM_MARGIN)
     if overhang <= 0.0:
         plan.refused = (f"{FALLS_OFF_EDGE}: the object reaches {1e3 * reach:.1f} mm ahead of it, "
-                        f"under the {1e3 * COM_MARGIN:.0f} mm margin")
+                        f"under the {1e3 * EDGE_COM_MARGIN:.0f} mm margin")
         return plan
     object_travel = overhang - plan.overhang_before
     if object_travel <= OVERHANG_TOL:
@@ -281,7 +281,7 @@ def plan_push(cloud_W: np.ndarray, config: PlannerConfig, mu: float, rng: np.ran
     plan.travel = s_hit + plan.object_travel
     plan.duration = 1.5 * plan.travel / config.push_speed   # smooth step: peak speed 1.5 travel / T
     peak_acceleration = 6.0 * plan.travel / plan.duration ** 2
-    com_inside = reach - overhang   # the final COM's distance inside the edge (>= COM_MARGIN)
+    com_inside = reach - overhang   # the final COM's distance inside the edge (>= EDGE_COM_MARGIN)
     footprint = samples[samples[:, 2] <= 1e-9, :2]
     plan.lever = min(_ray_exit_2d(footprint, com[:2], d[:2]), com_inside)
     moment = mu * plan.contact_height + peak_acceleration / GRAVITY * abs(com[2] - plan.contact_height)

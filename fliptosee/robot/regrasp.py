@@ -73,12 +73,6 @@ from fliptosee.robot.planning import (
     far_away,
     plan_segment,
 )
-from fliptosee.robot.regrasp_graph import (
-    PlanningEdges,
-    RegraspSequence,
-    intermediate_candidates,
-    shortest_sequence,
-)
 from fliptosee.robot.push import (
     ALREADY_OVERHANGS,
     PushPlan,
@@ -89,6 +83,12 @@ from fliptosee.robot.push import (
     plan_push_motion,
     station_edge,
     support_friction,
+)
+from fliptosee.robot.regrasp_graph import (
+    PlanningEdges,
+    RegraspSequence,
+    intermediate_candidates,
+    shortest_sequence,
 )
 from fliptosee.robot.station import Q_HOME, StationParts, camera_pose_W
 
@@ -249,7 +249,8 @@ class SlidePlan:
     Attributes:
         push: the push, None when the object already overhangs (then it is picked).
         segments: the arm's motion for the push (:func:`plan_push_motion`).
-        planner: the edge-grasp planner on the object at its pushed pose (predicted before the push).
+        planner: the edge-grasp planner on the object at the pose the push predicts (before it)
+            or where it is seen at the edge (after it).
         verdict: the chosen proposal's feasible pick-and-place from there.
         index: its report's index in ``StepReport.proposals``.
     """
