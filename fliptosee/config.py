@@ -547,6 +547,10 @@ class TrainConfig:
         n_points: points per cloud.
         n_components: mixture components M.  kappa_max: vMF concentration cap.
         train_views: cached views per training placement (of the 32-camera lattice).
+        init_from: a checkpoint (a ``model.pt``, or committed weights such as
+            ``fliptosee/weights/vmf_blocks.pt``) whose prior weights start this run: a fine-tune
+            (say with new ``view_patterns``).  Its model settings must be this config's.  None:
+            a fresh start.  A resumed run starts from its ``last.pt`` and reads it no more.
         view_patterns: how each cached training view is sampled, one pattern per view drawn
             from its seed (:mod:`fliptosee.geometry.patterns`: ``fps``, ``pixels``, ``voxel``, or
             ``<noise|holes|grazing>+<sampler>``): the clouds users have.  ``[fps]``: the
@@ -600,6 +604,7 @@ class TrainConfig:
     n_components: int = 14
     kappa_max: float = 150.0
     train_views: int = 8
+    init_from: str | None = field(default=None, metadata=INPUT_PATH)
     view_patterns: tuple[str, ...] = ("fps",)
     batch_size: int = 16
     lr: float = 2e-4

@@ -335,3 +335,39 @@ def test_robustness_head_training_keeps_the_global_rng_and_names_a_never_finite_
     with pytest.raises(FloatingPointError, match="validation BCE was never finite in 2 epochs"):
         train.train_robustness_head(cfg, net, caches["train"], caches["val"], "candidate_aligned", features,
                                     progress=False)
+
+
+def test_a_fine_tune_starts_from_its_checkpoint_and_refuses_another_network(tmp_path, tiny_checkpoint, monkeypatch):
+    """``init_from``: the prior's weights when training starts are the checkpoint's (a fresh
+    start's are not); a checkpoint of another network, or none, is one error naming the key,
+    before any cache is rendered."""
+    import pytest
+
+    from fliptosee.models import train
+
+    class Started(Exception):
+        pass
+
+    def started(cfg, net, *args, **kwargs):
+        seen.append({k: v.clone() for k, v in net.state_dict().items()})
+        raise Started
+
+    seen = []
+    monkeypatch.setattr(train, "train_prior", started)
+    sets = [f"out_dir={tmp_path}/runs", f"cache_dir={tmp_path}/cache", "max_epochs=1", "name=tuned"]
+    for extra in ([f"init_from={tiny_checkpoint}"], []):
+        with pytest.raises(Started):
+            run(load_config(TrainConfig, "configs/train_tiny.yaml", sets + extra), progress=False)
+    tuned, fresh = seen
+    start = load_checkpoint(tiny_checkpoint)["state_dict"]
+    assert tuned.keys() == start.keys()
+    assert all(torch.equal(tuned[k], start[k]) for k in start)
+    assert not all(torch.equal(fresh[k], start[k]) for k in start)
+
+    monkeypatch.setattr(train, "view_caches", lambda *a, **k: pytest.fail("caches rendered for a bad init_from"))
+    other = load_config(TrainConfig, "configs/train_tiny.yaml", sets + [f"init_from={tiny_checkpoint}", "kappa_max=50"])
+    with pytest.raises(ValueError, match=r"^TrainConfig.init_from: .* has prior.kappa_max = 150.0, this config 50.0"):
+        run(other, progress=False)
+    missing = load_config(TrainConfig, "configs/train_tiny.yaml", sets + [f"init_from={tmp_path}/none.pt"])
+    with pytest.raises(ValueError, match="^TrainConfig.init_from: checkpoint not found"):
+        run(missing, progress=False)

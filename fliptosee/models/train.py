@@ -89,9 +89,9 @@ from fliptosee.data.table import GroundTruthTable
 from fliptosee.geometry.clouds import view_normals
 from fliptosee.models.canonical import encode_in_K, to_K
 from fliptosee.models.checkpoint import build_net, load_checkpoint, model_args, save_checkpoint, write_model_card
-from fliptosee.models.pointnet2 import SAIndices
+from fliptosee.models.pointnet2 import PointNet2Config, SAIndices
 from fliptosee.models.precision import device_kind, resolve_bf16, resolve_device, to_device
-from fliptosee.models.prior import PlacementPriorNet
+from fliptosee.models.prior import PlacementPriorNet, PriorConfig
 from fliptosee.models.regression import REGRESSORS
 from fliptosee.models.robustness import (RobustnessHead, candidate_aligned_targets, mode_supervised_targets,
                                          robustness_bce)
@@ -381,7 +381,7 @@ def cosine_lr(cfg: TrainConfig, start_lr: float, epoch: int, i: int, steps_per_e
 RESUMABLE_CHANGES = frozenset({
     "name", "out_dir", "cache_dir", "threads", "workers", "device", "compile", "bf16", "max_epochs", "cosine_from_epoch",
     "cosine_restarts", "restart_lr", "mirror_from_epoch", "time_budget_min", "early_stop_patience", "plateau_patience",
-    "robustness_heads", "head_epochs", "head_lr", "head_patience", "top_k"})   # top_k: not for LSG (below)
+    "robustness_heads", "head_epochs", "head_lr", "head_patience", "top_k", "init_from"})   # top_k: not for LSG (below)
 
 
 def _check_resume(ck: dict, cfg: TrainConfig, table_digest: str | None, path: Path) -> None:
@@ -806,6 +806,43 @@ def train_robustness_head(cfg: TrainConfig, net: PlacementPriorNet, train: ViewC
     return head, {"val_bce": best}
 
 
+def initial_state(path: str | Path, args: dict) -> dict:
+    """The prior weights of checkpoint ``path`` that start a fine-tune (``TrainConfig.init_from``).
+
+    Raises:
+        ValueError: naming ``TrainConfig.init_from``: no such file, not a checkpoint, or one
+            whose network differs from ``args`` (:func:`model_args`), naming the first setting
+            that does.
+    """
+    try:
+        ck = load_checkpoint(path)
+    except (FileNotFoundError, ValueError) as e:
+        raise ValueError(f"TrainConfig.init_from: {e}") from None
+    mine, other = _flat(_with_defaults(args)), _flat(_with_defaults(ck["model_args"]))
+    if mine != other:
+        key = next(k for k in sorted(set(mine) | set(other)) if mine.get(k) != other.get(k))
+        raise ValueError(f"TrainConfig.init_from: {path} has {key} = {other.get(key)!r}, this config "
+                         f"{mine.get(key)!r}: a fine-tune keeps the network")
+    return ck["state_dict"]
+
+
+def _with_defaults(args: dict) -> dict:
+    """:func:`model_args` data with every default filled in: a checkpoint from before an option
+    (``normals_k``) is the network it loads as."""
+    if args["method"] in REGRESSORS:
+        return {**args, "encoder": PointNet2Config(**args["encoder"]).to_dict()}
+    return {**args, "prior": PriorConfig.from_dict(args["prior"]).to_dict()}
+
+
+def _flat(node: dict, prefix: str = "") -> dict:
+    """A nested dict's leaves by dotted key."""
+    out = {}
+    for k, v in node.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else
+                   {f"{prefix}{k}": list(v) if isinstance(v, tuple) else v})
+    return out
+
+
 def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> Path | None:
     """Train everything ``cfg`` asks for; returns the path of the final checkpoint (``model.pt``).
 
@@ -827,8 +864,11 @@ def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> 
         run_dir = Path(cfg.out_dir) / cfg.name
         run_dir.mkdir(parents=True, exist_ok=True)
         args = model_args(cfg)   # a bad model setting fails here, before the caches are rendered
+        start = None if (run_dir / "last.pt").is_file() or not cfg.init_from else initial_state(cfg.init_from, args)
         caches = _rank0_first(ranks, lambda: view_caches(cfg, table, progress))
         net = build_net(args)
+        if start is not None:
+            net.load_state_dict(start)
         train_prior(cfg, net, caches["train"], caches["val"], run_dir, progress, table.header["config_digest"], ranks)
         if not lead:
             return None
