@@ -215,7 +215,8 @@ class StepReport:
     sequence), in order, each ``{"normal_C": [x, y, z] (at the pose it was planned from),
     "outcome": "ok" or what went wrong, "settle_error_deg": float or None}``.
     ``slide``: the push to the table edge a step planned when no prehensile sequence existed
-    (``{"travel_mm", "object_travel_mm", "overhang_mm", "tipping_ratio", "outcome"}``;
+    (``{"travel_mm", "object_travel_mm", "overhang_mm", "tipping_ratio", "outcome"}``, and
+    after the push ``"observed_travel_mm"``, how far the registered cloud moved along it;
     ``outcome`` "ok", what went wrong, or why no slide was planned), None if none was needed;
     the proposals checked from the edge are reported with ``after_slide``.
     ``plan_seconds`` includes the search for a sequence and for a slide.
@@ -434,9 +435,12 @@ class Explorer:
                     return report
                 if slide.push is not None:   # push, observe at the edge, plan the pinch afresh
                     pushed = True
+                    centre_M, X_WM_before = self.cloud_M.mean(axis=0), np.linalg.inv(self.X_MW)
                     execute_push(self.simulator, self.parts, slide.segments)
                     self._log(report, f"slid {1e3 * slide.push.object_travel:.0f} mm to the table edge")
                     self.observe(report, self.X_MW @ np.linalg.inv(slide.push.X_rel))
+                    moved_W = transform(np.linalg.inv(self.X_MW), centre_M) - transform(X_WM_before, centre_M)
+                    report.slide["observed_travel_mm"] = 1e3 * float(moved_W @ slide.push.direction_W)
                     continue
             tries += 1
             f = verdicts[order[0]] if slide is None else slide.verdict
@@ -614,7 +618,10 @@ class Explorer:
                 f.plan.support_area if f.feasible else 0.0, after_slide=True))
         feasible = sorted((c for c in checked if c[1].feasible), key=lambda c: choice_key(c[1], self.config))
         if not feasible:
-            report.slide["outcome"] = "no slide: no proposal is feasible from the edge"
+            seen = report.slide.get("observed_travel_mm")
+            short = ("" if seen is None or seen >= 0.8 * report.slide["object_travel_mm"] else
+                     f" (the push moved it {seen:.0f} of {report.slide['object_travel_mm']:.0f} mm)")
+            report.slide["outcome"] = f"no slide: no proposal is feasible from the edge{short}"
             return None
         segments = []
         if push is not None:
