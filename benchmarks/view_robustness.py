@@ -66,23 +66,12 @@ def elevation_deg(view_index: int) -> float:
 def run_object(prior, ds, object_index: int, patterns: list[str], ranking: str, seed: int,
                cache_dir: str) -> list[dict]:
     """Rows {object, placement, view, elevation, pattern, success} for one object."""
-    from fliptosee.config import PhysicsConfig, SettleCriteria, from_dict
-    from fliptosee.data.views import lattice_view
-    from fliptosee.data.views import N_VIEWS
-    from fliptosee.eval.runner import _object_digest
-    from fliptosee.eval.verify_cache import ObjectVerifyCache, quantise_normal
-    from fliptosee.sim.drops import verify_proposal
-    from fliptosee.sim.plant import make_drop_scene
+    from fliptosee.data.views import N_VIEWS, lattice_view
+    from fliptosee.eval.verify_cache import ObjectVerifier
 
-    table = ds.table
-    record = table.objects[object_index]
-    dcfg = table.config
-    eps_rad = float(np.deg2rad(dcfg["eps_deg"]))
-    criteria, physics = from_dict(SettleCriteria, dcfg["settle"]), from_dict(PhysicsConfig, dcfg["physics"])
+    record = ds.table.objects[object_index]
     obj = ds.rigid_object(object_index)
-    cache = ObjectVerifyCache(cache_dir or None, table.header["config_digest"], record.id,
-                              _object_digest(record, ds.ycb_dir))   # the evaluation's cache, shared
-    scene = None
+    verify = ObjectVerifier(ds, object_index, cache_dir)   # the evaluation's cache, shared
     rows = []
     for e in ds.entries:
         if e.object_index != object_index or len(e.targets_C) == 0:
@@ -96,18 +85,10 @@ def run_object(prior, ds, object_index: int, patterns: list[str], ranking: str, 
                 keys.append((v, pattern))
         tops = [props[0].normal_C for props in prior.propose_batch(clouds, k=1, ranking=ranking, seed=seed)]
         for (v, pattern), n_C in zip(keys, tops):
-            key, q_C = quantise_normal(np.asarray(n_C, float))
-            hit = cache.get(e.placement, key)
-            if hit is None:
-                scene = scene or make_drop_scene(obj, physics)
-                outcome = verify_proposal(scene, e.R_WO, q_C, eps_rad, dcfg["clearance"], criteria)
-                cache.put(e.placement, key, outcome)
-                success = outcome.success
-            else:
-                success = hit.success
             rows.append({"object": record.id, "placement": int(e.placement), "view": v,
-                         "elevation": elevation_deg(v), "pattern": pattern, "success": bool(success)})
-    cache.flush()
+                         "elevation": elevation_deg(v), "pattern": pattern,
+                         "success": bool(verify(e.placement, n_C))})
+    verify.cache.flush()
     return rows
 
 

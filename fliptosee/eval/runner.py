@@ -36,7 +36,6 @@ objects' drops.  Outputs (all written atomically): ``<results_dir>/
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import time
 import zlib
@@ -47,11 +46,11 @@ import numpy as np
 from tqdm import tqdm
 
 from fliptosee.atomic import check_output_path, remove_stale_temporaries, write_atomic
-from fliptosee.config import PhysicsConfig, SettleCriteria, from_dict, to_dict
+from fliptosee.config import to_dict
 from fliptosee.data.table import GroundTruthTable
 from fliptosee.eval.config import EvalConfig, MethodSpec
 from fliptosee.eval.metrics import ViewRecord, evaluate_views
-from fliptosee.eval.verify_cache import ObjectVerifyCache, quantise_normal, table_folder
+from fliptosee.eval.verify_cache import ObjectVerifier, table_folder
 from fliptosee.executors import map_unordered
 
 RESULT_SCHEMA = "fliptosee.eval_result/1"
@@ -161,17 +160,6 @@ def select_objects(config: EvalConfig, table: GroundTruthTable, split: str) -> l
 _STATE: dict = {}
 
 
-def _object_digest(record, ycb_dir: str | None) -> str:
-    """12 hex digits of the SHA-256 of what fixes an object's drops: its table entry (shape, mass
-    and modes, so placement i is one pose) and, for a scan, its mesh file (the verification cache key)."""
-    h = hashlib.sha256(json.dumps(record.raw, sort_keys=True, separators=(",", ":")).encode())
-    if record.kind == "ycb":
-        from fliptosee.geometry.ycb import mesh_file
-
-        h.update(mesh_file(record.id, ycb_dir).read_bytes())
-    return h.hexdigest()[:12]
-
-
 def _init_worker(config: EvalConfig) -> None:
     import torch
 
@@ -258,32 +246,7 @@ def evaluate_object(set_index: int, object_index: int) -> dict:
     table = ds.table
     record = table.objects[object_index]
     draws = [ds.draw(i) for i, (e, _) in enumerate(ds.samples) if ds.entries[e].object_index == object_index]
-    dcfg = table.config
-    eps_rad = float(np.deg2rad(dcfg["eps_deg"]))
-    criteria = from_dict(SettleCriteria, dcfg["settle"])
-    physics = from_dict(PhysicsConfig, dcfg["physics"])
-    cache = ObjectVerifyCache(config.cache_dir or None, table.header["config_digest"], record.id,
-                              _object_digest(record, ds.ycb_dir))
-    R_WO = {e.placement: e.R_WO for e in ds.entries if e.object_index == object_index}
-    scene = None
-    drops = 0
-
-    def verify(placement: int, n_C: np.ndarray) -> bool:
-        nonlocal scene, drops
-        key, q_C = quantise_normal(n_C)
-        hit = cache.get(placement, key)
-        if hit is not None:
-            return hit.success
-        if scene is None:
-            from fliptosee.sim.plant import make_drop_scene
-
-            scene = make_drop_scene(ds.rigid_object(object_index), physics)
-        from fliptosee.sim.drops import verify_proposal
-
-        outcome = verify_proposal(scene, R_WO[placement], q_C, eps_rad, dcfg["clearance"], criteria)
-        drops += 1
-        cache.put(placement, key, outcome)
-        return outcome.success
+    verify = ObjectVerifier(ds, object_index, config.cache_dir)
 
     rows: dict[tuple[str, int], list[dict]] = {}
     prepared: dict = {}
@@ -307,13 +270,13 @@ def evaluate_object(set_index: int, object_index: int) -> dict:
     except Exception as exc:
         unsaved = ""
         try:
-            cache.flush()  # keep the drops made before the error
+            verify.cache.flush()  # keep the drops made before the error
         except Exception as flush_exc:  # said in the message: it crosses the process boundary
             unsaved = f" (and its verification cache could not be saved: {flush_exc!r})"
         raise RuntimeError(f"set {config.sets[set_index].name!r}, object {record.id!r}: {exc}{unsaved}") from exc
-    cache.flush()
+    verify.cache.flush()
     return {"set": set_index, "object_index": object_index, "object_id": record.id, "rows": rows,
-            "hits": cache.hits, "misses": cache.misses, "drops": drops,
+            "hits": verify.cache.hits, "misses": verify.cache.misses, "drops": verify.drops,
             "seconds": time.perf_counter() - t0}
 
 

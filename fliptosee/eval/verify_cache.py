@@ -36,6 +36,7 @@ worse than a duplicate drop.  One evaluation worker owns one object at a time.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 import warnings
@@ -160,3 +161,61 @@ class ObjectVerifyCache:
         write_atomic(self.path, json.dumps(body, separators=(",", ":")) + "\n")
         self.entries = merged
         self._dirty = False
+
+
+def object_digest(record, ycb_dir: str | None) -> str:
+    """12 hex digits of the SHA-256 of what fixes an object's drops: its table entry (shape, mass
+    and modes, so placement i is one pose) and, for a scan, its mesh file (the cache key's geometry)."""
+    h = hashlib.sha256(json.dumps(record.raw, sort_keys=True, separators=(",", ":")).encode())
+    if record.kind == "ycb":
+        from fliptosee.geometry.ycb import mesh_file
+
+        h.update(mesh_file(record.id, ycb_dir).read_bytes())
+    return h.hexdigest()[:12]
+
+
+class ObjectVerifier:
+    """Physical verification of one object's proposals through its cache: ``verifier(placement,
+    n_C)`` drops the quantised normal in Drake (:func:`fliptosee.sim.drops.verify_proposal`, the
+    table's settling criteria and physics) only on a miss, building the drop scene at the first.
+
+    Args:
+        ds: the evaluation dataset (``fliptosee.data.dataset``: its table, entries and meshes).
+        object_index: the object.  cache_dir: the cache root ("" or None: in memory only).
+    Attributes:
+        cache: its :class:`ObjectVerifyCache` (flush it when done).  drops: drops made.
+    """
+
+    def __init__(self, ds, object_index: int, cache_dir: str | Path | None):
+        from fliptosee.config import PhysicsConfig, SettleCriteria, from_dict
+
+        table = ds.table
+        record, dcfg = table.objects[object_index], table.config
+        self._ds, self._index = ds, object_index
+        self._eps_rad, self._clearance = float(np.deg2rad(dcfg["eps_deg"])), dcfg["clearance"]
+        self._criteria = from_dict(SettleCriteria, dcfg["settle"])
+        self._physics = from_dict(PhysicsConfig, dcfg["physics"])
+        self._R_WO = {e.placement: e.R_WO for e in ds.entries if e.object_index == object_index}
+        self.cache = ObjectVerifyCache(cache_dir or None, table.header["config_digest"], record.id,
+                                       object_digest(record, ds.ycb_dir))
+        self._scene = None
+        self.drops = 0
+
+    def __call__(self, placement: int, n_C: np.ndarray) -> bool:
+        """Whether turning placement ``placement``'s support normal ``n_C`` (3,) down lands the
+        object on one of its true modes."""
+        key, q_C = quantise_normal(np.asarray(n_C, float))
+        hit = self.cache.get(placement, key)
+        if hit is not None:
+            return hit.success
+        from fliptosee.sim.drops import verify_proposal
+
+        if self._scene is None:
+            from fliptosee.sim.plant import make_drop_scene
+
+            self._scene = make_drop_scene(self._ds.rigid_object(self._index), self._physics)
+        outcome = verify_proposal(self._scene, self._R_WO[placement], q_C, self._eps_rad, self._clearance,
+                                  self._criteria)
+        self.drops += 1
+        self.cache.put(placement, key, outcome)
+        return outcome.success
