@@ -265,3 +265,61 @@ def test_a_diverged_simulation_ends_the_run_with_its_reason_and_later_steps_are_
     explorer.diverged, explorer._step = "", other
     with pytest.raises(RuntimeError, match="something else"):    # only divergence is a reported outcome
         explorer.step(4)
+
+
+def test_with_no_sequence_the_step_slides_pushes_again_when_short_then_pinches(monkeypatch):
+    """No prehensile plan and no sequence (no grasps): the step pushes, observes, pushes again
+    (the first push fell short: the next one is planned from what is seen), and after
+    MAX_PUSHES pinches the overhang from where the object is, as its try."""
+    pytest.importorskip("pydrake")
+    from pydrake.systems.analysis import Simulator
+
+    from fliptosee.robot import regrasp
+    from fliptosee.robot.config import PlannerConfig, StationConfig
+    from fliptosee.robot.demo import step_table
+    from fliptosee.robot.planning import Feasibility
+    from fliptosee.robot.prior_system import PlacementPriorSystem
+    from fliptosee.robot.push import PushPlan
+    from fliptosee.robot.regrasp import MAX_PUSHES, MERGE_VOXEL, Explorer, StepReport
+    from fliptosee.robot.station import make_station
+
+    diagram = make_station(StationConfig(object="l_small"), prior=PlacementPriorSystem("chsa", k=5, voxel=MERGE_VOXEL))
+    explorer = Explorer(diagram, Simulator(diagram), PlannerConfig(), np.random.default_rng(0),
+                        max_tries=1, use_simulator_pose=True)
+    explorer.observe(StepReport(0), np.eye(4))
+    pushes, edges, executed = [], [], []
+
+    class Planner:
+        grasps = []                                     # no sequence can be searched
+        rest_normals = np.zeros((0, 3))
+        scene = None
+
+        def __init__(self, edge):
+            self.edge = edge
+            edges.append(edge is not None)
+
+        def check(self, p, visibility):
+            plan = SimpleNamespace(X_rel=np.eye(4), visibility=1.0, n_rest_C=np.asarray(p.normal_C), support_area=0.0)
+            ok = self.edge is not None                  # only a pinch of the overhang is feasible
+            return Feasibility(p, ok, "ok" if ok else "no", plan if ok else None)
+
+    def plan_push(cloud_W, config, mu, rng, edge=None):
+        return PushPlan(direction_W=np.array([0.0, -1.0, 0.0]), X_start=np.eye(4), travel=0.1, object_travel=0.1,
+                        overhang=0.07)
+
+    monkeypatch.setattr(regrasp, "make_planner", lambda *args, edge=None: (Planner(edge), None))
+    monkeypatch.setattr(regrasp, "plan_push", plan_push)
+    monkeypatch.setattr(regrasp, "plan_push_motion", lambda *args: (["the push's motion"], ""))
+    monkeypatch.setattr(regrasp, "execute_push", lambda simulator, parts, segments: pushes.append(segments))
+    monkeypatch.setattr(Explorer, "execute", lambda self, planner, plan: executed.append(planner.edge) or "ok")
+    report = explorer.step(1)
+    assert MAX_PUSHES == 2 and pushes == [["the push's motion"]] * 2
+    # Planners: at the start (prehensile) and at the first push's predicted pose; after each push,
+    # the observed pose and the next push's pose; after the second, the pinch from the observed pose.
+    assert edges == [False, True, False, True, False, True]
+    assert len(executed) == 1 and executed[0] is not None
+    assert report.executed.startswith("slid 100 mm to the table edge; slid 100 mm more to the table edge; #")
+    assert report.executed.endswith(": ok")
+    assert report.slide["pushes"] == 2 and report.slide["outcome"] == "ok"
+    assert report.proposals[report.chosen].after_slide
+    assert "slide to the table edge: pushed 100 mm to a 70 mm overhang" in step_table([report])

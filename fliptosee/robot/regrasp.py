@@ -101,6 +101,9 @@ MAX_REGISTRATION_COST = 0.0
 # How Drake reports a simulation that blew up: SAP stopped converging, or a pose became NaN
 # (the YCB wrench, dropped from the gripper at the table's edge, fell past it).
 DIVERGED = ("failed to converge", "encountered a non-finite value")
+# Pushes per step: a push can fall short (the scissors moved 213 of 270 mm, the pusher meeting
+# their loops later than their hull predicts), so a second one from the observed pose completes it.
+MAX_PUSHES = 2
 AT_THE_EDGE = "slid to the table edge: only a pinch of the overhang is planned"
 
 
@@ -215,8 +218,9 @@ class StepReport:
     sequence), in order, each ``{"normal_C": [x, y, z] (at the pose it was planned from),
     "outcome": "ok" or what went wrong, "settle_error_deg": float or None}``.
     ``slide``: the push to the table edge a step planned when no prehensile sequence existed
-    (``{"travel_mm", "object_travel_mm", "overhang_mm", "tipping_ratio", "outcome"}``, and
-    after the push ``"observed_travel_mm"``, how far the registered cloud moved along it;
+    (``{"travel_mm", "object_travel_mm", "overhang_mm", "tipping_ratio", "outcome"}`` of its
+    first push, and after the pushes ``"pushes"`` and ``"observed_travel_mm"``, how far the
+    registered cloud moved along them in all;
     ``outcome`` "ok", what went wrong, or why no slide was planned), None if none was needed;
     the proposals checked from the edge are reported with ``after_slide``.
     ``plan_seconds`` includes the search for a sequence and for a slide.
@@ -415,32 +419,35 @@ class Explorer:
         """:meth:`step` on a live simulation."""
         failed_M: list[np.ndarray] = []
         pending: list = []   # [(proposal, n_M)]: the target of the sequence under way
-        tries, pushed = 0, False
+        tries, pushes = 0, 0
         while tries < self.max_tries:
-            plan = self._plan(report, failed_M, pending, prehensile=not pushed)
+            plan = self._plan(report, failed_M, pending, prehensile=pushes == 0)
             verdicts = plan.verdicts
             order = sorted((i for i, f in enumerate(verdicts) if f is not None and f.feasible),
                            key=lambda i: choice_key(verdicts[i], self.config))
             slide = None
             if not order:
-                found = None if pushed else self._plan_sequence(report, plan, failed_M)
+                found = None if pushes else self._plan_sequence(report, plan, failed_M)
                 if found is not None:
                     sequence, target = found
                     pending = [(target, self.X_MW[:3, :3] @ np.asarray(target.normal_C))]
                     self._execute_intermediate(report, plan.planner, sequence.hops[0], failed_M)
                     continue
-                slide = self._plan_slide(report, plan, pushed)
+                slide = self._plan_slide(report, plan, pushes)
                 if slide is None:
                     self._log(report, "no feasible proposal")
                     return report
                 if slide.push is not None:   # push, observe at the edge, plan the pinch afresh
-                    pushed = True
+                    pushes += 1
                     centre_M, X_WM_before = self.cloud_M.mean(axis=0), np.linalg.inv(self.X_MW)
                     execute_push(self.simulator, self.parts, slide.segments)
-                    self._log(report, f"slid {1e3 * slide.push.object_travel:.0f} mm to the table edge")
+                    more = " more" if pushes > 1 else ""
+                    self._log(report, f"slid {1e3 * slide.push.object_travel:.0f} mm{more} to the table edge")
                     self.observe(report, self.X_MW @ np.linalg.inv(slide.push.X_rel))
                     moved_W = transform(np.linalg.inv(self.X_MW), centre_M) - transform(X_WM_before, centre_M)
-                    report.slide["observed_travel_mm"] = 1e3 * float(moved_W @ slide.push.direction_W)
+                    report.slide["observed_travel_mm"] = (report.slide.get("observed_travel_mm", 0.0)
+                                                          + 1e3 * float(moved_W @ slide.push.direction_W))
+                    report.slide["pushes"] = pushes
                     continue
             tries += 1
             f = verdicts[order[0]] if slide is None else slide.verdict
@@ -573,36 +580,37 @@ class Explorer:
             return None
         return sequence, plan.proposals[targets[sequence.nodes[-1] - 1]]
 
-    def _plan_slide(self, report: StepReport, plan: StepPlan, pushed: bool) -> SlidePlan | None:
+    def _plan_slide(self, report: StepReport, plan: StepPlan, pushes: int) -> SlidePlan | None:
         """The slide to the table edge (:func:`plan_push`) and the pick-and-place of the
         overhang from there that reaches an unvisited proposal of ``plan`` (the most new area
         first, :func:`choice_key`), or None (``PlannerConfig.slide`` off, or why not in
         ``report.slide["outcome"]``).
 
-        Before the push (``pushed`` False, and the object not yet over the edge) the pick is
-        checked at the pose the push predicts, and ``SlidePlan.segments`` is the push's motion;
-        after it, at the observed pose, with no push (``segments`` empty).  Each proposal checked
+        While the object does not yet overhang as planned and fewer than :data:`MAX_PUSHES`
+        pushes were made this step (``pushes``), the pick is checked at the pose the next push
+        predicts, and ``SlidePlan.segments`` is that push's motion; otherwise at the observed
+        pose, with no push (``segments`` empty).  Each proposal checked
         from the edge is reported again, with ``after_slide``.  Adds to ``report.plan_seconds``."""
         targets = [i for i, f in enumerate(plan.verdicts) if f is not None]   # unvisited, all infeasible
         if not self.config.slide or not targets:
             return None
         t0 = time.perf_counter()
         try:
-            return self._slide_for(report, plan, targets, pushed)
+            return self._slide_for(report, plan, targets, pushes)
         finally:
             report.plan_seconds += time.perf_counter() - t0
 
-    def _slide_for(self, report: StepReport, plan: StepPlan, targets: list[int], pushed: bool) -> SlidePlan | None:
+    def _slide_for(self, report: StepReport, plan: StepPlan, targets: list[int], pushes: int) -> SlidePlan | None:
         push = None
-        if not pushed:
+        if pushes < MAX_PUSHES:
             cloud_W = transform(np.linalg.inv(self.X_MW), self.cloud_M)
             push = plan_push(cloud_W, self.config, support_friction(self.diagram.station_config), self.rng)
-            if push.refused.startswith(ALREADY_OVERHANGS):
-                push = None
+            if push.refused.startswith(ALREADY_OVERHANGS) or (push.refused and pushes):
+                push = None   # over the edge as planned, or as far as a push goes: pinch it there
             elif push.refused:
                 report.slide = {"outcome": f"no slide: {push.refused}"}
                 return None
-            else:
+            elif not pushes:
                 report.slide = {"travel_mm": 1e3 * push.travel, "object_travel_mm": 1e3 * push.object_travel,
                                 "overhang_mm": 1e3 * push.overhang, "tipping_ratio": push.tipping_ratio,
                                 "outcome": ""}
