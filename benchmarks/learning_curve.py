@@ -16,6 +16,11 @@ existed gets ``time_s / 3600 x threads`` of its ``last.pt`` config.
 ``process_hours``) instead: wall-clock hours x threads grow when other work shares the cores,
 a process's CPU time does not, so curves of runs beside other work compare on it.
 
+``--target S ...``: fits each run's proxy over the later half of its hours (``--fit-from``) to
+a power law, 1 - S(h) = c h^-b (a line in log-log), and prints the CPU-hours each target S
+implies (:func:`extrapolate`).  Fit one schedule's steady part: a cosine that has reached its
+end says nothing about where a longer one would go.
+
 ``--config`` with ``--recipe NAME=key=value,key=value ...``: trains ``base`` (the config as it
 is) and each recipe (the config with those overrides; a comma inside brackets belongs to a
 list value) side by side, as separate ``fliptosee train`` processes started together, each
@@ -111,6 +116,32 @@ def default_marks(curves: list[dict], n: int = 5) -> list[float]:
     if end <= start:
         return sorted({end, start})
     return [round(start + (end - start) * i / (n - 1), 6) for i in range(n)]
+
+
+def extrapolate(curve: dict, targets: list[float], fit_from: float = 0.5) -> dict:
+    """Fit ``1 - S = c h^-b`` to the run's proxy S at hours h >= ``fit_from`` x its last, by least
+    squares of log(1 - S) on log h; the hours at which the fit reaches each target.
+
+    Returns:
+        {"b", "c", "epochs_fitted", "from_hours", "hours": {str(target): hours, or None where the
+        fit does not approach 1 (b <= 0)}}.
+    Raises:
+        ValueError: fewer than 3 epochs to fit, a proxy of 1, or a target outside (0, 1).
+    """
+    import numpy as np
+
+    h, s = np.asarray(curve["cpu_hours"], float), np.asarray(curve["val_success1"], float)
+    keep = (h >= fit_from * h[-1]) & (h > 0)
+    if keep.sum() < 3:
+        raise ValueError(f"{curve['name']}: {int(keep.sum())} epochs after {fit_from:g} of its hours, need 3 to fit")
+    if np.any(s[keep] >= 1):
+        raise ValueError(f"{curve['name']}: a proxy of 1 has no power-law gap to fit")
+    if any(not 0 < t < 1 for t in targets):
+        raise ValueError(f"--target values must lie in (0, 1), got {targets}")
+    slope, intercept = np.polyfit(np.log(h[keep]), np.log(1 - s[keep]), 1)
+    b, c = float(-slope), float(np.exp(intercept))
+    return {"b": b, "c": c, "epochs_fitted": int(keep.sum()), "from_hours": float(h[keep][0]),
+            "hours": {f"{t:g}": (float((c / (1 - t)) ** (1 / b)) if b > 0 else None) for t in targets}}
 
 
 def plot(curves: list[dict], path: Path, axis: str = "cpu_hours") -> None:
@@ -258,6 +289,10 @@ def main(argv: list[str] | None = None) -> int:
                              "(the process's own CPU time; fair while other work shares the cores)")
     parser.add_argument("--marks", type=float, nargs="+", default=None,
                         help="CPU-hours of the table (default: 5 where all runs have epochs)")
+    parser.add_argument("--target", type=float, nargs="+", default=[],
+                        help="proxy values to extrapolate each run's fitted power law to (e.g. 0.9 0.95)")
+    parser.add_argument("--fit-from", type=float, default=0.5,
+                        help="fit the epochs after this share of each run's hours (default 0.5)")
     parser.add_argument("--png", default=None, help="the plot (default OUT_DIR/learning_curve.png)")
     parser.add_argument("--json", default=None, help="also write the report here")
     args = parser.parse_args(argv)
@@ -283,6 +318,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"runs of the same name {names}: give folders of different names")
         marks = sorted(args.marks) if args.marks else default_marks(curves)
         rows = table(curves, marks)
+        fits = {c["name"]: extrapolate(c, args.target, args.fit_from) for c in curves} if args.target else {}
         png = Path(args.png) if args.png else out_dir / "learning_curve.png"
         png.parent.mkdir(parents=True, exist_ok=True)
         plot(curves, png, args.axis)
@@ -290,11 +326,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"learning_curve: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     print(markdown(curves, rows, args.axis))
+    for name, fit in fits.items():
+        implied = ", ".join(f"S = {t}: " + ("never" if v is None else f"{v:.3g} h") for t, v in fit["hours"].items())
+        print(f"{name}: 1 - S = {fit['c']:.3g} h^-{fit['b']:.3g} over {fit['epochs_fitted']} epochs "
+              f"from {fit['from_hours']:.3g} h; {implied}")
     print(png)
     emit({"runs": [{k: c[k] for k in ("name", "run_dir", "cpu_kind")}
                    | {"epochs": len(c["epoch"]), "cpu_hours": c["cpu_hours"][-1],
                       "val_success1": c["val_success1"][-1], "val_loss": c["val_loss"][-1]} for c in curves],
-          "axis": args.axis, "marks": marks, "table": rows, "png": str(png)}, args.json)
+          "axis": args.axis, "marks": marks, "table": rows, "extrapolation": fits, "png": str(png)}, args.json)
     return 0
 
 

@@ -181,3 +181,25 @@ def test_a_run_logged_before_the_clock_columns_resumes_and_plots(resumed_run, tm
     report = json.loads((tmp_path / "c.json").read_text())
     assert report["runs"][0]["cpu_kind"] == f"unknown+{cpu_kind()}"
     assert report["table"][0]["runs"]["tiny_vmf"]["epoch"] == 1
+
+
+def test_extrapolation_recovers_a_power_law_and_the_hours_it_implies():
+    """1 - S = 0.3 h^-0.5 exactly: the fit gives b = 0.5, c = 0.3, and S = 0.97 at (0.3 / 0.03)^2 =
+    100 h; a flat curve never gets there; too few epochs or a target of 1 are errors."""
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    try:
+        from learning_curve import extrapolate
+    finally:
+        sys.path.pop(0)
+    hours = [0.5 * k for k in range(1, 11)]
+    curve = {"name": "law", "cpu_hours": hours, "val_success1": [1 - 0.3 * h ** -0.5 for h in hours]}
+    fit = extrapolate(curve, [0.97, 0.9])
+    assert fit["b"] == pytest.approx(0.5) and fit["c"] == pytest.approx(0.3)
+    assert fit["hours"]["0.97"] == pytest.approx(100.0) and fit["hours"]["0.9"] == pytest.approx(9.0)
+    assert fit["epochs_fitted"] == 6 and fit["from_hours"] == 2.5            # the later half: 2.5 .. 5 h
+    flat = {"name": "flat", "cpu_hours": hours, "val_success1": [0.7] * len(hours)}
+    assert extrapolate(flat, [0.9])["hours"]["0.9"] is None
+    with pytest.raises(ValueError, match="need 3 to fit"):
+        extrapolate(curve, [0.9], fit_from=0.95)
+    with pytest.raises(ValueError, match=r"--target values must lie in \(0, 1\)"):
+        extrapolate(curve, [1.0])
