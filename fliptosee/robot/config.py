@@ -191,7 +191,7 @@ class PlannerConfig:
         push_speed: the pusher's peak speed (m/s), on a smooth-step profile.
         slide: when neither one pick-and-place nor a regrasp sequence reaches an unvisited
             proposal, push the object to the table's -y edge (y = -0.30 m,
-            ``station.TABLE_TOP_W``, in the camera's view), observe it there, pinch the overhang,
+            ``station.TABLE_TOP_W``, at the margin of the camera's view), observe it there, pinch the overhang,
             turn it and put it down at the edge again (:meth:`fliptosee.robot.regrasp.Explorer.step`).
         edge_yaw_samples: placements checked per proposal for a pinch of the overhang: the object
             stays where it is, at evenly spaced yaws (its gripper must stay beyond the edge).

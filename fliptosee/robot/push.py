@@ -7,9 +7,10 @@ plans the straight push that makes the overhang, :func:`plan_push_motion` the ar
 :func:`execute_push` runs it in the station, and :func:`edge_grasps` finds the pinches.
 
 The edge (:func:`station_edge`) is the table top's -y side, y = -0.30 m in W
-(``station.TABLE_TOP_W``, from ``drake_models/table.sdf``): within the arm's reach, and within
-the camera's view and ``StationConfig.crop_min_W`` (y >= -0.40), so the object is observed
-there again, and a part overhanging by up to 10 cm is still segmented.  The push runs
+(``station.TABLE_TOP_W``, from ``drake_models/table.sdf``): within the arm's reach and at the
+margin of the camera's view, inside ``StationConfig.crop_min_W`` (y >= -0.40).  The object at the
+edge is observed and registered there, but its overhang barely (of a disc's 1738 points there,
+6 lay beyond the edge): the pinch is planned on the cumulative cloud.  The push runs
 perpendicular to it, along its outward normal d, on the line through the estimated centre of
 mass (the volume centroid of the hull of the cloud completed down to the table, as the
 planner's resting faces use), until the hull reaches ``PlannerConfig.push_overhang`` beyond the
