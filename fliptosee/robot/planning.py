@@ -416,7 +416,7 @@ class RegraspPlanner:
         self.edge = edge
         self._pick: dict[int, tuple | None] = {}
         self.rest_normals, self.rest_areas = resting_faces(self.cloud_W)
-        self._com = hull_centroid(cloud_hull(self.cloud_W, "RegraspPlanner"))
+        self._com = None if edge is None else hull_centroid(cloud_hull(self.cloud_W, "RegraspPlanner"))
 
     def lift_height(self, g: Grasp) -> float:
         """How high (m) grasp ``g`` lifts the object before the turn, and holds it above the place.

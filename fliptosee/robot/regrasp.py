@@ -205,6 +205,14 @@ class ProposalReport:
     support_area: float = 0.0   # feasible: the hull face it is placed on (m^2; 0 for none)
     after_slide: bool = False   # checked from the table edge, after a planned push (StepReport.slide)
 
+    @classmethod
+    def of(cls, f: Feasibility, after_slide: bool = False) -> ProposalReport:
+        """The report of a checked proposal's verdict ``f``."""
+        p = f.proposal
+        return cls(p.normal_C, p.score, "feasible" if f.feasible else f"infeasible: {f.reason}",
+                   f.plan.visibility if f.feasible else 0.0, p.method, f.constraint, p.p_stable,
+                   f.plan.support_area if f.feasible else 0.0, after_slide)
+
 
 @dataclass
 class StepReport:
@@ -541,10 +549,7 @@ class Explorer:
                 continue
             f = planner.check(p, visibility) if prehensile else Feasibility(p, False, AT_THE_EDGE)
             verdicts.append(f)
-            report.proposals.append(ProposalReport(
-                p.normal_C, p.score, "feasible" if f.feasible else f"infeasible: {f.reason}",
-                f.plan.visibility if f.feasible else 0.0, p.method, f.constraint, p.p_stable,
-                f.plan.support_area if f.feasible else 0.0))
+            report.proposals.append(ProposalReport.of(f))
         report.plan_seconds += time.perf_counter() - t0
         return StepPlan(planner, visibility, proposals, verdicts)
 
@@ -618,12 +623,7 @@ class Explorer:
         planner, visibility = self._planner_at(np.eye(4) if push is None else push.X_rel, edge=station_edge())
         first = len(report.proposals)   # the edge's verdicts are reported after the step's own
         checked = [(first + k, planner.check(plan.proposals[i], visibility)) for k, i in enumerate(targets)]
-        for _, f in checked:
-            p = f.proposal
-            report.proposals.append(ProposalReport(
-                p.normal_C, p.score, "feasible" if f.feasible else f"infeasible: {f.reason}",
-                f.plan.visibility if f.feasible else 0.0, p.method, f.constraint, p.p_stable,
-                f.plan.support_area if f.feasible else 0.0, after_slide=True))
+        report.proposals.extend(ProposalReport.of(f, after_slide=True) for _, f in checked)
         feasible = sorted((c for c in checked if c[1].feasible), key=lambda c: choice_key(c[1], self.config))
         if not feasible:
             seen = report.slide.get("observed_travel_mm")
