@@ -23,9 +23,8 @@ import numpy as np
 import torch
 
 from fliptosee.config import TrainConfig, from_dict
-from fliptosee.data.table import GroundTruthTable
 from fliptosee.models.train import (ROBUSTNESS_TARGETS, cache_indices, head_features, success_at_1, take_indices,
-                                    train_robustness_head, view_caches)
+                                    train_robustness_head, training_tables, view_caches)
 from fliptosee.prior import PlacementPrior
 from json_report import emit          # benchmarks/, the script's folder
 
@@ -41,7 +40,7 @@ def main() -> None:
     prior = PlacementPrior.load(args.weights, robustness=None)
     net, ck = prior.net, prior.checkpoint
     cfg = from_dict(TrainConfig, ck["train_config"])
-    caches = view_caches(cfg, GroundTruthTable.load(cfg.data))
+    caches = view_caches(cfg, training_tables(cfg))
     features = head_features(cfg, net, caches)
     val = caches["val"]
     val_idx = cache_indices(net, val.points_C, root=cfg.cache_dir)

@@ -2,7 +2,7 @@
 
     FLIPTOSEE_YCB_DIR=../shared/ycb PYTHONPATH=. .venv/bin/python benchmarks/station_sweep.py \\
         [--objects ID ...] [--methods vmf vmf+hull chsa] [--regrasps 2] [--workers 2] [--json out.json] \\
-        [--png results/station_sweep.png]
+        [--png results/station_sweep.png] [--set station.gripper_contact=hull ...]
 
 ``fliptosee demo`` runs one object (the L block).  This runs the same demo
 (``configs/demo.yaml``: its planner, seed and start pose; no Meshcat) on every
@@ -49,8 +49,9 @@ DEMO_YAML = Path(__file__).resolve().parents[1] / "configs" / "demo.yaml"
 METHODS = {"vmf": ["method=vmf"], "vmf+hull": ["method=vmf", "hull=true"], "chsa": ["method=chsa"]}
 
 
-def one_run(unit: tuple[str, str], regrasps: int, ycb_dir: str | None) -> dict:
-    """The demo on one (object, method): per-step outcomes, or the error it raised."""
+def one_run(unit: tuple[str, str], regrasps: int, ycb_dir: str | None, sets: tuple[str, ...] = ()) -> dict:
+    """The demo on one (object, method), with ``sets`` as more ``--set`` overrides: per-step
+    outcomes, or the error it raised."""
     import torch
 
     from fliptosee.robot.demo import run
@@ -59,7 +60,7 @@ def one_run(unit: tuple[str, str], regrasps: int, ycb_dir: str | None) -> dict:
     obj, method = unit
     with TemporaryDirectory() as out:
         overrides = [*METHODS[method], f"regrasps={regrasps}", "html=null", f"out_dir={out}",
-                     f"station.object={obj}"]
+                     f"station.object={obj}", *sets]
         if ycb_dir is not None and not obj.startswith("l_"):
             overrides.append(f"station.ycb_dir={ycb_dir}")
         try:
@@ -173,6 +174,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--json", default=None, help="also write the report here")
     parser.add_argument("--png", default=None, help="coverage figure of the first method here")
+    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", dest="sets",
+                        help="demo config overrides for every run (e.g. station.gripper_contact=hull)")
     args = parser.parse_args()
     ycb_dir = os.environ.get("FLIPTOSEE_YCB_DIR")
     objects = args.objects
@@ -181,7 +184,9 @@ def main() -> None:
             parser.error("the default objects include the YCB scans: set FLIPTOSEE_YCB_DIR or pass --objects")
         objects = ["l_block"] + [o.id for o in GroundTruthTable.load(args.ycb_table).objects if o.kept]
     units = [(obj, method) for obj in objects for method in args.methods]
-    results = map_unordered(partial(one_run, regrasps=args.regrasps, ycb_dir=ycb_dir), units, args.workers)
+    load_config(DemoConfig, DEMO_YAML, args.sets)   # a bad override fails here, not in every run
+    results = map_unordered(partial(one_run, regrasps=args.regrasps, ycb_dir=ycb_dir, sets=tuple(args.sets)),
+                            units, args.workers)
     runs = [r for _, r in tqdm(results, total=len(units), desc="demo runs", unit="run")]
     runs.sort(key=lambda r: (r["object"], r["method"]))
     summary = summarise(runs, args.methods)
@@ -197,7 +202,7 @@ def main() -> None:
             print(f"    {obj}: {why}")
     if args.png:
         coverage_figure(runs, args.methods[0], args.png)
-    emit({"regrasps": args.regrasps, "summary": summary, "runs": runs}, args.json)
+    emit({"regrasps": args.regrasps, "sets": args.sets, "summary": summary, "runs": runs}, args.json)
 
 
 if __name__ == "__main__":

@@ -47,11 +47,11 @@ def _publish(args: argparse.Namespace) -> int:
 def _predict(args: argparse.Namespace) -> int:
     import json
     import warnings
-    from pathlib import Path
 
     from fliptosee.atomic import check_output_path
     from fliptosee.geometry.cloud_files import cloud_paths, read_cloud
     from fliptosee.geometry.clouds import check_support_plane, clean
+    from fliptosee.named_weights import weights_path
 
     # Every input and output is checked before the model loads.
     if args.threads < 1:
@@ -65,8 +65,9 @@ def _predict(args: argparse.Namespace) -> int:
         if len(paths) > 1:
             raise ValueError(f"--plot draws one cloud; {len(paths)} are given")
         check_output_path(args.plot, "--plot")
-    if args.weights is not None and not Path(args.weights).is_file():
-        if Path(args.weights).is_dir():
+    weights = None if args.weights is None else weights_path(args.weights)   # a name: committed weights
+    if weights is not None and not weights.is_file():
+        if weights.is_dir():
             raise ValueError(f"--weights {args.weights} is a directory, not a checkpoint file")
         raise FileNotFoundError(f"checkpoint not found: {args.weights}")
     clouds, bad = [], 0
@@ -95,7 +96,7 @@ def _predict(args: argparse.Namespace) -> int:
     from fliptosee.prior import PlacementPrior
 
     torch.set_num_threads(args.threads)
-    prior = PlacementPrior.load(args.weights, bf16=args.bf16, device=args.device)
+    prior = PlacementPrior.load(weights, bf16=args.bf16, device=args.device)
     for i, (path, points) in enumerate(zip(paths, clouds)):
         proposals = prior.propose(points, k=args.k, ranking=args.ranking, hull=args.hull, mirror=args.mirror)
         if args.json:
@@ -144,11 +145,14 @@ def _calibrate(args: argparse.Namespace) -> int:
 
     from fliptosee.eval.calibrate import calibrate
 
-    weights = args.weights
-    if weights is None:
+    from fliptosee.named_weights import weights_path
+
+    if args.weights is None:
         from fliptosee.prior import DEFAULT_WEIGHTS
 
         weights = DEFAULT_WEIGHTS
+    else:
+        weights = weights_path(args.weights)
     record = calibrate(weights, args.data, args.split, args.views, args.seed, args.label, progress=not args.quiet)
     for variant, held in record["held_out"].items():
         for label, r in held.items():
@@ -247,7 +251,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="proposals per cloud (default 5; a mixture prior gives at most its components, "
                          "14 for the committed vMF)")
     pr.add_argument("--ranking", choices=["density", "robustness", "joint"], default="joint")
-    pr.add_argument("--weights", default=None, help="checkpoint (default: the committed vMF prior)")
+    pr.add_argument("--weights", default=None, help="checkpoint, or the name of committed weights such as vmf_blocks "
+                                                     "(default: the committed vMF prior)")
     pr.add_argument("--threads", type=int, default=1,
                     help="torch threads (default 1: a prediction gains ~1 ms a cloud from a second thread on an "
                          "idle core, and loses ~0.3 s a cloud when another process holds it)")
@@ -293,7 +298,8 @@ def main(argv: list[str] | None = None) -> int:
     ca = sub.add_parser("calibrate", help="fit P(a proposal is a stable face) on a blocks split; store it in "
                                           "the weights' model card")
     ca.add_argument("--weights", default=None, metavar="MODEL.pt",
-                    help="a published checkpoint with its <name>.json card (default: fliptosee/weights/vmf_blocks.pt)")
+                    help="a published checkpoint with its <name>.json card, or its name (default: "
+                         "fliptosee/weights/vmf_blocks.pt)")
     ca.add_argument("--data", default="data/blocks", help="ground-truth table directory (default data/blocks)")
     ca.add_argument("--split", default="val", help="split to fit on (default val; never ycb, the zero-shot test set)")
     ca.add_argument("--views", type=int, default=None,
@@ -318,7 +324,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="proposal method (default vmf, the learned prior; chsa, bbf, rpf, flip, random: "
                          "geometric baselines, no weights needed)")
     dm.add_argument("--weights", default=None, metavar="MODEL.pt",
-                    help="checkpoint for --method vmf (default: the committed fliptosee/weights/vmf_blocks.pt)")
+                    help="checkpoint for --method vmf, or the name of committed weights (default: the "
+                         "committed fliptosee/weights/vmf_blocks.pt)")
     dm.add_argument("--hull", action="store_true", help="the observed hull check on the vmf proposals (see README)")
     dm.add_argument("--mirror", action="store_true", help="the mirror average of the vmf proposals (see README)")
     dm.add_argument("--out-dir", default=None, help="where the per-step cloud PNGs go (default runs/demo)")

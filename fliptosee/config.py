@@ -531,6 +531,9 @@ class TrainConfig:
     Attributes:
         name: run name; checkpoint and logs go to ``out_dir/name``.
         data: ground-truth table directory (an input path: see the module docstring).
+        extra_data: more table directories whose train and val splits join ``data``'s (the
+            general prior: ``data/blocks`` with ``data/shapes``); each split is the tables' views
+            one after another, so the val proxy averages over all their val clouds.
         method: ``vmf`` (the paper's vMF-MDN), ``gmm``, ``mlp`` or ``lsg``.
         width: encoder width multiplier (1.0 = PointNet++ SSG; 0.5 = lite).
         npoint, nsample: FPS centres and ball neighbours of the two sampled encoder layers.
@@ -591,6 +594,7 @@ class TrainConfig:
 
     name: str = "tiny_vmf"
     data: str = field(default="data/tiny", metadata=INPUT_PATH)
+    extra_data: tuple[str, ...] = field(default=(), metadata=INPUT_PATH)
     out_dir: str = "runs"
     method: str = "vmf"
     width: float = 0.5

@@ -35,9 +35,9 @@ from fliptosee.models.checkpoint import load_checkpoint, load_net, save_checkpoi
 from fliptosee.models.pointnet2 import PointNet2Encoder
 from fliptosee.models.precision import resolve_bf16, resolve_device, to_device
 from fliptosee.models.robustness import RANKINGS, RobustnessHead
+from fliptosee.named_weights import WEIGHTS_DIR, weights_path
 from fliptosee.rescoring import MIRROR, HullCheck, MirrorAverage, Rescoring, rescore
 
-WEIGHTS_DIR = Path(__file__).parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "vmf_blocks.pt"
 
 
@@ -208,6 +208,8 @@ class PlacementPrior:
         """Load a checkpoint (``model.pt`` of ``fliptosee train``); no path: the committed weights.
 
         Args:
+            path: a checkpoint file, or the name of committed weights (``"vmf_blocks"``, the
+                paper's protocol: blocks only; :mod:`fliptosee.named_weights`); None: the default.
             robustness: which robustness head to rank with (``candidate_aligned``,
                 ``mode_supervised``) or None for density only.
             bf16: run the encoder under bfloat16 autocast, as it was trained (heads stay
@@ -227,12 +229,13 @@ class PlacementPrior:
         Raises:
             ValueError: ``device`` is not auto, cpu or cuda, or ``cuda`` where there is none
                 (before the checkpoint is read); a model card whose calibration is malformed or stale.
+            FileNotFoundError: no such checkpoint, or no committed weights of that name.
         """
         resolve_device(device)
         if path is None and not DEFAULT_WEIGHTS.is_file():
             raise FileNotFoundError(f"no committed weights at {DEFAULT_WEIGHTS} yet; train one with "
                                     f"`fliptosee train --config configs/train_vmf.yaml` and pass its model.pt")
-        path = Path(path) if path is not None else DEFAULT_WEIGHTS
+        path = weights_path(path) if path is not None else DEFAULT_WEIGHTS
         ck = load_checkpoint(path)
         net = load_net(ck, path)
         heads = ck.get("robustness_heads", {})

@@ -79,7 +79,7 @@ def test_a_npy_prediction_loads_no_training_dataset_or_open3d(tiny_checkpoint, t
 # lazy facade ``from fliptosee import PlacementPrior``, so it sits with the CLI at the end.
 LAYERS = (
     ("geometry", ("fliptosee.geometry", "fliptosee.config", "fliptosee.atomic", "fliptosee.memory",
-                  "fliptosee.executors")),
+                  "fliptosee.executors", "fliptosee.named_weights")),
     ("sim", ("fliptosee.sim",)),
     ("data", ("fliptosee.data", "fliptosee.examples")),
     ("models", ("fliptosee.models", "fliptosee.baselines")),

@@ -664,3 +664,33 @@ def test_the_rescorings_give_what_they_gave_inside_the_prior():
     for p, (normal, score) in zip(got, GOLDEN_HULL_MIRROR):
         np.testing.assert_allclose(p.normal_C, normal, atol=1e-4)
         assert p.score == pytest.approx(score, abs=1e-4)
+
+
+def test_committed_weights_load_by_name(cloud, tmp_path, monkeypatch):
+    """A bare name is the committed ``<name>.pt`` (the default is ``vmf_blocks``); an unknown
+    name is one line listing the names there are, exit 2; a path stays a path, also in a config."""
+    from fliptosee.config import load_config
+    from fliptosee.named_weights import committed_names, is_weights_name, weights_path
+    from fliptosee.robot.config import DemoConfig
+
+    assert PlacementPrior.load("vmf_blocks").weights_digest == PlacementPrior.load().weights_digest
+    assert PlacementPrior.load("vmf_blocks_s1").weights_digest != PlacementPrior.load().weights_digest
+    assert {"vmf_blocks", "vmf_blocks_s1", "gmm_blocks"} <= set(committed_names())
+    with pytest.raises(FileNotFoundError, match=r"no committed weights named 'vmf_nope' \(committed: gmm_blocks, "):
+        weights_path("vmf_nope")
+    assert weights_path("runs/x/model.pt") == Path("runs/x/model.pt")
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "mine").write_bytes(b"")   # a file of that name here is a path
+    assert is_weights_name("vmf_blocks") and not is_weights_name("mine") and not is_weights_name("a.pt")
+    (tmp_path / "demo.yaml").write_text("weights: vmf_blocks_s1\n")
+    assert load_config(DemoConfig, tmp_path / "demo.yaml").weights == "vmf_blocks_s1"   # not read as a path
+
+    np.save(tmp_path / "c.npy", cloud)
+    by_name = subprocess.run([sys.executable, "-m", "fliptosee.cli", "predict", "c.npy", "--weights", "vmf_blocks_s1",
+                              "--json"], capture_output=True, text=True, timeout=120)
+    assert by_name.returncode == 0, by_name.stderr
+    want = PlacementPrior.load("vmf_blocks_s1").propose(cloud, k=5, ranking="joint")
+    assert json.loads(by_name.stdout)["proposals"] == [p.to_dict() for p in want]
+    bad = subprocess.run([sys.executable, "-m", "fliptosee.cli", "predict", "c.npy", "--weights", "vmf_nope"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "no committed weights named 'vmf_nope'" in bad.stderr

@@ -2,6 +2,7 @@
 on a tall box is refused, and only an overhanging plate gets edge grasps."""
 
 from dataclasses import replace
+from types import SimpleNamespace
 from pathlib import Path
 
 import numpy as np
@@ -159,3 +160,21 @@ def test_the_demo_turns_a_plate_over_by_sliding_it_to_the_edge(tmp_path):
     assert step.settled_as_predicted and step.settle_error_deg < 2.0
     assert first.coverage < 0.6 < 0.9 < step.coverage                  # the top, then the underside too
     assert "slide to the table edge: pushed 2" in step_table([step])
+
+
+def test_a_narrow_face_is_not_put_down_at_the_table_edge():
+    """At the edge a face under ``min_support_area`` is refused before any placement is sampled
+    (there it would tip off the table); a larger one goes on to the placements (here all with the
+    centre of mass beyond the edge)."""
+    from fliptosee.robot.planning import COM_OFF_EDGE, NARROW_AT_EDGE, RegraspPlanner
+
+    edge = station_edge()
+    planner = RegraspPlanner.__new__(RegraspPlanner)   # the check's first gates only
+    planner.config, planner.grasps, planner.edge = PlannerConfig(min_support_area=4e-4), [object()], edge
+    planner.rng = np.random.default_rng(0)
+    planner.cloud_W = box_view((0.1, 0.1, 0.02), (0.65, -edge.offset - 0.10))[0]   # wholly beyond the edge
+    planner._com = planner.cloud_W.mean(axis=0)
+    for area, constraint in ((3e-4, NARROW_AT_EDGE), (5e-4, COM_OFF_EDGE)):
+        planner.resting_normal = lambda n, a=area: (np.array([0.0, 0.0, -1.0]), True, a)
+        verdict = planner.check(SimpleNamespace(normal_C=np.array([0.0, 0.0, -1.0])))
+        assert (verdict.feasible, verdict.constraint) == (False, constraint)

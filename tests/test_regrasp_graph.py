@@ -267,6 +267,44 @@ def test_a_diverged_simulation_ends_the_run_with_its_reason_and_later_steps_are_
         explorer.step(4)
 
 
+def test_an_object_that_fell_off_the_table_stops_the_simulation_and_ends_the_run():
+    """The explorer's monitor fails the simulation once the object is below the table top and off
+    its footprint (Drake raises with its message, before free fall makes SAP diverge), not while it
+    is under the top but over the table; the step reports it and the run ends."""
+    pytest.importorskip("pydrake")
+    from functools import partial
+
+    from pydrake.math import RigidTransform
+    from pydrake.systems.analysis import Simulator
+
+    from fliptosee.robot.config import StationConfig
+    from fliptosee.robot.regrasp import FELL_OFF, FELL_OFF_Z, Explorer
+    from fliptosee.robot.station import StationParts, make_station
+
+    diagram = make_station(StationConfig(object="l_small"))
+    parts = StationParts.of(diagram)
+    simulator = Simulator(diagram)
+    watcher = SimpleNamespace(parts=parts)
+    simulator.set_monitor(partial(Explorer.fell_off, watcher))
+    simulator.AdvanceTo(0.05)   # on the table: nothing to report
+    plant_context = parts.plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+    parts.plant.SetFreeBodyPose(plant_context, parts.object_body, RigidTransform([0.65, 0.0, FELL_OFF_Z - 0.01]))
+    simulator.AdvanceTo(0.06)   # under the table top, but over it (a contact glitch): goes on
+    parts.plant.SetFreeBodyPose(plant_context, parts.object_body, RigidTransform([0.65, -0.6, FELL_OFF_Z - 0.01]))
+    with pytest.raises(RuntimeError, match=FELL_OFF) as stopped:
+        simulator.AdvanceTo(0.1)
+
+    explorer = Explorer.__new__(Explorer)
+    explorer.coverage_now, explorer.cloud_M, explorer.diverged = 0.5, np.zeros((7, 3)), ""
+
+    def fall(report):
+        raise stopped.value   # what Drake raised
+
+    explorer._step = fall
+    assert explorer.step(1).executed == FELL_OFF
+    assert explorer.step(2).executed == f"not run: {FELL_OFF}"
+
+
 def test_with_no_sequence_the_step_slides_pushes_again_when_short_then_pinches(monkeypatch):
     """No prehensile plan and no sequence (no grasps): the step pushes, observes, pushes again
     (the first push fell short: the next one is planned from what is seen), and after

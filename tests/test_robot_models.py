@@ -259,3 +259,37 @@ def test_station_contact_is_damped_by_the_configured_relaxation_time():
             times.setdefault(ours, set()).add(inspector.GetProximityProperties(g).GetProperty("material",
                                                                                               "relaxation_time"))
     assert times == {True: {0.05}, False: {0.1}}
+
+
+def test_a_scan_with_a_decomposition_gives_the_pads_its_pieces_stretched_to_the_pad_spheres(tmp_path):
+    """A YCB id whose folder ships ``textured_vhacd.stl`` touches the pads with its pieces, each
+    thinner one stretched across its thin axis to a pad sphere's diameter about its middle (the
+    rest as given); ``gripper_contact: hull``, or no decomposition, gives the hull alone."""
+    import trimesh
+
+    from fliptosee.geometry.ycb import DECOMPOSITION_FILENAME, MESH_FILENAME
+    from fliptosee.robot.config import StationConfig
+    from fliptosee.robot.station import CONTACT_PIECE_THICKNESS, PAD_SPHERE_RADIUS, convex_pieces_O, make_object, thickened
+
+    assert CONTACT_PIECE_THICKNESS == 2 * PAD_SPHERE_RADIUS
+    slab = trimesh.creation.box(extents=(0.06, 0.04, 0.002)).vertices + [0.01, 0.02, 0.03]
+    wide = thickened(slab, 0.008)
+    np.testing.assert_allclose(np.ptp(wide, axis=0), [0.06, 0.04, 0.008], atol=1e-12)
+    np.testing.assert_allclose(wide.mean(axis=0), slab.mean(axis=0), atol=1e-12)
+    assert thickened(slab, 0.001) is slab
+
+    folder = tmp_path / "065-a_cups"
+    folder.mkdir()
+    trimesh.creation.box(extents=(0.05, 0.06, 0.08)).export(folder / MESH_FILENAME)
+    station = StationConfig(object="065-a_cups", ycb_dir=str(tmp_path))
+    obj = make_object(station)
+    assert len(convex_pieces_O(obj, station)) == 1   # no decomposition: the hull
+    halves = [trimesh.creation.box(extents=(0.05, 0.06, 0.04)) for _ in range(2)]
+    halves[0].apply_translation((0, 0, -0.02))
+    halves[1].apply_translation((0, 0, 0.02))
+    trimesh.util.concatenate(halves).export(folder / DECOMPOSITION_FILENAME)
+    assert len(convex_pieces_O(obj, station)) == 2
+    assert len(convex_pieces_O(obj, StationConfig(object="065-a_cups", ycb_dir=str(tmp_path),
+                                                   gripper_contact="hull"))) == 1
+    with pytest.raises(ValueError, match=r"StationConfig.gripper_contact must be decomposition\|hull, got 'mesh'"):
+        StationConfig(object="065-a_cups", gripper_contact="mesh")

@@ -316,11 +316,10 @@ def test_bf16_setting_resolves_against_the_cpu(monkeypatch):
 def test_robustness_head_training_keeps_the_global_rng_and_names_a_never_finite_val_bce(tmp_path, monkeypatch):
     import pytest
 
-    from fliptosee.data.table import GroundTruthTable
     from fliptosee.models import train
 
     cfg = load_config(TrainConfig, "configs/train_tiny.yaml", [f"cache_dir={tmp_path}/cache", "head_epochs=2"])
-    caches = train.view_caches(cfg, GroundTruthTable.load(cfg.data), progress=False)
+    caches = train.view_caches(cfg, train.training_tables(cfg), progress=False)
     net = build_net(train.model_args(cfg)).eval()
     features = train.head_features(cfg, net, caches, progress=False)
     state = torch.random.get_rng_state()
@@ -371,3 +370,37 @@ def test_a_fine_tune_starts_from_its_checkpoint_and_refuses_another_network(tmp_
     missing = load_config(TrainConfig, "configs/train_tiny.yaml", sets + [f"init_from={tmp_path}/none.pt"])
     with pytest.raises(ValueError, match="^TrainConfig.init_from: checkpoint not found"):
         run(missing, progress=False)
+
+
+def test_extra_data_trains_on_every_table_and_resumes_only_on_them(tmp_path):
+    """``extra_data``: each split is the tables' own caches one after another, every entry still
+    pointing at its own targets; the run's data digest covers both tables, so a leg without the
+    extra table is refused, and so is one table named twice."""
+    import dataclasses
+
+    import numpy as np
+    import pytest
+
+    from fliptosee.models import train
+
+    sets = [f"out_dir={tmp_path}/runs", f"cache_dir={tmp_path}/cache", "robustness_heads=false", "max_epochs=1"]
+    cfg = load_config(TrainConfig, "configs/train_tiny.yaml", sets + ["extra_data=[data/shapes_tiny]"])
+    tables = train.training_tables(cfg)
+    assert [t.header["dataset"] for t in tables] == ["tiny", "shapes_tiny"]
+    both = train.view_caches(cfg, tables, progress=False)
+    for split in ("train", "val"):
+        a, b = (train.view_caches(cfg, [t], progress=False)[split] for t in tables)
+        joint = both[split]
+        assert len(joint) == len(a) + len(b) and len(joint.targets_C) == len(a.targets_C) + len(b.targets_C)
+        np.testing.assert_array_equal(joint.points_C[len(a):], b.points_C)
+        np.testing.assert_array_equal(joint.targets_C[joint.entry], np.concatenate([a.targets_C[a.entry],
+                                                                                    b.targets_C[b.entry]]))
+        np.testing.assert_array_equal(joint.object_index[len(a.targets_C):], b.object_index + len(tables[0].objects))
+
+    run(cfg, progress=False)
+    ck = load_checkpoint(tmp_path / "runs/tiny_vmf/last.pt")
+    assert ck["table_digest"] == train.data_digest(tables) != tables[0].header["config_digest"]
+    with pytest.raises(ValueError, match=r"was trained on table .*the data changed"):
+        run(load_config(TrainConfig, "configs/train_tiny.yaml", sets[:-1] + ["max_epochs=2"]), progress=False)
+    with pytest.raises(ValueError, match=r"^TrainConfig.extra_data: .* name one table twice"):
+        train.training_tables(dataclasses.replace(cfg, extra_data=("data/tiny",)))

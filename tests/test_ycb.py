@@ -16,8 +16,8 @@ import trimesh
 
 from fliptosee.geometry.objects import rigid_object_from_mesh
 from fliptosee.geometry.ycb import (
-    DEFAULT_DENSITY, MESH_FILENAME, YCB_DIR_ENV, list_ycb_ids, load_ycb_mesh, mesh_file,
-    resolve_ycb_dir, ycb_object)
+    DECOMPOSITION_FILENAME, DEFAULT_DENSITY, MESH_FILENAME, YCB_DIR_ENV, list_ycb_ids, load_ycb_mesh, mesh_file,
+    resolve_ycb_dir, ycb_convex_pieces_O, ycb_object)
 
 # Sorted bounding-box extents (m) from /work/shared/ycb/SOURCES.md.
 SOURCES_EXTENTS = {
@@ -192,3 +192,39 @@ def test_windex_keeps_spray_head(ycb_objects, ycb_root):
     bottle_only = load_ycb_mesh("022_windex_bottle", ycb_root, min_body_fraction=1.0)
     assert len(bottle_only.faces) == 12028
     assert np.sort(bottle_only.extents)[-1] == pytest.approx(0.189, abs=EXTENT_ATOL)
+
+
+def test_convex_pieces_are_moved_to_the_centre_of_mass_and_flat_ones_left_out(tmp_path):
+    """A box scanned 0.5 m off its frame, decomposed into its two halves and a flat sliver: the
+    pieces come back in O (the box centred on its COM), the sliver left out; none ships: []."""
+    box = trimesh.creation.box(extents=(0.1, 0.2, 0.3))
+    box.apply_translation((0.5, 0.0, 0.0))
+    _write_triangle_soup(tmp_path / "c" / MESH_FILENAME, box.triangles)
+    assert ycb_convex_pieces_O("c", tmp_path) == []
+    halves = [trimesh.creation.box(extents=(0.05, 0.2, 0.3)) for _ in range(2)]
+    halves[0].apply_translation((0.475, 0.0, 0.0))
+    halves[1].apply_translation((0.525, 0.0, 0.0))
+    sliver = trimesh.Trimesh([[0.5, 0, 0], [0.6, 0, 0], [0.5, 0.1, 0], [0.6, 0.1, 0]], [[0, 1, 2], [1, 3, 2]])
+    trimesh.util.concatenate([*halves, sliver]).export(tmp_path / "c" / DECOMPOSITION_FILENAME)
+    pieces = ycb_convex_pieces_O("c", tmp_path)
+    assert len(pieces) == 2
+    lo, hi = sorted(pieces, key=lambda v: v[:, 0].mean())
+    f32 = 1e-7   # STL stores float32: ~6e-8 at 0.5 m
+    np.testing.assert_allclose([lo.min(axis=0), lo.max(axis=0)], [[-0.05, -0.1, -0.15], [0.0, 0.1, 0.15]], atol=f32)
+    np.testing.assert_allclose([hi.min(axis=0), hi.max(axis=0)], [[0.0, -0.1, -0.15], [0.05, 0.1, 0.15]], atol=f32)
+    (tmp_path / "c" / DECOMPOSITION_FILENAME).write_text("solid nonsense\n")
+    with pytest.raises(ValueError, match=rf"{DECOMPOSITION_FILENAME}: not a readable mesh"):
+        ycb_convex_pieces_O("c", tmp_path)
+
+
+def test_the_bowls_shipped_decomposition_fills_its_scan(ycb_root):
+    """The V-HACD pieces of the bowl lie on the scan in O: their bounding box is the mesh's to 3 mm,
+    and the bowl stays open (no piece covers the middle of its rim plane)."""
+    obj = ycb_object("024_bowl", ycb_root)
+    pieces = ycb_convex_pieces_O("024_bowl", ycb_root)
+    assert 35 <= len(pieces) <= 157
+    points = np.concatenate(pieces)
+    np.testing.assert_allclose([points.min(axis=0), points.max(axis=0)], obj.mesh_O.bounds, atol=3e-3)
+    centre = obj.mesh_O.bounds.mean(axis=0) + [0.0, 0.0, 0.2 * obj.mesh_O.extents[2]]   # inside the bowl, above its floor
+    inside = [trimesh.convex.convex_hull(v).contains([centre])[0] for v in pieces]
+    assert not any(inside) and trimesh.convex.convex_hull(obj.hull_vertices_O()).contains([centre])[0]

@@ -18,6 +18,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import hashlib
 import multiprocessing as mp
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,7 +44,8 @@ class ViewCache:
         entry: (S,) index of each cloud's placement entry.  view: (S,) camera index.
         targets_C: (E, T, 3) float32 padded target normals per entry.
         target_mask: (E, T) bool.  robustness: (E, T) float32.
-        object_index: (E,) into ``table.objects``.  placement: (E,) mode index.
+        object_index: (E,) into ``table.objects`` (of a :meth:`concat`: into the tables'
+            objects one after another).  placement: (E,) mode index.
     """
 
     points_C: np.ndarray
@@ -57,6 +59,26 @@ class ViewCache:
 
     def __len__(self) -> int:
         return len(self.points_C)
+
+    @classmethod
+    def concat(cls, caches: Sequence[ViewCache], n_objects: Sequence[int]) -> ViewCache:
+        """The caches of several tables as one (training on blocks and shapes together): clouds
+        and entries in order, each cache's ``entry`` shifted past the earlier caches' entries and
+        its ``object_index`` past the earlier tables' ``n_objects`` (their object counts)."""
+        if len(caches) != len(n_objects):
+            raise ValueError(f"{len(caches)} caches but {len(n_objects)} object counts")
+        if len({c.targets_C.shape[1:] for c in caches}) > 1:
+            raise ValueError(f"caches padded to different target counts: {[c.targets_C.shape[1] for c in caches]}")
+        entry_shift = np.cumsum([0, *(len(c.targets_C) for c in caches[:-1])])
+        object_shift = np.cumsum([0, *n_objects[:-1]])
+        return cls(np.concatenate([c.points_C for c in caches]),
+                   np.concatenate([c.entry + s for c, s in zip(caches, entry_shift)]),
+                   np.concatenate([c.view for c in caches]),
+                   np.concatenate([c.targets_C for c in caches]),
+                   np.concatenate([c.target_mask for c in caches]),
+                   np.concatenate([c.robustness for c in caches]),
+                   np.concatenate([c.object_index + s for c, s in zip(caches, object_shift)]),
+                   np.concatenate([c.placement for c in caches]))
 
 
 def _views_for(seed: int, object_index: int, placement: int, n_views: int | None) -> list[int]:

@@ -10,7 +10,9 @@ As stored, the OBJ vertices are split at UV seams, so no file is watertight as
 loaded.  After merging coincident vertices 58 of the 78 are watertight; the other
 20 carry a few degenerate two-face slivers glued on by non-manifold edges.
 :func:`load_ycb_mesh` removes those and returns a watertight, outward-oriented
-surface for all 78.
+surface for all 78.  Beside it, ``textured_vhacd.stl`` (where the download ships it) is a
+V-HACD convex decomposition, 35-157 pieces: :func:`ycb_convex_pieces_O` gives it in O, for the
+station's gripper contact (a bowl's rim can be pinched, where its hull would be solid).
 """
 
 from __future__ import annotations
@@ -19,12 +21,17 @@ import os
 import re
 from pathlib import Path
 
+import numpy as np
 import trimesh
 
 from fliptosee.geometry.objects import RigidObject, read_mesh, rigid_object_from_mesh
 
 YCB_DIR_ENV = "FLIPTOSEE_YCB_DIR"
 MESH_FILENAME = "textured.obj"
+DECOMPOSITION_FILENAME = "textured_vhacd.stl"   # beside the mesh, in either layout
+# Pieces of the decomposition thinner than this (m) are left out: V-HACD leaves slivers 0.01-0.1 mm
+# thick (10-19 of the bowl's, the plate's, the cups' 70-74 pieces), which enclose nothing.
+SLIVER_THICKNESS = 1e-3
 # Where a mesh may sit under <root>/<ycb_id>/, in the order tried: ours (../shared/ycb),
 # then the layout of the YCB google_16k download.
 MESH_LAYOUTS = (MESH_FILENAME, f"google_16k/{MESH_FILENAME}")
@@ -159,3 +166,39 @@ def ycb_object(ycb_id: str, root: str | Path | None = None,
         FileNotFoundError, ValueError: as :func:`load_ycb_mesh`.
     """
     return rigid_object_from_mesh(load_ycb_mesh(ycb_id, root), density=density, name=ycb_id)
+
+
+def ycb_convex_pieces_O(ycb_id: str, root: str | Path | None = None) -> list[np.ndarray]:
+    """The convex decomposition shipped beside one scan (:data:`DECOMPOSITION_FILENAME`), each
+    piece's (n, 3) vertices in O (the scan frame moved to the centre of mass, as
+    :func:`ycb_object` makes it); [] where none ships.  Flat pieces (fewer than 4 points, or
+    thinner than :data:`SLIVER_THICKNESS`) are left out.
+
+    Raises:
+        FileNotFoundError, ValueError: as :func:`load_ycb_mesh`, or a decomposition file
+            trimesh cannot read (naming it).
+    """
+    path = mesh_file(ycb_id, root).with_name(DECOMPOSITION_FILENAME)
+    if not path.is_file():
+        return []
+    try:
+        mesh = trimesh.load(path, force="mesh")
+    except Exception as exc:   # trimesh raises what its parsers raise
+        raise ValueError(f"{path}: not a readable mesh ({type(exc).__name__}: {exc})") from exc
+    if len(getattr(mesh, "faces", ())) == 0:
+        raise ValueError(f"{path}: not a readable mesh (no triangles)")
+    pieces = mesh.split(only_watertight=False)
+    com = load_ycb_mesh(ycb_id, root).center_mass   # independent of the density
+    out = []
+    for piece in pieces:
+        v = np.asarray(piece.vertices, float) - com
+        if len(v) >= 4 and piece_thickness(v) >= SLIVER_THICKNESS:
+            out.append(v)
+    return out
+
+
+def piece_thickness(points: np.ndarray) -> float:
+    """The extent (m) of points (n, 3) along their least principal axis."""
+    centred = points - points.mean(axis=0)
+    axis = np.linalg.svd(centred, full_matrices=False)[2][-1]
+    return float(np.ptp(centred @ axis))

@@ -69,7 +69,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
 from datetime import timedelta
 from pathlib import Path
@@ -387,9 +387,10 @@ RESUMABLE_CHANGES = frozenset({
 def _check_resume(ck: dict, cfg: TrainConfig, table_digest: str | None, path: Path) -> None:
     """Refuse to resume ``path`` under another table or a config that trains something else.
 
-    ``data`` is a path as the leg's working directory saw it (a config read from elsewhere
-    gives it absolute): where both digests are known, the same table digest is the same data
-    wherever the table is found; without them the paths must match.
+    ``data`` (and ``extra_data``) are paths as the leg's working directory saw them (a config
+    read from elsewhere gives them absolute): where both digests are known, the same digest
+    (:func:`data_digest`) is the same data wherever the tables are found; without them the
+    paths must match.
     """
     if table_digest and ck.get("table_digest") and ck["table_digest"] != table_digest:
         raise ValueError(f"{path} was trained on table {ck['table_digest']}, not {table_digest}: "
@@ -398,7 +399,7 @@ def _check_resume(ck: dict, cfg: TrainConfig, table_digest: str | None, path: Pa
     # An LSG's top_k is its number of hypotheses, a shape of the network.
     resumable = RESUMABLE_CHANGES - {"top_k"} if cfg.method in REGRESSORS else RESUMABLE_CHANGES
     if table_digest and ck.get("table_digest"):   # equal: checked above
-        resumable = resumable | {"data"}
+        resumable = resumable | {"data", "extra_data"}
     was = {**to_dict(TrainConfig()), **ck["train_config"]}   # a setting added since it was written: its default ran
     changed = sorted(k for k in set(now) | set(was) if k not in resumable and now.get(k) != was.get(k))
     if changed:
@@ -725,11 +726,38 @@ def prior_features(net: PlacementPriorNet, cache: ViewCache, k: int, batch_size:
     return Features(torch.cat(hs), torch.cat(cands), torch.cat(frames))
 
 
-def view_caches(cfg: TrainConfig, table: GroundTruthTable, progress: bool = True) -> dict[str, ViewCache]:
-    """A run's ``train`` (``cfg.train_views`` per placement) and ``val`` (the eval views) caches."""
-    return {split: build_view_cache(table, [split], views, cfg.n_points, cfg.seed, cfg.cache_dir, cfg.workers,
-                                    progress=progress, patterns=patterns)
-            for split, views, patterns in (("train", cfg.train_views, tuple(cfg.view_patterns)), ("val", None, ("fps",)))}
+def training_tables(cfg: TrainConfig) -> list[GroundTruthTable]:
+    """The tables a run trains on: ``cfg.data``, then each of ``cfg.extra_data``.
+
+    Raises:
+        ValueError: two of them are one table (the same config digest).
+    """
+    tables = [GroundTruthTable.load(path) for path in (cfg.data, *cfg.extra_data)]
+    digests = [t.header["config_digest"] for t in tables]
+    if len(set(digests)) < len(digests):
+        raise ValueError(f"TrainConfig.extra_data: {[cfg.data, *cfg.extra_data]} name one table twice")
+    return tables
+
+
+def data_digest(tables: Sequence[GroundTruthTable]) -> str:
+    """What a run's data is, recorded in its checkpoints: one table's config digest, or for
+    several (``extra_data``) a digest of theirs in order."""
+    digests = [t.header["config_digest"] for t in tables]
+    if len(digests) == 1:
+        return digests[0]
+    return hashlib.sha256("+".join(digests).encode()).hexdigest()[:16]
+
+
+def view_caches(cfg: TrainConfig, tables: Sequence[GroundTruthTable], progress: bool = True) -> dict[str, ViewCache]:
+    """A run's ``train`` (``cfg.train_views`` per placement) and ``val`` (the eval views) caches,
+    each the tables' own, one after another (:meth:`ViewCache.concat`)."""
+    def split_cache(split: str, views: int | None, patterns: tuple[str, ...]) -> ViewCache:
+        caches = [build_view_cache(t, [split], views, cfg.n_points, cfg.seed, cfg.cache_dir, cfg.workers,
+                                   progress=progress, patterns=patterns) for t in tables]
+        return caches[0] if len(caches) == 1 else ViewCache.concat(caches, [len(t.objects) for t in tables])
+
+    return {"train": split_cache("train", cfg.train_views, tuple(cfg.view_patterns)),
+            "val": split_cache("val", None, ("fps",))}
 
 
 def head_features(cfg: TrainConfig, net: PlacementPriorNet, caches: dict[str, ViewCache],
@@ -860,16 +888,17 @@ def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> 
     with _process_group(ranks, device), torch.random.fork_rng(devices=[]):   # the fork seeds the run, then
         torch.set_num_threads(cfg.threads)                                    # gives the caller its global RNG back
         torch.manual_seed(cfg.seed)
-        table = GroundTruthTable.load(cfg.data)
+        tables = training_tables(cfg)
+        digest = data_digest(tables)
         run_dir = Path(cfg.out_dir) / cfg.name
         run_dir.mkdir(parents=True, exist_ok=True)
         args = model_args(cfg)   # a bad model setting fails here, before the caches are rendered
         start = None if (run_dir / "last.pt").is_file() or not cfg.init_from else initial_state(cfg.init_from, args)
-        caches = _rank0_first(ranks, lambda: view_caches(cfg, table, progress))
+        caches = _rank0_first(ranks, lambda: view_caches(cfg, tables, progress))
         net = build_net(args)
         if start is not None:
             net.load_state_dict(start)
-        train_prior(cfg, net, caches["train"], caches["val"], run_dir, progress, table.header["config_digest"], ranks)
+        train_prior(cfg, net, caches["train"], caches["val"], run_dir, progress, digest, ranks)
         if not lead:
             return None
         ck = load_checkpoint(run_dir / "best.pt")
@@ -880,7 +909,7 @@ def run(cfg: TrainConfig, progress: bool = True, command: str | None = None) -> 
         val = {**evaluate(net, caches["val"], math.radians(cfg.eps_deg), indices=val_idx, normals=val_normals),
                "epoch": ck["best"]["epoch"]}
         final = {"model_args": ck["model_args"], "train_config": ck["train_config"], "state_dict": ck["state_dict"],
-                 "table_digest": table.header["config_digest"], "val": val, "robustness_heads": {},
+                 "table_digest": digest, "val": val, "robustness_heads": {},
                  "command": command}
         if cfg.method not in REGRESSORS and cfg.robustness_heads:
             features = head_features(cfg, net, caches, progress)

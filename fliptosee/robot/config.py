@@ -13,6 +13,9 @@ import numpy as np
 
 from fliptosee.config import INPUT_PATH
 from fliptosee.geometry.objects import is_mesh_path
+from fliptosee.named_weights import is_weights_name
+
+GRIPPER_CONTACTS = ("decomposition", "hull")   # StationConfig.gripper_contact
 
 
 def _positive(cfg, *names: str) -> None:
@@ -96,6 +99,11 @@ class StationConfig:
             width (the closing target lies beyond closed; ``station.GripperCommand``).  The
             right finger is coupled to the actuated left one, so each pad presses with half.
         crop_min_W, crop_max_W: the box that segments the object's points from the scene.
+        gripper_contact: what of a YCB scan the finger pads touch: ``decomposition``, the V-HACD
+            convex pieces that ship with it (a bowl's rim can be pinched: the default, for
+            fidelity), or ``hull``, its convex hull (a bowl is solid; a convex object's exact
+            surface, where the pieces sit ~1 mm inside the scan: BUILD-NOTES compares the two).
+            A user's mesh always gives its hull, a polycube its voxels.
     """
 
     object: str = field(default="l_block", metadata={**INPUT_PATH, "when": is_mesh_path})
@@ -117,6 +125,7 @@ class StationConfig:
     grip_force: float = 60.0
     crop_min_W: tuple[float, float, float] = (0.30, -0.40, 0.004)
     crop_max_W: tuple[float, float, float] = (1.00, 0.40, 0.40)
+    gripper_contact: str = "decomposition"
     camera: CameraConfig = field(default_factory=CameraConfig)
 
     def __post_init__(self):
@@ -127,6 +136,9 @@ class StationConfig:
         if not 25.0 <= self.grip_force <= 120.0:
             raise ValueError(f"StationConfig.grip_force must be within the RG6's 25-120 N (data sheet), "
                              f"got {self.grip_force!r}")
+        if self.gripper_contact not in GRIPPER_CONTACTS:
+            raise ValueError(f"StationConfig.gripper_contact must be {'|'.join(GRIPPER_CONTACTS)}, "
+                             f"got {self.gripper_contact!r}")
         if self.mass is not None:
             _positive(self, "mass")
         _positive(self, "mesh_scale")
@@ -262,7 +274,8 @@ class DemoConfig:
         method: proposal method: ``vmf`` (the learned prior; the default) or a geometric
             baseline (``chsa``, ``bbf``, ``rpf``, ``flip``, ``random``).
         weights: ``model.pt`` checkpoint for ``vmf`` (relative in a config file: read from the
-            file's folder or repository, :mod:`fliptosee.config`); None: the committed
+            file's folder or repository, :mod:`fliptosee.config`), or the name of committed
+            weights (``vmf_blocks``, :mod:`fliptosee.named_weights`); None: the committed
             ``fliptosee/weights/vmf_blocks.pt`` (a missing file is a FileNotFoundError when
             the demo starts).  Refused with a geometric method (they take none).
         k: proposals per step.  ranking: ``density|robustness|joint`` (``vmf`` only).
@@ -285,7 +298,7 @@ class DemoConfig:
 
     regrasps: int = 2
     method: str = "vmf"
-    weights: str | None = field(default=None, metadata=INPUT_PATH)
+    weights: str | None = field(default=None, metadata={**INPUT_PATH, "when": lambda v: not is_weights_name(v)})
     k: int = 5
     ranking: str = "joint"
     hull: bool = False

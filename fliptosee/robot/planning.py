@@ -81,8 +81,11 @@ NO_IK = "IK finds no solution"
 NO_PATH = "the trajectory optimiser finds no collision-free path"
 NO_EDGE_GRASP = "no antipodal pair on the part beyond the table edge"
 COM_OFF_EDGE = "every placement at the edge leaves the centre of mass beyond it"
+# Objects put down on a hull face under PlannerConfig.min_support_area tip over (all 14 such steps
+# in a probe); at the table edge that is off the table (the YCB plate, put down on its rim).
+NARROW_AT_EDGE = "the face is too narrow to put down at the table edge: it would tip off"
 CONSTRAINTS = (NO_ANTIPODAL_PAIR, TABLE_AT_PICK, OBJECT_AT_PICK, NO_REACH_AFTER_TURN,
-               TABLE_AT_PLACE, NO_IK, NO_PATH, NO_EDGE_GRASP, COM_OFF_EDGE)
+               TABLE_AT_PLACE, NO_IK, NO_PATH, NO_EDGE_GRASP, COM_OFF_EDGE, NARROW_AT_EDGE)
 # m, a push to the table edge leaves the hull's centroid this far inside it: with 2 cm, an 18 cm
 # disc tipped off the edge at the end of its push (fliptosee.robot.push).  A placement at the
 # edge, which keeps the object where the push left it, turned about its cloud's mean, must keep
@@ -408,7 +411,8 @@ class RegraspPlanner:
         (:func:`fliptosee.robot.push.edge_grasps`).  One finger is below the object there, so
         it can only be put down at the edge again: every placement keeps the object's centroid
         where it is, at ``config.edge_yaw_samples`` evenly spaced yaws, with the gripper clear
-        of the table (``edge.clears``) and the centre of mass inside the edge.  None: placements
+        of the table (``edge.clears``) and the centre of mass inside the edge, on a hull face of
+        at least ``config.min_support_area`` (:data:`NARROW_AT_EDGE`).  None: placements
         anywhere in the place region, the gripper above the table."""
         self.scene, self.cloud_W, self.grasps, self.rng = scene, np.asarray(cloud_W, float), grasps, rng
         self.config = scene.config
@@ -495,6 +499,9 @@ class RegraspPlanner:
         if not self.grasps:
             return Feasibility(proposal, False, self.no_grasp_reason, constraint=self.no_grasp_reason)
         n_rest, on_face, support_area = self.resting_normal(proposal.normal_C)
+        if self.edge is not None and support_area < cfg.min_support_area:
+            return Feasibility(proposal, False, NARROW_AT_EDGE, seconds=time.perf_counter() - t0,
+                               constraint=NARROW_AT_EDGE)
         cos_limit = np.cos(np.deg2rad(cfg.approach_limit_deg))
         lo, hi = np.asarray(cfg.place_region_min), np.asarray(cfg.place_region_max)
         if self.edge is None:

@@ -81,11 +81,10 @@ def make_proposer(method: str, k: int = 5, ranking: str = "joint", weights: str 
         if on and method in GEOMETRIC_METHODS:
             raise ValueError(f"{name}=True rescores a learned prior's candidates; method {method!r} is geometric")
     if method == "vmf":
-        from pathlib import Path
-
+        from fliptosee.named_weights import weights_path
         from fliptosee.prior import DEFAULT_WEIGHTS, PlacementPrior
 
-        path = DEFAULT_WEIGHTS if weights is None else Path(weights)
+        path = DEFAULT_WEIGHTS if weights is None else weights_path(weights)
         if not path.is_file():
             which = "the committed learned prior" if weights is None else "weights"
             raise FileNotFoundError(

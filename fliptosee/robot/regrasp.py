@@ -90,7 +90,7 @@ from fliptosee.robot.regrasp_graph import (
     intermediate_candidates,
     shortest_sequence,
 )
-from fliptosee.robot.station import Q_HOME, StationParts, camera_pose_W
+from fliptosee.robot.station import Q_HOME, TABLE_TOP_W, StationParts, camera_pose_W
 
 COVERAGE_TOL = 0.005         # m, a true-surface point is covered if a cloud point is this close
 MERGE_VOXEL = 0.0025         # m, cumulative cloud resolution
@@ -101,10 +101,21 @@ MAX_REGISTRATION_COST = 0.0
 # How Drake reports a simulation that blew up: SAP stopped converging, or a pose became NaN
 # (the YCB wrench, dropped from the gripper at the table's edge, fell past it).
 DIVERGED = ("failed to converge", "encountered a non-finite value")
+# An object whose origin is this far below the table top (m) and outside its footprint
+# (station.TABLE_TOP_W) has left the table (the YCB plate, put down edge-on at the edge, fell past
+# it): the simulation stops (:meth:`Explorer.fell_off`), before a body in free fall makes SAP
+# diverge, and the run ends with that reason.  Below the top but over the table is a glitch the
+# simulation recovers from: the pusher pressed the YCB hammer's handle, which touches the table at
+# hull-vertex spheres only, 10 cm into the table, and it came back up.
+FELL_OFF_Z = -0.10
+FELL_OFF = "the object fell off the table"
 # Pushes per step: a push can fall short (the scissors moved 213 of 270 mm, the pusher meeting
 # their loops later than their hull predicts), so a second one from the observed pose completes it.
 MAX_PUSHES = 2
 AT_THE_EDGE = "slid to the table edge: only a pinch of the overhang is planned"
+# Below this opening (m) the fingers hold nothing: closed on nothing they read 0.  The YCB plate's
+# rim, pinched and turned over, read 3.6-3.8 mm (at 4 mm, the old bound, it was taken for dropped).
+EMPTY_OPENING = 0.001
 
 
 def transform(X: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -324,7 +335,8 @@ class Explorer:
         self.latest_W = np.zeros((0, 3))
         self.proposals: list = []       # the prior's ranked proposals on latest_W
         self.coverage_now = 0.0
-        self.diverged = ""              # why the simulation stopped (SAP did not converge), if it did
+        self.diverged = ""              # why the simulation stopped (SAP did not converge, the object fell), if it did
+        simulator.set_monitor(self.fell_off)
 
     # ---------------------------------------------------------------- perception
     def capture(self) -> tuple[np.ndarray, np.ndarray]:
@@ -406,9 +418,9 @@ class Explorer:
         there, and the pinch is planned afresh on what is seen and executed as a try.
 
         A simulation whose contact solver stops converging (a thin, light object pinched
-        between the pads, say), or whose poses become NaN (:data:`DIVERGED`), ends the run:
-        this step reports it, and later steps report that they were not run, rather than the
-        run raising."""
+        between the pads, say), or whose poses become NaN (:data:`DIVERGED`), or whose object
+        fell off the table (:data:`FELL_OFF`), ends the run: this step reports it, and later
+        steps report that they were not run, rather than the run raising."""
         report = StepReport(index)
         report.coverage, report.n_points = self.coverage_now, len(self.cloud_M)   # until a new view
         if self.diverged:
@@ -417,11 +429,25 @@ class Explorer:
         try:
             return self._step(report)
         except RuntimeError as exc:
-            if not any(sign in str(exc) for sign in DIVERGED):
+            if FELL_OFF in str(exc):
+                self.diverged = FELL_OFF
+            elif any(sign in str(exc) for sign in DIVERGED):
+                self.diverged = f"the simulation diverged ({str(exc).split('. Reasons')[0].split('. It came')[0]})"
+            else:
                 raise
-            self.diverged = f"the simulation diverged ({str(exc).split('. Reasons')[0].split('. It came')[0]})"
             self._log(report, self.diverged)
             return report
+
+    def fell_off(self, root_context):
+        """The simulator's monitor: fails the simulation once the object is :data:`FELL_OFF_Z` below
+        the table top, off its footprint (a Drake ``EventStatus``)."""
+        from pydrake.systems.framework import EventStatus
+
+        x, y, z = self.parts.object_pose(root_context).translation()
+        (x0, y0), (x1, y1) = TABLE_TOP_W
+        if z < FELL_OFF_Z and not (x0 <= x <= x1 and y0 <= y <= y1):
+            return EventStatus.Failed(None, FELL_OFF)
+        return EventStatus.Succeeded()
 
     def _step(self, report: StepReport) -> StepReport:
         """:meth:`step` on a live simulation."""
@@ -667,10 +693,10 @@ class Explorer:
         for name, segment, _ in plan.segments:
             if name == "lift":
                 self.squeeze(0.4)   # the target goes through the object; force = effort limit
-                if self.parts.opening(self.context) < 0.004:
+                if self.parts.opening(self.context) < EMPTY_OPENING:
                     return "grasp missed (fingers closed on nothing)"
             self.follow(arm_trajectory(segment, arm))
-            if name == "carry" and self.parts.opening(self.context) < 0.004:
+            if name == "carry" and self.parts.opening(self.context) < EMPTY_OPENING:
                 return "object dropped while carried"
         self.release_gap_mm = self._lowest_point_mm()
         self.gripper(plan.grasp.opening, 0.2)

@@ -13,9 +13,10 @@ Contact (SAP, point contact throughout):
   * object-table: 1 mm spheres at the object's hull vertices against the table box,
     as in the drop plant (``fliptosee.sim.plant``), with the same stiffness model;
   * object-gripper: the object's convex pieces (one box per voxel for polycubes,
-    which is an exact convex decomposition; the convex hull for YCB scans, since no
-    decomposition library is installed) against a 3 x 3 grid of 4 mm spheres on each
-    finger pad (multi-point contact resists twisting about the grasp axis);
+    which is an exact convex decomposition; for YCB scans the V-HACD decomposition
+    that ships with them, so a bowl's rim or a mug's handle can be pinched; the convex
+    hull for a user's mesh) against a 3 x 3 grid of 4 mm spheres on each finger pad
+    (multi-point contact resists twisting about the grasp axis);
   * object pieces never touch the table (filtered), spheres never touch each other.
 Control: the arm and the left finger carry SAP's implicit PD controllers; the right
 finger follows by the URDF's mimic (a coupler constraint).  Gravity is disabled on
@@ -104,6 +105,10 @@ TABLE_FRICTION = 1.0
 OBJECT_CONTACT_POINTS = 48     # hull-vertex spheres for table contact (drop plant keeps 96 for scans)
 CONTACT_SPHERE_RADIUS = 1e-3   # m, as in fliptosee.sim.plant
 PAD_SPHERE_RADIUS = 0.004      # m; centres 3 mm inside the pad, so they stand 1 mm proud of it
+# A pad sphere that passes the middle of a convex piece thinner than its diameter is pushed out the
+# far side: knocked by the pads on the way home, a cup (its wall pieces ~4 mm) flew 1 m off the table.
+# So thinner pieces of a decomposition are stretched to this across their thin axis (m).
+CONTACT_PIECE_THICKNESS = 2 * PAD_SPHERE_RADIUS
 PAD_GRID_X = (-0.010, 0.0, 0.010)        # m, across the finger (x_G)
 PAD_GRID_Z = (0.045, 0.060, 0.075)  # m, along the finger from its joint frame (z_G 0.200-0.230)
 FINGER_KP, FINGER_KD = 5000.0, 60.0   # N/m, N s/m: the finger PD (SAP implicit), tracks the opening ramp
@@ -144,13 +149,35 @@ def make_object(config: StationConfig) -> RigidObject:
 
 
 def convex_pieces_O(obj: RigidObject, config: StationConfig) -> list[tuple[RigidTransform, object]]:
-    """Convex collision pieces of ``obj`` in O: voxel boxes for polycubes, else the hull."""
+    """Convex collision pieces of ``obj`` in O: voxel boxes for polycubes, the shipped convex
+    decomposition for a YCB scan (:func:`~fliptosee.geometry.ycb.ycb_convex_pieces_O`) unless
+    ``config.gripper_contact`` is ``hull``, else (a user's mesh, or a scan without one) the hull."""
+    from fliptosee.geometry.ycb import YCB_ID, ycb_convex_pieces_O
+
     if obj.name in EMBEDDED_BLOCKS:
         vox = EMBEDDED_BLOCKS[obj.name].astype(float)
         e = config.voxel_edge
         com = ((vox + 0.5) * e).mean(axis=0)
         return [(RigidTransform((v + 0.5) * e - com), Box(e, e, e)) for v in vox]
+    if YCB_ID.fullmatch(config.object) and config.gripper_contact == "decomposition":
+        pieces = ycb_convex_pieces_O(config.object, config.ycb_dir)
+        if pieces:
+            return [(RigidTransform(), convex_from_points(thickened(v, CONTACT_PIECE_THICKNESS), f"{obj.name}_{k}"))
+                    for k, v in enumerate(pieces)]
     return [(RigidTransform(), convex_from_points(obj.hull_vertices_O(), obj.name))]
+
+
+def thickened(points: np.ndarray, thickness: float) -> np.ndarray:
+    """Points (n, 3) stretched along their least principal axis, about their middle on it, to at
+    least ``thickness`` (m) across (a convex piece stays convex); thicker ones are returned as given."""
+    centred = points - points.mean(axis=0)
+    axis = np.linalg.svd(centred, full_matrices=False)[2][-1]
+    d = centred @ axis
+    extent = float(np.ptp(d))
+    if extent >= thickness:
+        return points
+    mid = (d.max() + d.min()) / 2
+    return points + np.outer((d - mid) * (thickness / extent - 1.0), axis)
 
 
 def convex_from_points(points: np.ndarray, name: str) -> Convex:
