@@ -197,8 +197,14 @@ def ycb_convex_pieces_O(ycb_id: str, root: str | Path | None = None) -> list[np.
     return out
 
 
-def piece_thickness(points: np.ndarray) -> float:
-    """The extent (m) of points (n, 3) along their least principal axis."""
+def thin_axis(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The least principal axis (3,) of points (n, 3), and each point's coordinate along it (n,),
+    from their mean (m)."""
     centred = points - points.mean(axis=0)
     axis = np.linalg.svd(centred, full_matrices=False)[2][-1]
-    return float(np.ptp(centred @ axis))
+    return axis, centred @ axis
+
+
+def piece_thickness(points: np.ndarray) -> float:
+    """The extent (m) of points (n, 3) along their least principal axis."""
+    return float(np.ptp(thin_axis(points)[1]))

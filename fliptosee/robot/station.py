@@ -170,9 +170,9 @@ def convex_pieces_O(obj: RigidObject, config: StationConfig) -> list[tuple[Rigid
 def thickened(points: np.ndarray, thickness: float) -> np.ndarray:
     """Points (n, 3) stretched along their least principal axis, about their middle on it, to at
     least ``thickness`` (m) across (a convex piece stays convex); thicker ones are returned as given."""
-    centred = points - points.mean(axis=0)
-    axis = np.linalg.svd(centred, full_matrices=False)[2][-1]
-    d = centred @ axis
+    from fliptosee.geometry.ycb import thin_axis
+
+    axis, d = thin_axis(points)
     extent = float(np.ptp(d))
     if extent >= thickness:
         return points
