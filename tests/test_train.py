@@ -404,3 +404,32 @@ def test_extra_data_trains_on_every_table_and_resumes_only_on_them(tmp_path):
         run(load_config(TrainConfig, "configs/train_tiny.yaml", sets[:-1] + ["max_epochs=2"]), progress=False)
     with pytest.raises(ValueError, match=r"^TrainConfig.extra_data: .* name one table twice"):
         train.training_tables(dataclasses.replace(cfg, extra_data=("data/tiny",)))
+
+
+def test_a_killed_leg_leaves_its_log_with_its_last_checkpoint(tmp_path, monkeypatch):
+    """``log.csv`` is written with ``last.pt`` each epoch, so a leg killed during an epoch (at a
+    session's end) leaves both at the epoch before."""
+    import csv
+
+    import pytest
+
+    from fliptosee.models import train
+
+    class Killed(Exception):
+        pass
+
+    def kill_in_epoch_2(path, payload):
+        if payload.get("epoch") == 2:
+            raise Killed
+        save(path, payload)
+
+    save = train.save_checkpoint
+    monkeypatch.setattr(train, "save_checkpoint", kill_in_epoch_2)
+    cfg = load_config(TrainConfig, "configs/train_tiny.yaml", [f"out_dir={tmp_path}/runs", f"cache_dir={tmp_path}/cache",
+                                                               "robustness_heads=false", "max_epochs=3"])
+    with pytest.raises(Killed):
+        run(cfg, progress=False)
+    rows = list(csv.DictReader((tmp_path / "runs/tiny_vmf/log.csv").open()))
+    last = load_checkpoint(tmp_path / "runs/tiny_vmf/last.pt")
+    assert [int(r["epoch"]) for r in rows] == [r["epoch"] for r in last["log"]] == [0, 1]
+    assert [float(r["val_loss"]) for r in rows] == pytest.approx([r["val_loss"] for r in last["log"]])

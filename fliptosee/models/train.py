@@ -17,9 +17,9 @@
 3. Robustness heads (vMF and GMM priors only), the prior frozen: its float32
    features and top-k candidates of every cached view are computed once, then one
    head is trained on candidate-aligned targets and one mode-supervised.
-Each epoch writes ``last.pt`` (resumable) and the best one ``best.pt``; a
+Each epoch writes ``last.pt`` (resumable), ``log.csv`` and the best one ``best.pt``; a
 checkpoint (:mod:`fliptosee.models.checkpoint`) carries the model args, the train
-config, the RNG states and the table digest.  ``log.csv`` and ``curve.png`` record the run:
+config, the RNG states and the table digest.  ``log.csv`` and ``curve.png`` (at the end) record the run:
 per epoch, ``time_s`` is the wall-clock seconds of training so far and ``cpu_hours`` the
 CPU-hours so far, defined as core-hours: each leg's wall-clock hours times its torch
 intra-op threads (``torch.get_num_threads()``), summed over the resumed legs (both continue
@@ -672,6 +672,7 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
                        "elapsed_s": elapsed, "cpu_hours": cpu_hours, "process_hours": process_hours,
                        "world_size": world}
             save_checkpoint(last, payload)
+            _write_log(rows, run_dir / "log.csv")   # each epoch: a leg killed mid-run leaves it with last.pt
             if improved:
                 save_checkpoint(run_dir / "best.pt", payload)
         bar.set_postfix(loss=f"{rows[-1]['train_loss']:.3f}", val=f"{metrics['loss']:.3f}",
@@ -680,14 +681,19 @@ def train_prior(cfg: TrainConfig, net: nn.Module, train: ViewCache, val: ViewCac
         net.cpu()   # the single-process layout, for what follows on rank 0
         net.encoder.to(device)
     if lead:
-        log = io.StringIO(newline="")
-        # Every column of any row: a run resumed from before a column existed leaves its first rows blank there.
-        writer = csv.DictWriter(log, fieldnames=list(dict.fromkeys(k for r in rows for k in r)), restval="")
-        writer.writeheader()
-        writer.writerows(rows)
-        write_atomic(run_dir / "log.csv", log.getvalue())
+        _write_log(rows, run_dir / "log.csv")
         _plot_curve(rows, run_dir / "curve.png")
     return best
+
+
+def _write_log(rows: list[dict], path: Path) -> None:
+    """The run's log rows as CSV, atomically."""
+    log = io.StringIO(newline="")
+    # Every column of any row: a run resumed from before a column existed leaves its first rows blank there.
+    writer = csv.DictWriter(log, fieldnames=list(dict.fromkeys(k for r in rows for k in r)), restval="")
+    writer.writeheader()
+    writer.writerows(rows)
+    write_atomic(path, log.getvalue())
 
 
 @dataclass(frozen=True)
