@@ -14,9 +14,9 @@ Contact (SAP, point contact throughout):
     as in the drop plant (``fliptosee.sim.plant``), with the same stiffness model;
   * object-gripper: the object's convex pieces (one box per voxel for polycubes,
     which is an exact convex decomposition; for YCB scans the V-HACD decomposition
-    that ships with them, so a bowl's rim or a mug's handle can be pinched; the convex
-    hull for a user's mesh) against a 3 x 3 grid of 4 mm spheres on each finger pad
-    (multi-point contact resists twisting about the grasp axis);
+    that ships with them, so a bowl's rim can be pinched (``StationConfig.gripper_contact``);
+    the convex hull for a user's mesh) against a 3 x 3 grid of 4 mm spheres on each
+    finger pad (multi-point contact resists twisting about the grasp axis);
   * object pieces never touch the table (filtered), spheres never touch each other.
 Control: the arm and the left finger carry SAP's implicit PD controllers; the right
 finger follows by the URDF's mimic (a coupler constraint).  Gravity is disabled on
