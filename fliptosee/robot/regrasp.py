@@ -48,6 +48,7 @@ from dataclasses import dataclass, field, replace
 from functools import partial
 
 import numpy as np
+from pydrake.systems.framework import EventStatus
 from scipy.spatial import ConvexHull, cKDTree
 
 from fliptosee.geometry.clouds import voxel_down, voxel_down_oriented
@@ -440,9 +441,7 @@ class Explorer:
 
     def fell_off(self, root_context):
         """The simulator's monitor: fails the simulation once the object is :data:`FELL_OFF_Z` below
-        the table top, off its footprint (a Drake ``EventStatus``)."""
-        from pydrake.systems.framework import EventStatus
-
+        the table top, off its footprint (a Drake ``EventStatus``); called every simulation step."""
         x, y, z = self.parts.object_pose(root_context).translation()
         (x0, y0), (x1, y1) = TABLE_TOP_W
         if z < FELL_OFF_Z and not (x0 <= x <= x1 and y0 <= y <= y1):
