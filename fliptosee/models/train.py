@@ -460,8 +460,8 @@ def _rank_device(device: torch.device, ranks: Ranks | None) -> torch.device:
 
 @contextlib.contextmanager
 def _process_group(ranks: Ranks | None, device: torch.device) -> Iterator[None]:
-    """torch.distributed's default group for a torchrun launch (nccl on CUDA, gloo on the CPU), destroyed
-    on the way out, on an error too; nothing for a plain process."""
+    """torch.distributed's default group for a torchrun launch (nccl on CUDA, gloo on the CPU), left by all
+    ranks at once and destroyed on the way out, on an error too; nothing for a plain process."""
     if ranks is None:
         yield
         return
@@ -472,6 +472,10 @@ def _process_group(ranks: Ranks | None, device: torch.device) -> Iterator[None]:
                             timeout=PROCESS_GROUP_TIMEOUT, device_id=device if cuda else None)
     try:
         yield
+        # The ranks leave together, once rank 0 has trained the heads and written model.pt: a rank that tore
+        # its group down and exited while rank 0 still worked aborted once ("terminate called without an
+        # active exception", a CI run).  A failed rank skips this; torchrun ends the others.
+        dist.barrier()
     finally:
         dist.destroy_process_group()
 
