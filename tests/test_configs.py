@@ -93,7 +93,7 @@ def test_every_shipped_config_round_trips_and_the_table_digests_hold():
         cls = {"train": TrainConfig, "eval": EvalConfig, "demo": DemoConfig}.get(prefix, DatasetConfig)
         cfg = load_config(cls, path)
         assert from_dict(cls, json.loads(json.dumps(to_dict(cfg)))) == cfg, path.name
-    for name in ("tiny", "blocks", "ycb", "shapes_tiny"):
+    for name in ("tiny", "blocks", "ycb", "shapes_tiny", "shapes"):
         header = json.loads((REPO / "data" / name / "ground_truth.json").read_text())   # objects follow the header
         assert load_config(DatasetConfig, REPO / "configs" / f"{name}.yaml").digest() == header["config_digest"]
         assert from_dict(DatasetConfig, header["config"]).digest() == header["config_digest"]
