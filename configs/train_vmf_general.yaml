@@ -7,10 +7,10 @@
 # training view sampled one of the six ways users' clouds are (view_patterns, geometry/patterns.py).
 # The val proxy averages the val clouds of both tables; model selection between this and the
 # blocks-only weights is on the shapes val split, verified in physics (fliptosee evaluate).
-# ~4 min an epoch at 1 thread (AVX512-BF16, estimated from the blocks run's 2.1), so it runs in
-# resumable legs (time_budget_min is the run's total; commit runs/blocks_shapes_vmf/last.pt):
-#   .venv/bin/fliptosee dataset generate --config configs/shapes.yaml      # first: the shapes table
-#   .venv/bin/fliptosee train --config configs/train_vmf_general.yaml --set time_budget_min=150 threads=1 robustness_heads=false
+# 157 s an epoch at 2 threads (AVX512-BF16, idle), after ~12 min rendering the shapes views and their
+# indices, so it runs in resumable legs (time_budget_min is the run's total; commit
+# runs/blocks_shapes_vmf/last.pt, best.pt and log.csv):
+#   .venv/bin/fliptosee train --config configs/train_vmf_general.yaml --set time_budget_min=150 threads=2 robustness_heads=false
 #   ... and at last, with no budget:  .venv/bin/fliptosee train --config configs/train_vmf_general.yaml
 #   .venv/bin/fliptosee publish runs/blocks_shapes_vmf/model.pt --name vmf_general
 name: blocks_shapes_vmf
