@@ -7,7 +7,7 @@
 # training view sampled one of the six ways users' clouds are (view_patterns, geometry/patterns.py).
 # The val proxy averages the val clouds of both tables; model selection between this and the
 # blocks-only weights is on the shapes val split, verified in physics (fliptosee evaluate).
-# 157 s an epoch at 2 threads (AVX512-BF16, idle), after ~12 min rendering the shapes views and their
+# 104-157 s an epoch at 2 threads (AVX512-BF16, idle), after ~12 min rendering the shapes views and their
 # indices, so it runs in resumable legs (time_budget_min is the run's total; commit
 # runs/blocks_shapes_vmf/last.pt, best.pt and log.csv):
 #   .venv/bin/fliptosee train --config configs/train_vmf_general.yaml --set time_budget_min=150 threads=2 robustness_heads=false
